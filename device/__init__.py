@@ -1,0 +1,3 @@
+"""phenorig device side: drivers, acquisition and the MCAP recorder of the rig computer."""
+
+__version__ = "0.1.0"

@@ -22,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import UserError
 
-class CalibrationError(ValueError):
+
+class CalibrationError(UserError, ValueError):
     """A calibration file or object that cannot be used; the message names what is wrong."""
 
 

@@ -1,0 +1,215 @@
+"""Point cloud steps between a disparity map and the traits: reprojection, filters, clusters, planes, PLY.
+
+Points are float64 ``Nx3`` arrays in metres, colours optional ``Nx3`` uint8.
+Everything is vectorised (numpy / scipy); nothing loops over points.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+def reproject(disparity: np.ndarray, Q: np.ndarray, mask: np.ndarray | None = None):
+    """3D points (rectified left camera frame) of the valid pixels of a disparity map.
+
+    Same arithmetic as ``cv2.reprojectImageTo3D`` (``[X Y Z W] = Q [col row d 1]``),
+    but only on pixels whose disparity is finite and > 0, inside ``mask`` if
+    given, and in front of the camera (Z > 0). Returns ``(points, (rows, cols))``
+    so callers can pick the colour or label of each point.
+    """
+    disparity = np.asarray(disparity)
+    if disparity.ndim != 2:
+        raise ValueError(f"disparity must be a 2D map, got shape {disparity.shape}")
+    Q = np.asarray(Q, dtype=np.float64)
+    if Q.shape != (4, 4):
+        raise ValueError(f"Q must be 4x4, got shape {Q.shape}")
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(disparity) & (disparity > 0)
+    if mask is not None:
+        if mask.shape != disparity.shape:
+            raise ValueError(f"mask shape {mask.shape} differs from disparity shape {disparity.shape}")
+        valid &= mask.astype(bool)
+    rows, cols = np.nonzero(valid)
+    d = disparity[rows, cols].astype(np.float64)
+    homog = np.stack([cols.astype(np.float64), rows.astype(np.float64), d, np.ones_like(d)], axis=1) @ Q.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = homog[:, :3] / homog[:, 3:4]
+    front = np.isfinite(points).all(axis=1) & (points[:, 2] > 0)
+    return points[front], (rows[front], cols[front])
+
+
+def transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 rigid (or affine) transform to Nx3 points."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"transform must be 4x4, got shape {T.shape}")
+    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def depth_range_filter(points: np.ndarray, zmin: float, zmax: float) -> np.ndarray:
+    """Mask of camera-frame points whose depth z is in [zmin, zmax] (drops background and near junk)."""
+    z = points[:, 2]
+    return (z >= zmin) & (z <= zmax)
+
+
+def voxel_downsample(points: np.ndarray, voxel_size: float, colors: np.ndarray | None = None):
+    """Centroid (and mean colour) of the points in each occupied voxel of a grid of ``voxel_size``.
+
+    Returns ``(points, colors)``; ``colors`` is None when none were given.
+    Voxel order follows the sorted voxel keys, so the result is deterministic.
+    """
+    if voxel_size <= 0:
+        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return points.reshape(0, 3), (None if colors is None else np.zeros((0, 3), np.uint8))
+    keys = np.floor(points / voxel_size).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if np.prod(dims.astype(np.float64)) < 2**62:
+        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
+    else:  # a huge sparse extent: fall back to row-wise unique
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    counts = np.bincount(inverse)
+
+    def mean_per_voxel(values):
+        return np.stack([np.bincount(inverse, weights=values[:, i]) for i in range(3)], axis=1) / counts[:, None]
+
+    centroids = mean_per_voxel(points)
+    if colors is None:
+        return centroids, None
+    mean_colors = np.clip(np.rint(mean_per_voxel(np.asarray(colors, dtype=np.float64))), 0, 255).astype(np.uint8)
+    return centroids, mean_colors
+
+
+def statistical_outlier_mask(points: np.ndarray, k: int = 50, std_ratio: float = 1.0) -> np.ndarray:
+    """Mask of points kept by PCL-style statistical outlier removal.
+
+    For each point, the mean distance to its ``k`` nearest neighbours (itself
+    excluded); a point is kept when that mean is at most
+    ``mean + std_ratio * std`` over the cloud. Isolated stereo speckle has
+    large mean distances and goes; the surface stays.
+    """
+    n = len(points)
+    k = min(k, n - 1)
+    if k < 1:
+        return np.ones(n, dtype=bool)
+    dist, _ = cKDTree(points).query(points, k=k + 1, workers=2)
+    mean_dist = dist[:, 1:].mean(axis=1)  # column 0 is the point itself
+    limit = mean_dist.mean() + std_ratio * mean_dist.std(ddof=1)
+    return mean_dist <= limit
+
+
+def euclidean_clusters(points: np.ndarray, tolerance: float, min_size: int = 10) -> np.ndarray:
+    """Label of each point's Euclidean cluster (points linked by gaps <= ``tolerance``).
+
+    Labels are 0, 1, ... ordered by cluster size, largest first (ties: the
+    cluster holding the lower point index first); points in clusters smaller
+    than ``min_size`` get -1.
+    """
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    pairs = cKDTree(points).query_pairs(tolerance, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs), dtype=bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    n_components, component = connected_components(graph, directed=False)
+    sizes = np.bincount(component, minlength=n_components)
+    by_size = np.argsort(-sizes, kind="stable")
+    rank = np.empty(n_components, dtype=np.int64)
+    rank[by_size] = np.arange(n_components)
+    labels = rank[component]
+    labels[sizes[component] < min_size] = -1
+    return labels
+
+
+def fit_plane_ransac(
+    points: np.ndarray,
+    threshold: float,
+    iterations: int = 1000,
+    max_tilt_deg: float | None = None,
+    axis=(0.0, 0.0, 1.0),
+    rng=None,
+):
+    """RANSAC plane ``normal . x + d = 0``: returns ``(normal, d, inlier_mask)``.
+
+    Hypotheses (three random points each) are scored in batches as one matrix
+    product. With ``max_tilt_deg`` only planes whose normal is within that
+    angle of ``axis`` count (a ground plane: within 20 deg of vertical, so a
+    large wall or leaf cannot win). The best hypothesis is refined by a least
+    squares fit to its inliers. The normal is oriented so that ``normal . axis >= 0``.
+    ``rng`` is a numpy Generator or a seed.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    if n < 3:
+        raise ValueError(f"a plane needs at least 3 points, got {n}")
+    rng = np.random.default_rng(rng)
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    min_cos = None if max_tilt_deg is None else np.cos(np.radians(max_tilt_deg))
+
+    def allowed(normals):
+        return np.ones(len(normals), bool) if min_cos is None else np.abs(normals @ axis) >= min_cos
+
+    best_count, best_normal, best_d = -1, None, None
+    batch = int(np.clip(4_000_000 // n, 1, iterations))
+    for start in range(0, iterations, batch):
+        idx = rng.integers(0, n, size=(min(batch, iterations - start), 3))
+        p0, p1, p2 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+        normals = np.cross(p1 - p0, p2 - p0)
+        norms = np.linalg.norm(normals, axis=1)
+        ok = norms > 1e-12  # drop repeated or collinear samples
+        normals = normals[ok] / norms[ok, None]
+        p0 = p0[ok]
+        ok = allowed(normals)
+        normals, p0 = normals[ok], p0[ok]
+        if len(normals) == 0:
+            continue
+        offsets = -np.einsum("ij,ij->i", normals, p0)
+        counts = (np.abs(points @ normals.T + offsets) <= threshold).sum(axis=0)
+        j = int(np.argmax(counts))
+        if counts[j] > best_count:
+            best_count, best_normal, best_d = int(counts[j]), normals[j], float(offsets[j])
+    if best_normal is None:
+        raise ValueError("RANSAC found no plane hypothesis" + ("" if min_cos is None else f" within {max_tilt_deg} deg of {axis.tolist()}"))
+
+    inliers = np.abs(points @ best_normal + best_d) <= threshold
+    centroid = points[inliers].mean(axis=0)
+    _, eigenvectors = np.linalg.eigh(np.cov((points[inliers] - centroid).T))
+    refined_normal = eigenvectors[:, 0]
+    refined_d = -float(refined_normal @ centroid)
+    refined_inliers = np.abs(points @ refined_normal + refined_d) <= threshold
+    if allowed(refined_normal[None])[0] and refined_inliers.sum() >= best_count:
+        best_normal, best_d, inliers = refined_normal, refined_d, refined_inliers
+    if best_normal @ axis < 0:
+        best_normal, best_d = -best_normal, -best_d
+    return best_normal, best_d, inliers
+
+
+def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Binary little-endian PLY: ``x y z`` float32 and, with colours, ``red green blue`` uchar."""
+    points = np.asarray(points)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        if len(colors) != len(points):
+            raise ValueError(f"{len(colors)} colours for {len(points)} points")
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    vertex = np.empty(len(points), dtype=fields)
+    for i, name in enumerate("xyz"):
+        vertex[name] = points[:, i]
+    if colors is not None:
+        for i, name in enumerate(("red", "green", "blue")):
+            vertex[name] = colors[:, i]
+    types = {"<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}"]
+    header += [f"property {types[t]} {name}" for name, t in fields]
+    header += ["end_header"]
+    with open(path, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(vertex.tobytes())

@@ -1,0 +1,202 @@
+"""Plant traits from 3D points, with the definitions of docs/architecture.md.
+
+World frame, z up, metres; results in SI units except angles, which are in degrees.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Iterable, NamedTuple
+
+import numpy as np
+from scipy.spatial import ConvexHull, Delaunay, cKDTree
+
+VERTICAL = np.array([0.0, 0.0, 1.0])
+
+
+class Trait(NamedTuple):
+    """One row of the results table: what was measured, its value, unit and the method."""
+
+    sample: str
+    trait: str
+    value: float
+    unit: str
+    method: str
+
+
+def write_traits_csv(path: str | Path, traits: Iterable[Trait]) -> None:
+    """Write the tidy results table ``sample,trait,value,unit,method``."""
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(Trait._fields)
+        for t in traits:
+            writer.writerow([t.sample, t.trait, repr(float(t.value)), t.unit, t.method])
+
+
+def plant_height(points: np.ndarray, ignore_extremes: int = 5) -> float:
+    """Vertical extent of the plant points (highest minus lowest z), robust to a few stray points.
+
+    The ``ignore_extremes`` highest and lowest points are skipped, i.e. the
+    height runs from the (k+1)-th lowest to the (k+1)-th highest z. A count
+    rather than a quantile: after outlier removal only a handful of strays
+    survive, and a fixed count costs about one point spacing at the leaf tip
+    and stem base whatever the cloud size, whereas a 0.1 % quantile of a 100k
+    point cloud cuts 100 points (several mm) off a pointed leaf tip.
+    """
+    z = np.asarray(points, dtype=np.float64)[:, 2]
+    k = int(ignore_extremes)
+    if len(z) <= 2 * k + 1:
+        raise ValueError(f"plant_height needs more than {2 * k + 1} points, got {len(z)}")
+    low, high = np.partition(z, (k, len(z) - 1 - k))[[k, len(z) - 1 - k]]
+    return float(high - low)
+
+
+def convex_hull_volume(points: np.ndarray) -> float:
+    """Volume (m3) of the convex hull of the points."""
+    return float(ConvexHull(np.asarray(points, dtype=np.float64)).volume)
+
+
+def _poly_terms(u: np.ndarray, v: np.ndarray, degree: int) -> np.ndarray:
+    """Design matrix of the monomials u^i v^j with i + j <= degree."""
+    return np.stack([u**i * v ** (total - i) for total in range(degree + 1) for i in range(total + 1)], axis=1)
+
+
+class LeafSurface:
+    """Triangulated surface of one leaf, with its one-sided area and area-weighted tilt.
+
+    The 2.5D Delaunay method of papers 000 and 003, with smoothing:
+
+    1. a PCA plane through the points gives (u, v) coordinates on the leaf and
+       the height w across it;
+    2. a smooth height w = f(u, v) (2D polynomial of ``degree``, least squares,
+       ``trim_rounds`` rounds dropping points beyond ``trim_sigma`` robust
+       sigmas) removes the stereo noise across the surface, which would
+       otherwise crumple the mesh and inflate area and tilt;
+    3. Delaunay triangulation of the (u, v) points; triangles with an edge
+       longer than ``max_edge`` (default: ``edge_factor`` x the median
+       nearest-neighbour distance) are dropped, so concave outlines and holes
+       stay as they are;
+    4. the vertices are lifted onto the fitted surface in 3D.
+
+    Outline correction: the mesh stops at the outermost points, about half a
+    point spacing inside the true leaf edge. Each point stands for an equal
+    share of the leaf, and a triangulation has two triangles per vertex less
+    half a triangle per boundary vertex (Euler), so boundary vertices only get
+    half their share inside the mesh. ``area`` is therefore
+    ``mesh_area * 2 * n_vertices / n_triangles`` (exact, by Pick's theorem,
+    for points on a grid; ``mesh_area`` is the plain sum). The correction
+    assumes every point stands for about the same area, as reprojected
+    pixels or random samples do; for the centroids of voxels much coarser
+    than the raw points it over-corrects by about a quarter voxel times the
+    perimeter. More than ``max_points`` points are randomly thinned (which
+    keeps the equal-share property) before triangulation; the fit uses all.
+    """
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        max_edge: float | None = None,
+        degree: int = 3,
+        edge_factor: float = 3.0,
+        trim_sigma: float = 3.0,
+        trim_rounds: int = 2,
+        max_points: int = 100_000,
+        rng=0,
+    ):
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) < 10:
+            raise ValueError(f"a leaf surface needs at least 10 points as Nx3, got shape {points.shape}")
+        centroid = points.mean(axis=0)
+        _, eigenvectors = np.linalg.eigh(np.cov((points - centroid).T))
+        frame = eigenvectors[:, ::-1]  # columns: u, v (in the plane), w (normal)
+        local = (points - centroid) @ frame
+        scale = np.abs(local[:, :2]).max()  # polynomial in [-1, 1] for conditioning
+        u, v, w = local[:, 0] / scale, local[:, 1] / scale, local[:, 2]
+        while degree > 1 and len(points) < 3 * (degree + 1) * (degree + 2) // 2:
+            degree -= 1
+
+        keep = np.ones(len(points), dtype=bool)
+        for _ in range(trim_rounds + 1):
+            coeffs, *_ = np.linalg.lstsq(_poly_terms(u[keep], v[keep], degree), w[keep], rcond=None)
+            residual = w - _poly_terms(u, v, degree) @ coeffs
+            sigma = max(1.4826 * np.median(np.abs(residual[keep])), 1e-6)  # 1 um floor for noise-free input
+            keep = np.abs(residual) <= trim_sigma * sigma
+
+        uv = np.stack([u[keep], v[keep]], axis=1)
+        if len(uv) > max_points:
+            uv = uv[np.random.default_rng(rng).choice(len(uv), max_points, replace=False)]
+        if max_edge is None:
+            nn_dist, _ = cKDTree(uv).query(uv, k=2)
+            max_edge = edge_factor * float(np.median(nn_dist[:, 1])) * scale
+        triangles = Delaunay(uv).simplices
+        corners = uv[triangles] * scale
+        edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)
+        triangles = triangles[(edges <= max_edge).all(axis=1)]
+
+        used, triangles = np.unique(triangles, return_inverse=True)
+        triangles = triangles.reshape(-1, 3)
+        uv = uv[used]
+        lifted = np.column_stack([uv * scale, _poly_terms(uv[:, 0], uv[:, 1], degree) @ coeffs])
+        self.vertices = centroid + lifted @ frame.T
+        self.triangles = triangles
+        self.max_edge = float(max_edge)
+
+        a, b, c = (self.vertices[triangles[:, i]] for i in range(3))
+        cross = np.cross(b - a, c - a)
+        doubled = np.linalg.norm(cross, axis=1)
+        self.triangle_areas = doubled / 2
+        self.triangle_normals = cross / np.where(doubled > 0, doubled, 1.0)[:, None]
+        self.triangle_tilts_deg = np.degrees(np.arccos(np.clip(np.abs(self.triangle_normals @ VERTICAL), 0.0, 1.0)))
+        self.mesh_area = float(self.triangle_areas.sum())
+        self.area = self.mesh_area * 2 * len(self.vertices) / len(triangles) if len(triangles) else 0.0
+
+    @property
+    def tilt_deg(self) -> float:
+        """Area-weighted mean angle between the surface normal and the vertical (0 = horizontal leaf)."""
+        if self.mesh_area == 0:
+            return float("nan")
+        return float(np.average(self.triangle_tilts_deg, weights=self.triangle_areas))
+
+
+def _tilts_and_weights(leaves: Iterable[LeafSurface]):
+    """Tilt of every triangle of every leaf, weighted so that each leaf counts with its (corrected) area."""
+    leaves = [leaf for leaf in leaves if leaf.mesh_area > 0]
+    if not leaves:
+        return np.zeros(0), np.zeros(0)
+    tilts = np.concatenate([leaf.triangle_tilts_deg for leaf in leaves])
+    weights = np.concatenate([leaf.triangle_areas * (leaf.area / leaf.mesh_area) for leaf in leaves])
+    return tilts, weights
+
+
+def leaf_area(leaves: Iterable[LeafSurface]) -> float:
+    """One-sided area (m2) of all leaves."""
+    return float(sum(leaf.area for leaf in leaves))
+
+
+def mean_tilt_angle(leaves: Iterable[LeafSurface]) -> float:
+    """Leaf-area-weighted mean tilt (deg) over all triangles of all leaves; NaN without leaf area."""
+    tilts, weights = _tilts_and_weights(leaves)
+    if weights.sum() == 0:
+        return float("nan")
+    return float(np.average(tilts, weights=weights))
+
+
+def leaf_angle_distribution(leaves: Iterable[LeafSurface], bin_deg: int = 5) -> dict[str, float]:
+    """Share of leaf area per tilt class ``lad_<lo>_<hi>`` (tilt in [lo, hi) deg; 90 goes to the last class).
+
+    Shares sum to 1; all are NaN when there is no leaf area. Tilts are nudged
+    up by 1e-9 deg so that a surface exactly on a class boundary (a 30 deg
+    plane) lands in the class that starts there despite rounding.
+    """
+    if bin_deg <= 0 or 90 % bin_deg:
+        raise ValueError(f"bin_deg must divide 90, got {bin_deg}")
+    n_bins = 90 // bin_deg
+    names = [f"lad_{i * bin_deg}_{(i + 1) * bin_deg}" for i in range(n_bins)]
+    tilts, weights = _tilts_and_weights(leaves)
+    total = weights.sum()
+    if total == 0:
+        return dict.fromkeys(names, float("nan"))
+    classes = np.minimum(np.floor((tilts + 1e-9) / bin_deg).astype(np.int64), n_bins - 1)
+    shares = np.bincount(classes, weights=weights, minlength=n_bins) / total
+    return dict(zip(names, shares.tolist()))

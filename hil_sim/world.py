@@ -1,0 +1,132 @@
+"""The physical model that couples the twins: turntable angle, trigger, strobe, cameras.
+
+When the trigger controller twin fires, each camera head on a fired line is
+exposed: the frame shows the scene at the turntable's angle at that instant,
+lit by the strobe for as long as its pulse overlaps the camera's exposure
+window. Rendering runs on a worker thread so the controller's clock never
+waits on it.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+# Time from the trigger edge to the start of exposure in the simulated cameras
+# (industrial cameras have a fixed trigger latency of tens to hundreds of us).
+EXPOSURE_LATENCY_US = 100
+
+
+class CameraHead:
+    """The simulated camera device: settings, acquisition state, a frame buffer queue."""
+
+    def __init__(self, world: "SimWorld", side: str, line: int, clock_offset_ns: int):
+        self.world = world
+        self.side = side  # "left" or "right" of the stereo renderer
+        self.line = line  # trigger line bit
+        self.exposure_s = 0.0003
+        self.gain = 1.0
+        self.trigger_source = "Line0"
+        self.frames: queue.Queue = queue.Queue(maxsize=64)
+        self.connected = False
+        self.acquiring = False
+        self.frame_counter = 0
+        self._clock_offset_ns = clock_offset_ns
+        self.dropped = 0
+
+    def connect(self) -> None:
+        if not self.world.camera_present(self.side):
+            raise ConnectionError(f"simulated camera {self.side}: unplugged")
+        self.connected = True
+
+    def disconnect(self) -> None:
+        self.connected = False
+
+    def start(self) -> None:
+        self.frame_counter = 0
+        while not self.frames.empty():
+            self.frames.get_nowait()
+        self.acquiring = True
+
+    def stop(self) -> None:
+        self.acquiring = False
+
+    def software_trigger(self) -> None:
+        self.world.expose([self], time.monotonic_ns(), strobe_window_us=None)
+
+    def device_time_ns(self, host_ns: int) -> int:
+        return host_ns + self._clock_offset_ns
+
+    def deliver(self, frame: dict) -> None:
+        try:
+            self.frames.put_nowait(frame)
+        except queue.Full:
+            self.dropped += 1
+
+
+class SimWorld:
+    """Scene + renderer + the state the twins share (angle source, unplugged cameras)."""
+
+    def __init__(self, renderer, angle_deg_source, record_truth: bool = True, noise_seed: int = 0):
+        self.renderer = renderer
+        self.angle_deg_source = angle_deg_source  # callable: the turntable's physical angle now
+        self.record_truth = record_truth
+        self.noise_seed = noise_seed  # sensor noise is reproducible: seeded by (seed, frame number)
+        self.heads = {
+            "left": CameraHead(self, "left", 0b01, clock_offset_ns=1_000_000_000),
+            "right": CameraHead(self, "right", 0b10, clock_offset_ns=2_000_000_000),
+        }
+        self._unplugged: set[str] = set()
+        self._jobs: queue.Queue = queue.Queue()
+        self._worker = threading.Thread(target=self._render_loop, name="sim-render", daemon=True)
+        self._worker.start()
+        self.renders = 0
+
+    def camera_present(self, side: str) -> bool:
+        return side not in self._unplugged
+
+    def on_fire(self, trigger_id: int, t_us: int, lines_mask: int, strobe_delay_us: int, strobe_width_us: int) -> None:
+        """Callback of the trigger controller twin: a trigger edge on the lines in lines_mask."""
+        heads = [h for h in self.heads.values()
+                 if h.connected and h.acquiring and h.trigger_source == "Line0" and lines_mask & h.line]
+        if heads:
+            self.expose(heads, time.monotonic_ns(), (strobe_delay_us, strobe_width_us))
+
+    def expose(self, heads, host_ns: int, strobe_window_us) -> None:
+        """Freeze the instant (angle now), then render off-thread."""
+        angle_deg = float(self.angle_deg_source())
+        for h in heads:
+            h.frame_counter += 1
+        self._jobs.put((list(heads), [h.frame_counter for h in heads], host_ns, angle_deg, strobe_window_us))
+
+    @staticmethod
+    def strobe_overlap_s(exposure_s: float, strobe_window_us) -> float:
+        """Seconds of the exposure window [latency, latency + exposure] lit by the strobe."""
+        if strobe_window_us is None:
+            return 0.0
+        delay, width = strobe_window_us
+        start = EXPOSURE_LATENCY_US * 1e-6
+        end = start + exposure_s
+        return max(0.0, min(end, (delay + width) * 1e-6) - max(start, delay * 1e-6))
+
+    def _render_loop(self) -> None:
+        import math
+
+        while True:
+            heads, counters, host_ns, angle_deg, strobe = self._jobs.get()
+            # One render per distinct camera setting (normally one for the pair).
+            by_setting: dict[tuple, list] = {}
+            for h, n in zip(heads, counters):
+                by_setting.setdefault((h.exposure_s, h.gain), []).append((h, n))
+            for (exposure_s, gain), group in by_setting.items():
+                out = self.renderer.render(
+                    math.radians(angle_deg), exposure_s=exposure_s, gain=gain,
+                    strobe_overlap_s=self.strobe_overlap_s(exposure_s, strobe),
+                    noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF)
+                self.renders += 1
+                for h, n in group:
+                    view = out.left if h.side == "left" else out.right
+                    truth = {"depth": view.depth, "labels": view.labels, "angle_deg": angle_deg} if self.record_truth else {}
+                    h.deliver({"image": view.image, "frame_id": n, "timestamp_ns": h.device_time_ns(host_ns),
+                               "exposure_s": exposure_s, "gain": gain, "truth": truth})

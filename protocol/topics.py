@@ -1,0 +1,124 @@
+"""MCAP log layout: topic names, rig message schemas and their encoding.
+
+Images, calibration and transforms use the Foxglove well-known schemas in
+Protobuf encoding (so Foxglove and rerun open the file). Rig-specific messages
+are JSON-encoded with a JSON Schema stored in the file, which Foxglove reads and
+any reader can decode with the standard library. Changing a field here is a
+change of the log format: add fields, never repurpose one.
+
+Message times: MCAP ``log_time`` is the rig's monotonic clock in nanoseconds;
+each message carries the device's own clock where it has one. Image messages
+and their ``/rig/pair`` record share the MCAP ``sequence`` number, which is the
+trigger id, so a reader pairs images by id and never by arrival order.
+"""
+
+from __future__ import annotations
+
+import json
+
+LOG_FORMAT_VERSION = "1"
+
+# Metadata record names (MCAP metadata, string -> string maps)
+META_SESSION = "phenorig.session"  # config (TOML text), software versions, plan
+ATTACH_CALIBRATION = "calibration.json"  # protocol.calibration format, MCAP attachment
+
+
+def image_topic(camera: str) -> str:
+    return f"/cam/{camera}/image"
+
+
+def calibration_topic(camera: str) -> str:
+    return f"/cam/{camera}/calibration"
+
+
+def sim_depth_topic(camera: str) -> str:
+    return f"/sim/{camera}/depth"
+
+
+def sim_labels_topic(camera: str) -> str:
+    return f"/sim/{camera}/labels"
+
+
+TF = "/tf"
+TRIGGER = "/rig/trigger"
+PAIR = "/rig/pair"
+TURNTABLE = "/rig/turntable"
+FAULT = "/rig/fault"
+SIM_TRUTH = "/sim/truth"
+
+CAMERA_FRAMES = {"left": "cam_left", "right": "cam_right"}
+
+_num = {"type": "number"}
+_int = {"type": "integer"}
+_str = {"type": "string"}
+
+# JSON Schemas of the rig messages, by schema name.
+SCHEMAS: dict[str, dict] = {
+    "phenorig.TriggerEvent": {
+        "type": "object",
+        "description": "One trigger fired by the controller; both cameras exposed on this edge.",
+        "properties": {
+            "trigger_id": _int,
+            "controller_us": _int,
+            "strobe_delay_us": _int,
+            "strobe_width_us": _int,
+            "lines_mask": _int,
+        },
+        "required": ["trigger_id", "controller_us"],
+    },
+    "phenorig.StereoPair": {
+        "type": "object",
+        "description": "A stereo pair assembled by trigger id; dropped=true when a frame never came.",
+        "properties": {
+            "trigger_id": _int,
+            "left_log_time_ns": _int,
+            "right_log_time_ns": _int,
+            "left_frame_id": _int,
+            "right_frame_id": _int,
+            "skew_ns": _int,
+            "dropped": {"type": "boolean"},
+            "turntable_angle_rad": _num,
+            "view": _int,
+        },
+        "required": ["trigger_id", "dropped"],
+    },
+    "phenorig.TurntableState": {
+        "type": "object",
+        "description": "Turntable pose and motion state as the controller reported it.",
+        "properties": {"angle_rad": _num, "target_rad": _num, "state": _str, "settled": {"type": "boolean"}},
+        "required": ["angle_rad", "state"],
+    },
+    "phenorig.Fault": {
+        "type": "object",
+        "description": "A fault on the rig, with the device and the reason.",
+        "properties": {"device": _str, "reason": _str, "recovered": {"type": "boolean"}},
+        "required": ["device", "reason"],
+    },
+    "phenorig.SimTruth": {
+        "type": "object",
+        "description": "Simulator ground truth: the scene's true traits and parameters.",
+        "properties": {"traits": {"type": "object"}, "scene": {"type": "object"}},
+        "required": ["traits"],
+    },
+}
+
+# Which schema each rig topic carries.
+TOPIC_SCHEMAS = {
+    TRIGGER: "phenorig.TriggerEvent",
+    PAIR: "phenorig.StereoPair",
+    TURNTABLE: "phenorig.TurntableState",
+    FAULT: "phenorig.Fault",
+    SIM_TRUTH: "phenorig.SimTruth",
+}
+
+
+def schema_bytes(name: str) -> bytes:
+    return json.dumps({"title": name, **SCHEMAS[name]}).encode()
+
+
+def encode_json(message: dict) -> bytes:
+    return json.dumps(message, separators=(",", ":")).encode()
+
+
+def decode_json(data: bytes) -> dict:
+    return json.loads(data)
