@@ -142,7 +142,7 @@ def fit_plane_ransac(
     product. With ``max_tilt_deg`` only planes whose normal is within that
     angle of ``axis`` count (a ground plane: within 20 deg of vertical, so a
     large wall or leaf cannot win). The best hypothesis is refined by a least
-    squares fit to its inliers. The normal is oriented so that ``normal . axis >= 0``.
+    squares refits to its inliers. The normal is oriented so that ``normal . axis >= 0``.
     ``rng`` is a numpy Generator or a seed.
     """
     points = np.asarray(points, dtype=np.float64)
@@ -177,16 +177,18 @@ def fit_plane_ransac(
         if counts[j] > best_count:
             best_count, best_normal, best_d = int(counts[j]), normals[j], float(offsets[j])
     if best_normal is None:
-        raise ValueError("RANSAC found no plane hypothesis" + ("" if min_cos is None else f" within {max_tilt_deg} deg of {axis.tolist()}"))
+        where = "" if min_cos is None else f" within {max_tilt_deg} deg of {axis.tolist()}"
+        raise ValueError(f"RANSAC found no plane hypothesis{where}")
 
     inliers = np.abs(points @ best_normal + best_d) <= threshold
-    centroid = points[inliers].mean(axis=0)
-    _, eigenvectors = np.linalg.eigh(np.cov((points[inliers] - centroid).T))
-    refined_normal = eigenvectors[:, 0]
-    refined_d = -float(refined_normal @ centroid)
-    refined_inliers = np.abs(points @ refined_normal + refined_d) <= threshold
-    if allowed(refined_normal[None])[0] and refined_inliers.sum() >= best_count:
-        best_normal, best_d, inliers = refined_normal, refined_d, refined_inliers
+    for _ in range(2):  # least squares refit to the inliers: a sampled triple is never the best plane
+        centroid = points[inliers].mean(axis=0)
+        _, eigenvectors = np.linalg.eigh(np.cov((points[inliers] - centroid).T))
+        refined_normal = eigenvectors[:, 0]
+        if not allowed(refined_normal[None])[0]:
+            break
+        best_normal, best_d = refined_normal, -float(refined_normal @ centroid)
+        inliers = np.abs(points @ best_normal + best_d) <= threshold
     if best_normal @ axis < 0:
         best_normal, best_d = -best_normal, -best_d
     return best_normal, best_d, inliers

@@ -106,7 +106,7 @@ def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: 
     """Traits of the merged, filtered plant cloud (turntable frame, z up)."""
     T = traits.Trait
     out = [
-        T("plant", "plant_height", traits.plant_height(points), "m", "z extent of the merged cloud (0.1-99.9 %)"),
+        T("plant", "plant_height", traits.plant_height(points), "m", "z extent of the merged cloud (5 extreme points cut at each end)"),
         T("plant", "convex_hull_volume", traits.convex_hull_volume(points), "m3", "convex hull of the merged cloud"),
     ]
     stem = split_stem(points, settings)

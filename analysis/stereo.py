@@ -30,7 +30,7 @@ class Rectifier:
     def from_calibration(cls, calib: StereoCalibration) -> "Rectifier":
         size = tuple(calib.image_size)
         R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
-            calib.left.K, calib.left.D, calib.right.K, calib.right.D, size, calib.R, calib.T,
+            calib.left.K, calib.left.D, calib.right.K, calib.right.D, size, calib.R, calib.T.reshape(3, 1),
             flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
         maps = (
             cv2.initUndistortRectifyMap(calib.left.K, calib.left.D, R1, P1, size, cv2.CV_16SC2),

@@ -10,10 +10,7 @@ from pathlib import Path
 from typing import Iterable, NamedTuple
 
 import numpy as np
-from scipy.spatial import ConvexHull, Delaunay, cKDTree
-
-VERTICAL = np.array([0.0, 0.0, 1.0])
-
+from scipy.spatial import ConvexHull, Delaunay
 
 class Trait(NamedTuple):
     """One row of the results table: what was measured, its value, unit and the method."""
@@ -68,29 +65,38 @@ class LeafSurface:
     The 2.5D Delaunay method of papers 000 and 003, with smoothing:
 
     1. a PCA plane through the points gives (u, v) coordinates on the leaf and
-       the height w across it;
-    2. a smooth height w = f(u, v) (2D polynomial of ``degree``, least squares,
-       ``trim_rounds`` rounds dropping points beyond ``trim_sigma`` robust
-       sigmas) removes the stereo noise across the surface, which would
-       otherwise crumple the mesh and inflate area and tilt;
+       the height w across it (w oriented upwards);
+    2. a smooth height w = f(u, v) (2D polynomial of ``degree``, least
+       squares, then ``trim_rounds`` refits without the points beyond
+       ``trim_sigma`` robust sigmas, never closer than ``min_trim``) removes
+       the stereo noise across the surface, which would otherwise crumple
+       the mesh and inflate area and tilt. Cubic keeps the bias of unsigned
+       tilts on a flat noisy leaf small (+0.1 deg at 0 deg, 1 mm noise); a
+       strongly curled leaf (half a tube) fits better with ``degree=4``;
     3. Delaunay triangulation of the (u, v) points; triangles with an edge
-       longer than ``max_edge`` (default: ``edge_factor`` x the median
-       nearest-neighbour distance) are dropped, so concave outlines and holes
-       stay as they are;
+       longer than ``max_edge`` (default ``edge_factor`` x the median
+       Delaunay edge) are dropped, so concave outlines and holes stay as they
+       are. (The median edge, not the nearest-neighbour distance: on
+       irregular samples the nearest neighbour is much closer than the
+       spacing, and 3x it cuts 3/4 of the leaf away. 4x the median edge
+       loses < 0.01 % of the interior of a Poisson sample.)
     4. the vertices are lifted onto the fitted surface in 3D.
 
     Outline correction: the mesh stops at the outermost points, about half a
-    point spacing inside the true leaf edge. Each point stands for an equal
-    share of the leaf, and a triangulation has two triangles per vertex less
-    half a triangle per boundary vertex (Euler), so boundary vertices only get
-    half their share inside the mesh. ``area`` is therefore
-    ``mesh_area * 2 * n_vertices / n_triangles`` (exact, by Pick's theorem,
-    for points on a grid; ``mesh_area`` is the plain sum). The correction
-    assumes every point stands for about the same area, as reprojected
-    pixels or random samples do; for the centroids of voxels much coarser
-    than the raw points it over-corrects by about a quarter voxel times the
-    perimeter. More than ``max_points`` points are randomly thinned (which
-    keeps the equal-share property) before triangulation; the fit uses all.
+    point spacing inside the true leaf edge (2 % of a 5 x 10 cm leaf at 1 mm
+    spacing). Each point stands for an equal share of the leaf; a
+    triangulation has two triangles per vertex less about half a triangle
+    per boundary vertex (Euler), so boundary vertices only have half their
+    share inside the mesh. ``area`` is therefore
+    ``mesh_area * 2 * n_vertices / n_triangles`` (``mesh_area`` is the plain
+    sum). That is exact for points on a grid (Pick's theorem) and removes
+    about 60 % of the shortfall on irregular points (random samples,
+    centroids of a voxel grid cut by a tilted leaf): measured, the area of a
+    5 x 10 cm leaf from 1-2 mm voxel centroids is 0.4-1.7 % low instead of
+    1-3.5 %. It assumes points stand for about equal areas; strongly uneven
+    density makes it approximate. Above ``max_points`` the points are
+    randomly thinned for the triangulation (thinning keeps the equal
+    shares); the fit uses all.
     """
 
     def __init__(
@@ -98,9 +104,10 @@ class LeafSurface:
         points: np.ndarray,
         max_edge: float | None = None,
         degree: int = 3,
-        edge_factor: float = 3.0,
+        edge_factor: float = 4.0,
         trim_sigma: float = 3.0,
         trim_rounds: int = 2,
+        min_trim: float = 1e-3,
         max_points: int = 100_000,
         rng=0,
     ):
@@ -109,47 +116,56 @@ class LeafSurface:
             raise ValueError(f"a leaf surface needs at least 10 points as Nx3, got shape {points.shape}")
         centroid = points.mean(axis=0)
         _, eigenvectors = np.linalg.eigh(np.cov((points - centroid).T))
-        frame = eigenvectors[:, ::-1]  # columns: u, v (in the plane), w (normal)
+        frame = eigenvectors[:, ::-1].copy()  # columns u, v (in the leaf plane), w (its normal)
+        frame[:, 2] = np.cross(frame[:, 0], frame[:, 1])  # right-handed
+        if frame[2, 2] < 0:
+            frame[:, 1:] *= -1  # w up, still right-handed
         local = (points - centroid) @ frame
-        scale = np.abs(local[:, :2]).max()  # polynomial in [-1, 1] for conditioning
-        u, v, w = local[:, 0] / scale, local[:, 1] / scale, local[:, 2]
-        while degree > 1 and len(points) < 3 * (degree + 1) * (degree + 2) // 2:
-            degree -= 1
+        scale = np.abs(local[:, :2]).max()  # (u, v) in [-1, 1] keeps the polynomial well conditioned
+        uv, w = local[:, :2] / scale, local[:, 2]
 
+        while degree > 1 and len(points) < 3 * (degree + 1) * (degree + 2) // 2:
+            degree -= 1  # at least three points per coefficient
+        design = _poly_terms(uv[:, 0], uv[:, 1], degree)
         keep = np.ones(len(points), dtype=bool)
         for _ in range(trim_rounds + 1):
-            coeffs, *_ = np.linalg.lstsq(_poly_terms(u[keep], v[keep], degree), w[keep], rcond=None)
-            residual = w - _poly_terms(u, v, degree) @ coeffs
-            sigma = max(1.4826 * np.median(np.abs(residual[keep])), 1e-6)  # 1 um floor for noise-free input
-            keep = np.abs(residual) <= trim_sigma * sigma
+            coeffs, *_ = np.linalg.lstsq(design[keep], w[keep], rcond=None)
+            residual = w - design @ coeffs
+            sigma = 1.4826 * np.median(np.abs(residual[keep]))
+            keep = np.abs(residual) <= max(trim_sigma * sigma, min_trim)
+        self.outlier_count = int((~keep).sum())
 
-        uv = np.stack([u[keep], v[keep]], axis=1)
+        uv = uv[keep]
         if len(uv) > max_points:
             uv = uv[np.random.default_rng(rng).choice(len(uv), max_points, replace=False)]
-        if max_edge is None:
-            nn_dist, _ = cKDTree(uv).query(uv, k=2)
-            max_edge = edge_factor * float(np.median(nn_dist[:, 1])) * scale
         triangles = Delaunay(uv).simplices
         corners = uv[triangles] * scale
         edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)
-        triangles = triangles[(edges <= max_edge).all(axis=1)]
+        if max_edge is None:
+            max_edge = edge_factor * float(np.median(edges))
+        side1, side2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+        signed_area = side1[:, 0] * side2[:, 1] - side1[:, 1] * side2[:, 0]
+        # drop long-edged triangles, and the flat slivers Qhull leaves on straight runs of the hull
+        keep = (edges <= max_edge).all(axis=1) & (np.abs(signed_area) > 1e-9 * np.median(np.abs(signed_area)))
+        triangles, clockwise = triangles[keep], signed_area[keep] < 0
+        triangles[clockwise] = triangles[clockwise][:, ::-1]  # counter-clockwise in (u, v): normals up
 
-        used, triangles = np.unique(triangles, return_inverse=True)
-        triangles = triangles.reshape(-1, 3)
+        used, triangles = np.unique(triangles, return_inverse=True)  # drop vertices no triangle uses
         uv = uv[used]
         lifted = np.column_stack([uv * scale, _poly_terms(uv[:, 0], uv[:, 1], degree) @ coeffs])
         self.vertices = centroid + lifted @ frame.T
-        self.triangles = triangles
+        self.triangles = triangles.reshape(-1, 3)
         self.max_edge = float(max_edge)
 
-        a, b, c = (self.vertices[triangles[:, i]] for i in range(3))
+        a, b, c = (self.vertices[self.triangles[:, i]] for i in range(3))
         cross = np.cross(b - a, c - a)
         doubled = np.linalg.norm(cross, axis=1)
         self.triangle_areas = doubled / 2
         self.triangle_normals = cross / np.where(doubled > 0, doubled, 1.0)[:, None]
-        self.triangle_tilts_deg = np.degrees(np.arccos(np.clip(np.abs(self.triangle_normals @ VERTICAL), 0.0, 1.0)))
+        self.triangle_tilts_deg = np.degrees(np.arccos(np.clip(np.abs(self.triangle_normals[:, 2]), 0.0, 1.0)))
         self.mesh_area = float(self.triangle_areas.sum())
-        self.area = self.mesh_area * 2 * len(self.vertices) / len(triangles) if len(triangles) else 0.0
+        n_triangles = len(self.triangles)
+        self.area = self.mesh_area * 2 * len(self.vertices) / n_triangles if n_triangles else 0.0
 
     @property
     def tilt_deg(self) -> float:

@@ -1,0 +1,52 @@
+"""The command line: user mistakes get one line naming the file, a non-zero exit, no traceback."""
+
+import subprocess
+import sys
+
+
+def phenorig(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "host.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=120)
+
+
+def assert_one_line_error(proc, *needles):
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for n in needles:
+        assert n in lines[0]
+
+
+def test_analyze_truncated_log(tmp_path):
+    from tests.test_log_roundtrip import write_log
+
+    write_log(tmp_path / "a.mcap")
+    data = (tmp_path / "a.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 2 // 3])
+    proc = phenorig("analyze", str(tmp_path / "cut.mcap"), "--out", str(tmp_path / "o"))
+    assert_one_line_error(proc, "cut.mcap", "truncated or corrupt")
+
+
+def test_analyze_missing_log(tmp_path):
+    proc = phenorig("analyze", str(tmp_path / "nope.mcap"), "--out", str(tmp_path / "o"))
+    assert_one_line_error(proc, "nope.mcap", "no such log file")
+
+
+def test_analyze_log_without_pairs(tmp_path):
+    from tests.test_log_roundtrip import write_log
+
+    write_log(tmp_path / "a.mcap", n=0)
+    proc = phenorig("analyze", str(tmp_path / "a.mcap"), "--out", str(tmp_path / "o"))
+    assert_one_line_error(proc, "a.mcap", "no complete stereo pairs")
+
+
+def test_scan_invalid_config(tmp_path):
+    (tmp_path / "rig.toml").write_text("[plan]\nviews = -2\n")
+    proc = phenorig("scan", "--config", str(tmp_path / "rig.toml"), "--out", str(tmp_path / "x.mcap"))
+    assert_one_line_error(proc, "rig.toml", "views")
+
+
+def test_demo_bad_size(tmp_path):
+    proc = phenorig("demo", "--out", str(tmp_path), "--size", "big")
+    assert_one_line_error(proc, "--size")
