@@ -26,7 +26,7 @@ from .stereo import Rectifier, SgbmParams, sgbm_disparity
 @dataclass
 class AnalysisSettings:
     # The plant stands within this radius of the turntable axis (m); sets the depth range searched.
-    plant_radius_m: float = 0.3
+    plant_radius_m: float = 0.25
     view_voxel_m: float = 0.001  # per-view thinning before the merge (keeps memory bounded)
     merge_voxel_m: float = 0.0015
     sor_neighbours: int = 50  # paper 001's statistical outlier removal
@@ -60,10 +60,11 @@ class ViewProcessor:
         self.settings = settings
         wfr = rect.world_from_rectified()
         self.world_from_rect = wfr
-        # Depth range: camera-to-axis distance +- the plant radius.
+        # Depth range: from the nearest the plant can come (horizontal distance to the axis less the
+        # plant radius) to the farthest (straight-line distance to the axis base plus the radius).
         axis_dist = float(np.linalg.norm(wfr[:2, 3]))
-        zmin = max(0.1, axis_dist - settings.plant_radius_m * 1.5)
-        zmax = axis_dist + settings.plant_radius_m * 1.5
+        zmin = max(0.1, axis_dist - settings.plant_radius_m)
+        zmax = float(np.linalg.norm(wfr[:3, 3])) + settings.plant_radius_m
         self.depth_range = (zmin, zmax)
         lo, num = rect.disparity_range(zmin, zmax)
         self.sgbm = SgbmParams(min_disparity=lo, num_disparities=num)
@@ -177,6 +178,10 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
     cols = np.concatenate(colors)
     pts, cols = cloud.voxel_downsample(pts, settings.merge_voxel_m, cols)
     keep = cloud.statistical_outlier_mask(pts, settings.sor_neighbours, settings.sor_std_ratio)
+    pts, cols = pts[keep], cols[keep]
+    # Stereo mismatches survive the outlier filter as small islands; the plant is one connected
+    # structure, so points outside the large clusters are dropped before any trait is computed.
+    keep = cloud.euclidean_clusters(pts, settings.leaf_cluster_tolerance_m, min_size=settings.min_leaf_points) >= 0
     pts, cols = pts[keep], cols[keep]
     t = _tick(timings, "merge_filter", t)
     measured = compute_traits(pts, settings, diag)

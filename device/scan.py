@@ -88,11 +88,11 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
         try:
             for view, angle in enumerate(plan.angles_deg):
                 tt.move_to(angle)
-                state, pos_deg = tt.wait_settled(angle, cfg["turntable"]["settle_tolerance_deg"],
-                                                 cfg["turntable"]["move_timeout_s"])
+                pos_deg = tt.wait_settled(angle, cfg["turntable"]["settle_tolerance_deg"],
+                                          cfg["turntable"]["move_timeout_s"])
                 now = time.monotonic_ns()
                 rec.write_json(topics.TURNTABLE, {"angle_rad": math.radians(pos_deg), "target_rad": math.radians(angle),
-                                                  "state": state, "settled": True}, now)
+                                                  "state": "Idle", "settled": True}, now)
                 rec.write_protobuf(topics.TF, images.turntable_transform(math.radians(pos_deg), now), now)
                 trig.fire()
                 ev = trig.wait_event(timeout)

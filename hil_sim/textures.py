@@ -84,7 +84,7 @@ def leaf_texture(rng: np.random.Generator, shape=LEAF_TEXTURE_SHAPE) -> np.ndarr
     phase = (uu - slope * dv + wobble) * n_veins
     dist = np.abs(phase - np.round(phase))
     lateral = np.exp(-((dist / 0.07) ** 2)) * (1.0 - dv**2) * (uu > 0.03) * (1.0 - uu)
-    veins = np.clip(np.maximum(midrib, 0.6 * lateral), 0, 1)[..., None]
+    veins = np.clip(np.maximum(midrib, 0.8 * lateral), 0, 1)[..., None]
     img = img * (1 - 0.7 * veins) + vein_rgb * 0.7 * veins
     return _finish(img)
 
@@ -103,7 +103,7 @@ def stem_texture(rng: np.random.Generator, shape=(256, 64)) -> np.ndarray:
 def terracotta_texture(rng: np.random.Generator, shape=(256, 1024)) -> np.ndarray:
     """Terracotta pot: orange-brown, mottled, fine grain and dark specks; periodic in u (around the pot)."""
     h, w = shape
-    base = np.array([0.66, 0.34, 0.20])
+    base = np.array([0.56, 0.29, 0.17])
     mottle = fbm(rng, h, w, cells=(64, 32, 16, 8), wrap_x=True)
     grain = fbm(rng, h, w, cells=(4, 2), persistence=0.8, wrap_x=True)
     specks = (value_noise(rng, h, w, 2, wrap_x=True) > 0.93).astype(np.float32)

@@ -51,7 +51,8 @@ def run_demo(out: str | Path, seed: int = 0, views: int | None = None, size: tup
     echo(f"{'trait':<22}{'measured':>12}{'truth':>12}{'error':>10}")
     for r in result.truth_rows:
         unit = next(t.unit for t in result.traits if t.trait == r["trait"] and t.sample == "plant")
-        err = f"{100 * r['rel_error']:.1f} %" if unit != "deg" else f"{r['measured'] - r['truth']:+.1f} deg"
+        err = (f"{r['measured'] - r['truth']:+.1f} deg" if unit == "deg" else
+               f"{100 * (r['measured'] - r['truth']) / r['truth']:+.1f} %")
         echo(f"{r['trait'] + ' (' + unit + ')':<22}{r['measured']:>12.4g}{r['truth']:>12.4g}{err:>10}")
     echo("")
     written = [log, out / "traits.csv", out / "truth.csv", out / "cloud.ply"] + ([out / "analysis.rrd"] if rrd else [])

@@ -1,0 +1,200 @@
+"""Stereo renderer: ray casting the scene meshes with Embree, then a physical exposure model.
+
+Why ray casting with Embree (embreex): every pixel is one ray from the
+camera centre along the exact OpenCV-model ray of that pixel centre, so the
+images, the depth and the label of each pixel come from the same exact
+geometry, and the per-pixel truth (depth, labels) is exact rather than a
+rasteriser's approximation. Embree casts the 2 x 1.3 M rays of a 1280x1024 pair
+in ~0.3 s on one CPU core, and it needs no GPU or GL context, of which the rig
+computer and CI have none.
+
+The turntable-fixed surfaces are rotated by rebuilding the Embree scene for
+each angle: the build (~20 k triangles) takes ~12 ms, whereas keeping two
+fixed scenes (world, turntable frame) means casting every ray twice, +0.15 s
+per camera (measured at 1280x1024 on a 2-core machine).
+Everything that does not depend on the angle (rays, texture atlas, face
+tables) is built once; everything that does not depend on the exposure (the
+hits, albedo and shading) is kept for the last angle, so an auto-exposure loop
+re-exposing the same view only pays for the radiometry.
+
+Exposure model, per colour channel, in DN::
+
+    DN = clip(gain * albedo * (AMBIENT * exposure_s + STROBE * shading * overlap_s) + noise, 0, 255)
+    shading = |cos(normal, direction to the strobe)| * (0.75 m / distance to the strobe)^2
+    noise ~ N(0, gain * signal / ELECTRONS_PER_DN + READ_NOISE_DN^2)
+
+No shadows and no inter-reflection: the strobe sits between the cameras, so
+its shadows are nearly hidden from them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from embreex import rtcore_scene as rtcs
+from embreex.mesh_construction import TriangleMesh
+
+from hil_sim.optics import SimStereoRig, rot_z
+from hil_sim.scene import Scene
+
+# Radiometry at gain 1 (DN per second of light on a white Lambertian surface).
+STROBE_DN_PER_S = 2.0e6  # facing the strobe at STROBE_REFERENCE_M: 0.3 ms -> 600 DN white; leaves ~90-160 green
+STROBE_REFERENCE_M = 0.75
+AMBIENT_DN_PER_S = 4.0e4  # weak room/sun light, no falloff: 12 DN white at 0.3 ms
+ELECTRONS_PER_DN = 40.0  # shot noise: a 100 DN signal has std 1.6 DN at gain 1
+READ_NOISE_DN = 1.5
+
+
+@dataclass
+class CameraRender:
+    image: np.ndarray  # HxWx3 uint8 RGB
+    depth: np.ndarray  # HxW float32, Z in this camera's optical frame (m); +inf where no surface was hit
+    labels: np.ndarray  # HxW uint8, protocol.labels values
+
+
+@dataclass
+class StereoRender:
+    left: CameraRender
+    right: CameraRender
+    turntable_angle_rad: float
+    exposure_s: float
+    gain: float
+    strobe_overlap_s: float
+    noise_seed: int
+
+
+@dataclass
+class _Hits:
+    """What a camera sees at one turntable angle, before the exposure."""
+
+    albedo: np.ndarray  # HxWx3 float32
+    shading: np.ndarray  # HxW float32
+    depth: np.ndarray  # HxW float32
+    labels: np.ndarray  # HxW uint8
+
+
+class StereoRenderer:
+    """Renders a scene through a SimStereoRig at any turntable angle and exposure."""
+
+    def __init__(self, scene: Scene, rig: SimStereoRig):
+        self.scene = scene
+        self.rig = rig
+        surfaces = scene.surfaces
+        if not surfaces:
+            raise ValueError("the scene has no surfaces")
+        offsets = np.cumsum([0] + [len(s.vertices) for s in surfaces])
+        self._vertices = np.concatenate([s.vertices for s in surfaces])
+        self._rotating = np.concatenate([np.full(len(s.vertices), s.rotates) for s in surfaces])
+        self._faces = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets)]).astype(np.int32)
+        self._face_labels = np.concatenate([np.full(len(s.faces), s.label, np.uint8) for s in surfaces])
+
+        # Texture atlas: textures stacked vertically, one bilinear cv2.remap samples them all.
+        width = max(s.texture.shape[1] for s in surfaces)
+        rows, row = [], 0
+        tex_params = []  # per surface: width, height, row offset (texels)
+        for s in surfaces:
+            h, w, _ = s.texture.shape
+            rows.append(np.pad(s.texture, ((0, 0), (0, width - w), (0, 0))))
+            tex_params.append((w, h, row))
+            row += h
+        if row > 32000 or width > 32000:  # cv2.remap works in 16-bit texel coordinates
+            raise ValueError(f"textures too large for one atlas ({width} x {row} texels)")
+        self._atlas = np.ascontiguousarray(np.concatenate(rows), dtype=np.float32)
+        self._face_tex = np.concatenate(
+            [np.tile(np.array(p, np.float32), (len(s.faces), 1)) for s, p in zip(surfaces, tex_params)])
+        uv = np.concatenate([s.uv for s in surfaces])
+        self._face_uv = uv[self._faces].astype(np.float32)  # (M, 3, 2)
+
+        self._origins = {}
+        self._dirs = {}
+        for cam in (0, 1):
+            pose = rig.world_from_camera(cam)
+            d = rig.rays(cam) @ pose[:3, :3].T  # camera-frame z = 1, so the hit distance is the depth Z
+            self._dirs[cam] = np.ascontiguousarray(d, dtype=np.float32)
+            self._origins[cam] = np.ascontiguousarray(np.broadcast_to(pose[:3, 3], d.shape), dtype=np.float32)
+        self._cache: tuple[float, tuple[_Hits, _Hits]] | None = None
+        self._lock = threading.Lock()  # the cache is shared by whichever thread renders
+
+    def render(self, turntable_angle_rad: float, exposure_s: float, gain: float = 1.0,
+               strobe_overlap_s: float | None = None, ambient: float = AMBIENT_DN_PER_S,
+               noise_seed: int = 0) -> StereoRender:
+        """One stereo pair. strobe_overlap_s is how long the strobe was lit during the exposure (default:
+        all of it, 0: ambient only); ambient is in DN/s for a white surface at gain 1."""
+        if not exposure_s > 0 or not gain > 0:
+            raise ValueError("exposure_s and gain must be positive")
+        overlap = exposure_s if strobe_overlap_s is None else float(strobe_overlap_s)
+        if not 0 <= overlap <= exposure_s * (1 + 1e-9):
+            raise ValueError(f"strobe overlap {overlap} s must be within [0, exposure {exposure_s} s]")
+        hits = self._hits(float(turntable_angle_rad))
+        rng = np.random.default_rng(noise_seed)
+        cams = []
+        for h in hits:
+            light = ambient * exposure_s + STROBE_DN_PER_S * overlap * h.shading
+            signal = gain * h.albedo * light[..., None]
+            sigma = np.sqrt(signal * (gain / ELECTRONS_PER_DN) + READ_NOISE_DN**2)
+            noisy = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
+            image = np.rint(np.clip(noisy, 0, 255)).astype(np.uint8)
+            cams.append(CameraRender(image, h.depth.copy(), h.labels.copy()))
+        return StereoRender(cams[0], cams[1], float(turntable_angle_rad), float(exposure_s), float(gain),
+                            overlap, int(noise_seed))
+
+    def _hits(self, angle: float) -> tuple[_Hits, _Hits]:
+        with self._lock:
+            return self._hits_locked(angle)
+
+    def _hits_locked(self, angle: float) -> tuple[_Hits, _Hits]:
+        if self._cache is not None and self._cache[0] == angle:
+            return self._cache[1]
+        verts = self._vertices.copy()
+        verts[self._rotating] = verts[self._rotating] @ rot_z(angle).T
+        embree = rtcs.EmbreeScene()
+        TriangleMesh(embree, np.ascontiguousarray(verts, dtype=np.float32), self._faces)
+        light = self.rig.strobe_position.astype(np.float32)
+        hits = tuple(self._cast(embree, cam, light) for cam in (0, 1))
+        self._cache = (angle, hits)
+        return hits
+
+    def _cast(self, embree, cam: int, light: np.ndarray) -> _Hits:
+        w, h = self.rig.image_size
+        res = embree.run(self._origins[cam], self._dirs[cam], output=1)
+        miss = res["geomID"] < 0
+        prim = np.where(miss, 0, res["primID"])  # computed for every pixel (few miss), misses fixed below
+        t = res["tfar"]
+
+        depth = np.where(miss, np.float32(np.inf), t).astype(np.float32)
+        labels = np.where(miss, 0, self._face_labels[prim]).astype(np.uint8)
+
+        # Texture coordinates from the barycentrics (Embree: p = (1-u-v) p0 + u p1 + v p2).
+        bary = np.stack([1 - res["u"] - res["v"], res["u"], res["v"]], axis=1)
+        uv = np.einsum("ij,ijk->ik", bary, self._face_uv[prim])
+        tw, th, off = self._face_tex[prim].T
+        map_x = np.clip(uv[:, 0] * tw - 0.5, 0, tw - 1)
+        map_y = off + np.clip(uv[:, 1] * th - 0.5, 0, th - 1)
+        map_x[miss] = -10.0  # outside the atlas: albedo 0 where nothing was hit
+        albedo = cv2.remap(self._atlas, map_x.reshape(h, w), map_y.reshape(h, w), cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+        # Lambertian strobe term with inverse-square falloff; hit point = centre + t * direction.
+        to_light = (light - self._origins[cam][0]) - np.where(miss, 0, t)[:, None] * self._dirs[cam]
+        r2 = np.einsum("ij,ij->i", to_light, to_light)
+        n = res["Ng"]
+        dot = np.einsum("ij,ij->i", n, to_light)
+        cos = np.abs(dot) / np.sqrt(np.einsum("ij,ij->i", n, n) * r2 + 1e-30)
+        shading = cos * (STROBE_REFERENCE_M**2 / r2)
+        shading[miss] = 0.0
+        return _Hits(albedo, shading.astype(np.float32).reshape(h, w), depth.reshape(h, w), labels.reshape(h, w))
+
+
+def render_time_s(scene: Scene, rig: SimStereoRig, angles=(0.0, 0.7, 1.4), exposure_s=3e-4) -> float:
+    """Mean seconds per stereo pair at new angles (nothing cached but the angle-independent parts)."""
+    renderer = StereoRenderer(scene, rig)
+    renderer.render(math.pi, exposure_s)  # warm-up
+    start = time.perf_counter()
+    for a in angles:
+        renderer.render(a, exposure_s)
+    return (time.perf_counter() - start) / len(angles)
