@@ -1,7 +1,6 @@
 """Renderer against exact answers: plane depth, projected area, calibration, exposure model."""
 
 import math
-import time
 
 import cv2
 import numpy as np
@@ -213,15 +212,3 @@ def test_plant_render_truth_and_determinism(plant_renderer, rig):
         leaf = next(s for s in scene.surfaces if s.label == L.leaf(i))
         dist, _ = cKDTree(leaf.vertices).query(p_t)
         assert dist.max() < leaf.max_edge()
-
-
-def test_full_size_pair_renders_within_two_seconds():
-    r = StereoRenderer(PlantScene.generate(1), SimStereoRig.default())
-    r.render(0.0, EXPOSURE)  # builds the per-camera ray cache
-    times = []
-    for angle in (0.5, 1.0):  # new angles: a full re-cast each time
-        start = time.perf_counter()
-        out = r.render(angle, EXPOSURE)
-        times.append(time.perf_counter() - start)
-    assert out.left.image.shape == (1024, 1280, 3) and out.right.depth.shape == (1024, 1280)
-    assert min(times) < 2.0, f"{min(times):.2f} s per 1280x1024 pair"

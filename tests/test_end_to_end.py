@@ -1,0 +1,69 @@
+"""The whole path: simulated rig -> drivers -> MCAP log -> analysis -> traits beside truth."""
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from host.demo import run_demo
+
+
+def rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def small_scan(tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e2")
+    scan, result = run_demo(out, seed=3, views=2, size=(640, 512), echo=lambda *a: None)
+    return out, scan, result
+
+
+def test_small_scan_writes_every_output(small_scan):
+    out, scan, result = small_scan
+    assert scan.pairs == 2 and scan.drops == 0
+    assert scan.angles_deg == pytest.approx([0.0, 180.0], abs=0.05)
+    for name in ("scan.mcap", "traits.csv", "truth.csv", "cloud.ply", "analysis.rrd"):
+        assert (out / name).stat().st_size > 0, name
+    traits = {r["trait"]: r for r in rows(out / "traits.csv") if r["sample"] == "plant"}
+    assert {"plant_height", "leaf_area", "convex_hull_volume", "mean_tilt_angle"} <= set(traits)
+    assert traits["leaf_area"]["unit"] == "m2" and traits["mean_tilt_angle"]["unit"] == "deg"
+    assert all(r["method"] for r in traits.values())
+
+
+def test_small_scan_traits_against_truth(small_scan):
+    """Two opposite views see most but not all of the leaves: height and tilt are tight, area partial."""
+    out, _, result = small_scan
+    truth = {r["trait"]: r for r in rows(out / "truth.csv")}
+    assert float(truth["plant_height"]["rel_error"]) < 0.04
+    assert float(truth["mean_tilt_angle"]["abs_error"]) < 5.0
+    ratio = float(truth["leaf_area"]["measured"]) / float(truth["leaf_area"]["truth"])
+    assert 0.45 < ratio < 1.05  # never more leaf than there is; at least the visible half
+    assert result.diagnostics["segmentation_accuracy"] and min(result.diagnostics["segmentation_accuracy"]) > 0.99
+
+
+def test_full_turn_meets_the_quality_bar(tmp_path):
+    """8 views at half resolution: the issue's bar (height 3 %, leaf area 10 %, tilt 5 deg)."""
+    _, result = run_demo(tmp_path, seed=4, views=8, size=(640, 512), rrd=False, echo=lambda *a: None)
+    truth = {r["trait"]: r for r in result.truth_rows}
+    assert truth["plant_height"]["rel_error"] < 0.03
+    assert truth["leaf_area"]["rel_error"] < 0.10
+    assert truth["mean_tilt_angle"]["abs_error"] < 5.0
+    counts = [t.value for t in result.traits if t.trait == "leaf_count"]
+    assert counts and counts[0] == 8
+
+
+def test_log_opens_in_an_independent_reader(small_scan):
+    """The rerun CLI (shipped in rerun-sdk) converts the log's Foxglove Protobuf messages."""
+    out, _, _ = small_scan
+    proc = subprocess.run([sys.executable, "-m", "rerun", "mcap", "convert", str(out / "scan.mcap"),
+                           "-o", str(out / "scan.rrd")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    printed = subprocess.run([sys.executable, "-m", "rerun", "rrd", "print", str(out / "scan.rrd")],
+                             capture_output=True, text=True, timeout=120).stdout
+    chunks = printed.splitlines()
+    for cam in ("left", "right"):  # decoded as images and pinhole cameras, not kept as opaque messages
+        assert any(f"/cam/{cam}/image" in c and "Image:buffer" in c for c in chunks)
+        assert any(f"/cam/{cam}/calibration" in c and "Pinhole:image_from_camera" in c for c in chunks)
