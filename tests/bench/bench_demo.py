@@ -25,7 +25,8 @@ def run() -> list[dict]:
         if seed == 0:
             figs.append(fig("demo_seconds", elapsed, "s", "phenorig demo --out demo-out (scan + analysis)"))
         for r in result.truth_rows:
-            err = r["measured"] - r["truth"] if r["trait"] == "mean_tilt_angle" else 100 * r["rel_error"]
+            diff = r["measured"] - r["truth"]
+            err = diff if r["trait"] == "mean_tilt_angle" else 100 * diff / r["truth"]  # signed
             errors.setdefault(r["trait"], []).append(err)
             unit = "deg" if r["trait"] == "mean_tilt_angle" else "%"
             figs.append(fig(f"turntable_seed{seed}_{r['trait']}_error", err, unit,
