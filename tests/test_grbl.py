@@ -1,6 +1,5 @@
 """GRBL turntable: the driver's exact bytes, and driver + GrblTwin through a real pty."""
 
-import threading
 import time
 
 import pytest
@@ -8,40 +7,7 @@ import pytest
 from device.drivers.grbl_turntable import GrblAlarm, GrblError, GrblTurntable, parse_status
 from device.drivers.errors import DeviceTimeout
 from hil_sim.grbl_twin import GrblTwin
-
-
-class ScriptedSerial:
-    """Each write must equal the next expected bytes; its scripted reply then becomes readable."""
-
-    def __init__(self, script, initial=b""):
-        self.script = list(script)
-        self._buf = bytearray(initial)
-        self._cv = threading.Condition()
-
-    def write(self, data):
-        data = bytes(data)
-        assert self.script, f"unexpected write {data!r}"
-        expected, reply = self.script.pop(0)
-        assert data == expected, f"wrote {data!r}, expected {expected!r}"
-        with self._cv:
-            self._buf += reply
-            self._cv.notify_all()
-        return len(data)
-
-    @property
-    def in_waiting(self):
-        return len(self._buf)
-
-    def read(self, size=1):
-        with self._cv:
-            if not self._buf:
-                self._cv.wait(0.05)
-            out = bytes(self._buf[:size])
-            del self._buf[:size]
-            return out
-
-    def close(self):
-        pass
+from tests.scripted_serial import ScriptedSerial
 
 
 BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
