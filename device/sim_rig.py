@@ -44,3 +44,4 @@ class SimRig:
         for twin in (self.trigger, self.grbl):
             if twin is not None:
                 twin.close()
+        self.world.close()

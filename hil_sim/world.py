@@ -9,6 +9,7 @@ waits on it.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -110,11 +111,13 @@ class SimWorld:
         end = start + exposure_s
         return max(0.0, min(end, (delay + width) * 1e-6) - max(start, delay * 1e-6))
 
-    def _render_loop(self) -> None:
-        import math
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._worker.join(timeout=5)
 
-        while True:
-            heads, counters, host_ns, angle_deg, strobe = self._jobs.get()
+    def _render_loop(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            heads, counters, host_ns, angle_deg, strobe = job
             # One render per distinct camera setting (normally one for the pair).
             by_setting: dict[tuple, list] = {}
             for h, n in zip(heads, counters):

@@ -14,7 +14,7 @@ import sys
 
 from protocol.errors import UserError
 
-# name -> (module:function, help, argument adder)
+# name -> (module:function, help); arguments in _add_arguments
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("host.demo:main", "scan a simulated plant on the built-in rig, analyse it, print traits beside truth"),
     "scan": ("device.scan:main", "one acquisition session on the configured rig (real or simulated)"),

@@ -1,0 +1,76 @@
+"""The simulated rig's coupling: a frame exists only when the controller twin fires, lit by the strobe overlap."""
+
+import queue
+
+import numpy as np
+import pytest
+
+from device.drivers.trigger_controller import TriggerController
+from hil_sim.optics import SimStereoRig
+from hil_sim.render import StereoRenderer
+from hil_sim.scene import PlantScene
+from hil_sim.trigger_twin import TriggerControllerTwin
+from hil_sim.world import EXPOSURE_LATENCY_US, SimWorld
+
+
+def test_strobe_overlap_of_the_exposure_window():
+    lat = EXPOSURE_LATENCY_US
+    assert SimWorld.strobe_overlap_s(0.0003, (0, 1500)) == pytest.approx(0.0003)  # encloses it
+    assert SimWorld.strobe_overlap_s(0.0003, (lat + 100, 1500)) == pytest.approx(0.0002)  # starts late
+    assert SimWorld.strobe_overlap_s(0.0003, (lat + 400, 1500)) == 0.0  # after the exposure
+    assert SimWorld.strobe_overlap_s(0.0003, None) == 0.0
+
+
+@pytest.fixture
+def sim():
+    renderer = StereoRenderer(PlantScene.generate(0), SimStereoRig.default(160, 128))
+    world = SimWorld(renderer, angle_deg_source=lambda: 0.0)
+    twin = TriggerControllerTwin(on_fire=world.on_fire)
+    tc = TriggerController(twin.port)
+    tc.open()
+    for h in world.heads.values():
+        h.connect()
+        h.start()
+    yield world, tc
+    tc.close()
+    twin.close()
+    world.close()
+
+
+def test_frames_only_when_the_twin_fires(sim):
+    world, tc = sim
+    tc.configure_lines(0b11, 100)
+    tc.set_strobe(0, 1500)
+    tc.arm()
+    for h in world.heads.values():
+        with pytest.raises(queue.Empty):
+            h.frames.get(timeout=0.2)
+    tc.fire()
+    ev = tc.wait_event(2.0)
+    frames = {side: h.frames.get(timeout=5.0) for side, h in world.heads.items()}
+    assert ev.trigger_id == 1
+    assert frames["left"]["frame_id"] == frames["right"]["frame_id"] == 1
+
+
+def test_only_the_fired_line_exposes(sim):
+    world, tc = sim
+    tc.configure_lines(0b01, 100)  # left camera's line only
+    tc.arm()
+    tc.fire()
+    tc.wait_event(2.0)
+    assert world.heads["left"].frames.get(timeout=5.0)["frame_id"] == 1
+    with pytest.raises(queue.Empty):
+        world.heads["right"].frames.get(timeout=0.5)
+
+
+def test_strobe_outside_the_exposure_leaves_the_frame_dark(sim):
+    world, tc = sim
+    tc.configure_lines(0b11, 100)
+    tc.arm()
+    tc.set_strobe(0, 1500)
+    tc.fire()
+    lit = world.heads["left"].frames.get(timeout=5.0)["image"]
+    tc.set_strobe(5000, 1500)  # fires well after the 0.3 ms exposure has ended
+    tc.fire()
+    dark = world.heads["left"].frames.get(timeout=5.0)["image"]
+    assert np.mean(dark) < 0.2 * np.mean(lit)
