@@ -114,7 +114,7 @@ def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: 
     leaf_pts = points[~stem]
     labels = cloud.euclidean_clusters(leaf_pts, settings.leaf_cluster_tolerance_m, min_size=settings.min_leaf_points)
     leaves = []
-    for k in range(labels.max() + 1 if labels.size and labels.max() >= 0 else 0):
+    for k in range(int(labels.max()) + 1 if labels.size else 0):
         try:
             leaves.append(traits.LeafSurface(leaf_pts[labels == k]))
         except ValueError:
@@ -130,7 +130,7 @@ def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: 
     ]
     for i, leaf in enumerate(sorted(leaves, key=lambda s: -s.area)):
         out.append(T(f"plant/leaf_{i:02d}", "leaf_area", leaf.area, "m2", method))
-        out.append(T(f"plant/leaf_{i:02d}", "leaf_angle", leaf.tilt_deg, "deg", "area-weighted tilt of the leaf surface"))
+        out.append(T(f"plant/leaf_{i:02d}", "mean_tilt_angle", leaf.tilt_deg, "deg", "area-weighted normals of " + method))
     return out
 
 
@@ -184,6 +184,8 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
     keep = cloud.euclidean_clusters(pts, settings.leaf_cluster_tolerance_m, min_size=settings.min_leaf_points) >= 0
     pts, cols = pts[keep], cols[keep]
     t = _tick(timings, "merge_filter", t)
+    if len(pts) < settings.min_leaf_points:
+        raise LogError(f"{reader.path}: no plant found in its {n} stereo pairs ({len(pts)} plant points after filtering)")
     measured = compute_traits(pts, settings, diag)
     _tick(timings, "traits", t)
     traits.write_traits_csv(out / "traits.csv", measured)
