@@ -15,6 +15,13 @@ soft/hard limits (inject_alarm() stands in for them).
 
 ``position_deg`` is the physical angle now, quantised to whole steps: the scene
 model reads it at the trigger instant.
+
+``port`` is a stable symlink (like /dev/serial/by-id/...): unplug() and replug()
+model the USB cable, and a replug is a power cycle (planner and parser state
+lost, the banner again, the homing lock again if $22=1; settings are kept as in
+EEPROM). Simplification: machine and physical angle are one number here, so the
+twin keeps its angle across a power cycle where a real GRBL restarts at MPos 0.
+The inject_* methods make the faults the driver must survive.
 """
 
 import math
@@ -57,12 +64,21 @@ class _Block:
         self.t_move = trapezoid_time(d, v_max, accel)
         self.t1 = t0 + self.t_move + extra_s
         self.homing = homing
+        self.stall_tau = None
+
+    def stall(self, fraction):
+        """The motor stalls at fraction of the move and the block never completes (stays Run)."""
+        self.stall_tau = max(0.0, min(1.0, fraction)) * self.t_move
+        self.t1 = math.inf
 
     def state_at(self, t):
         """(position, speed) at time t."""
         if t <= self.t0:
             return self.x0, 0.0
         tau = t - self.t0
+        stalled = self.stall_tau is not None and tau >= self.stall_tau
+        if stalled:
+            tau = self.stall_tau
         if tau >= self.t_move:
             return self.x1, 0.0
         a, vp, ta, T = self.accel, self.v_peak, self.t_acc, self.t_move
@@ -73,7 +89,7 @@ class _Block:
         else:
             r = T - tau
             s, v = abs(self.x1 - self.x0) - 0.5 * a * r * r, a * r
-        return self.x0 + self.dir * s, v
+        return self.x0 + self.dir * s, 0.0 if stalled else v
 
 
 class GrblTwin:
@@ -104,7 +120,9 @@ class GrblTwin:
         self._reports = 0
         self.commands = []  # every line received, for tests
         self._closed = False
-        self._link = PtyLink(self._on_bytes, name="grbl-twin")
+        self._error_next = []  # error codes for the next line commands
+        self._stall_next = None  # fraction of the next move at which it stalls
+        self._link = PtyLink(self._on_bytes, name="grbl")
         self._worker = threading.Thread(target=self._line_loop, name="grbl-twin-parser", daemon=True)
         self._worker.start()
         self._write_banner()
@@ -112,7 +130,12 @@ class GrblTwin:
     # ---- public ---------------------------------------------------------
     @property
     def port(self):
+        """Stable device path (a symlink to the current pty), the same after replug()."""
         return self._link.port
+
+    @property
+    def plugged(self):
+        return self._link.plugged
 
     @property
     def position_deg(self):
@@ -137,6 +160,39 @@ class GrblTwin:
             self._freeze(time.monotonic())
             self._alarm = True
             self._send_line("ALARM:%d" % code)
+
+    def inject_garbage_line(self, data=b"\xfe\xa9\x13G7rb%g\xe9 n0ise\r\n"):
+        """Send a line of line noise, as a bad cable or a bootloader would."""
+        self._link.write(data)
+
+    def inject_unexpected_ok(self):
+        """Send an 'ok' that answers no command (the driver must not take it for the next one's)."""
+        with self._lock:
+            self._send_line("ok")
+
+    def inject_error_next_command(self, code=20):
+        """Answer the next line command with error:code instead of running it."""
+        with self._lock:
+            self._error_next.append(int(code))
+
+    def inject_stall_next_move(self, fraction=0.5):
+        """The next move stalls at fraction of its way and never reaches its target (state stays Run)."""
+        with self._lock:
+            self._stall_next = fraction
+
+    def unplug(self):
+        """Pull the USB cable: the pty closes, the port path disappears, GRBL loses power."""
+        self._link.unplug()  # not under self._lock: the link joins its reader, which takes the lock
+        with self._lock:
+            self._power_cycle()
+
+    def replug(self):
+        """Plug the cable back in: a new pty behind the same port path, GRBL boots and prints its banner."""
+        with self._lock:
+            self._power_cycle()
+        self._link.replug()
+        with self._lock:
+            self._write_banner()
 
     def close(self):
         self._closed = True
@@ -259,6 +315,18 @@ class GrblTwin:
             self._reset_parser()
             self._write_banner()
 
+    def _power_cycle(self):
+        """Boot state: motion stopped where it is, queued lines dropped, parser reset, homing lock if enabled."""
+        self._freeze(time.monotonic())
+        self._gen += 1
+        self._line = bytearray()
+        self._in_comment = False
+        self._overflow = False
+        self._alarm = bool(self.settings[22])
+        self._error_next = []
+        self._stall_next = None
+        self._reset_parser()
+
     def _reset_parser(self):
         self._absolute = True
         self._motion = 0
@@ -274,7 +342,9 @@ class GrblTwin:
             if gen != self._gen:
                 continue  # received before a reset
             self.commands.append(line)
-            result = self._execute(line, gen)
+            with self._lock:
+                injected = self._error_next.pop(0) if self._error_next and line else None
+            result = (injected, []) if injected is not None else self._execute(line, gen)
             with self._lock:
                 if gen != self._gen or result is None:
                     continue
@@ -444,6 +514,10 @@ class GrblTwin:
                         v_max = min(v_max, self._feed / 60.0)
                     if target != start:
                         t0 = max(now, self._blocks[-1].t1) if self._blocks else now
-                        self._blocks.append(_Block(t0, start, target, v_max, self.settings[120]))
+                        block = _Block(t0, start, target, v_max, self.settings[120])
+                        if self._stall_next is not None:
+                            block.stall(self._stall_next)
+                            self._stall_next = None
+                        self._blocks.append(block)
                     return 0, []
             time.sleep(0.005)

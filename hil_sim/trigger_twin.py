@@ -2,7 +2,10 @@
 
 The driver opens ``twin.port`` with pyserial exactly as it opens the Pico's
 /dev/ttyACM0; the bytes are framed and handled by device.firmware.trigger_logic,
-so the twin cannot drift from the firmware. The simulated cameras expose only
+so the twin cannot drift from the firmware. ``port`` is a stable symlink (like
+/dev/serial/by-id/...): unplug() and replug() model the USB cable, and a replug
+is a power cycle (disarmed, default settings, trigger ids from 1 again). The
+inject_* methods make the faults the driver must survive. The simulated cameras expose only
 when the twin fires: ``on_fire(trigger_id, t_us, lines_mask, strobe_delay_us,
 strobe_width_us)`` is called at each trigger (keep it quick: it runs on the
 twin's reader or poll thread, with the twin's lock held).
@@ -14,6 +17,7 @@ import time
 
 from device.firmware.trigger_logic import ControllerLogic
 from hil_sim.pty_link import PtyLink
+from protocol import controller as c
 from protocol import framing
 
 log = logging.getLogger(__name__)
@@ -63,17 +67,22 @@ class TriggerControllerTwin:
         self._wake = threading.Event()
         self._closed = False
         self._corrupt_next = 0
+        self._bad_crc_next = 0
         self._drop_replies = 0
-        self._decoder = framing.FrameDecoder()
-        self.logic = ControllerLogic(_TwinHardware(self), self.clock_us, firmware_version=firmware_version,
-                                     build_id=build_id, n_lines=n_lines, n_pwm=n_pwm)
-        self._link = PtyLink(self._on_bytes, name="trigger-twin")
+        self._logic_args = dict(firmware_version=firmware_version, build_id=build_id, n_lines=n_lines, n_pwm=n_pwm)
+        self._power_on()
+        self._link = PtyLink(self._on_bytes, name="trigger-controller")
         self._poller = threading.Thread(target=self._poll_loop, name="trigger-twin-poll", daemon=True)
         self._poller.start()
 
     @property
     def port(self):
+        """Stable device path (a symlink to the current pty), the same after replug()."""
         return self._link.port
+
+    @property
+    def plugged(self):
+        return self._link.plugged
 
     @property
     def decoder_errors(self):
@@ -90,6 +99,16 @@ class TriggerControllerTwin:
         with self._lock:
             self._corrupt_next += n
 
+    def inject_bad_crc_next_frame(self, n=1):
+        """Send the next n frames with valid COBS but a wrong CRC (only the CRC check can catch them)."""
+        with self._lock:
+            self._bad_crc_next += n
+
+    def inject_unexpected_reply(self, seq=0, msg_type=c.ACK):
+        """Send a reply nobody asked for: by default an ACK for seq 0, which the driver never uses."""
+        with self._lock:
+            self._send([c.encode(msg_type, seq)])
+
     def inject_drop_next_reply(self, n=1):
         """Handle the next n requests but send no reply (the driver must time out)."""
         with self._lock:
@@ -102,6 +121,19 @@ class TriggerControllerTwin:
         self._wake.set()
 
     # ---- lifecycle -------------------------------------------------------
+    def unplug(self):
+        """Pull the USB cable: the pty closes, the port path disappears, the controller loses power."""
+        self._link.unplug()  # not under self._lock: the link joins its reader, which takes the lock
+        with self._lock:
+            self._power_on()  # what the controller will be when power returns
+
+    def replug(self):
+        """Plug the cable back in: a new pty behind the same port path, the controller freshly booted."""
+        with self._lock:
+            self._power_on()
+        self._link.replug()
+        self._wake.set()
+
     def close(self):
         """Stop the twin; the driver sees the device disappear."""
         self._closed = True
@@ -117,11 +149,21 @@ class TriggerControllerTwin:
         self.close()
 
     # ---- internals -------------------------------------------------------
+    def _power_on(self):
+        """Boot state: fresh firmware logic (disarmed, defaults, ids from 1), outputs off, no pending faults."""
+        self.logic = ControllerLogic(_TwinHardware(self), self.clock_us, **self._logic_args)
+        self._decoder = framing.FrameDecoder()
+        self.pwm = {}
+
     def _send(self, payloads):
         """Frame and write payloads; caller holds the lock so frames keep their order."""
         for p in payloads:
             frame = framing.encode_frame(p)
-            if self._corrupt_next > 0:
+            if self._bad_crc_next > 0:
+                self._bad_crc_next -= 1
+                crc = framing.crc16(p) ^ 0x0001
+                frame = framing.cobs_encode(p + bytes([crc >> 8, crc & 0xFF])) + b"\x00"
+            elif self._corrupt_next > 0:
                 self._corrupt_next -= 1
                 b = bytearray(frame)
                 i = len(b) // 2

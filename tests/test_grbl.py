@@ -1,5 +1,6 @@
 """GRBL turntable: the driver's exact bytes, and driver + GrblTwin through a real pty."""
 
+import re
 import time
 
 import pytest
@@ -127,7 +128,7 @@ def test_feed_move_is_trapezoidal_and_quantised(turntable):
 
 def test_bad_command_raises_grbl_error(turntable):
     twin, tt = turntable
-    with pytest.raises(GrblError, match=r"turntable \(/dev/.*\): 'G5 X1' rejected with error:20: Unsupported"):
+    with pytest.raises(GrblError, match=re.escape(f"turntable ({twin.port}): 'G5 X1' rejected with error:20: Unsupported")):
         tt.command("G5 X1")
     with pytest.raises(GrblError, match="error:2"):
         tt.command("G0 X")

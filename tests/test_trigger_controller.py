@@ -1,5 +1,6 @@
 """Trigger controller: firmware logic, the driver's exact bytes, and driver + twin over a real pty."""
 
+import re
 import statistics
 import time
 
@@ -200,7 +201,7 @@ def test_twin_hello_arm_fire(rig):
 
 def test_twin_fire_when_disarmed_is_refused(rig):
     twin, tc, fired = rig
-    with pytest.raises(DeviceNack, match=r"\(/dev/.*\): FIRE refused: not armed") as e:
+    with pytest.raises(DeviceNack, match=re.escape(f"({twin.port}): FIRE refused: not armed")) as e:
         tc.fire()
     assert e.value.reason == c.NACK_NOT_ARMED
     assert fired == [] and twin.fired == 0
@@ -261,7 +262,7 @@ def test_link_closed_is_a_clear_error(rig):
     tc.hello()
     twin.close()
     t0 = time.monotonic()
-    with pytest.raises(LinkClosed, match=r"trigger controller \(/dev/"):
+    with pytest.raises(LinkClosed, match=re.escape(f"trigger controller ({twin.port})")):
         tc.status()
     with pytest.raises(LinkClosed):
         tc.wait_event(1.0)

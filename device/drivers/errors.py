@@ -13,3 +13,7 @@ class DeviceTimeout(DeviceError, TimeoutError):
 
 class LinkClosed(DeviceError):
     """The serial link went away (unplugged, twin closed, or close() called)."""
+
+
+class DeviceUnavailable(DeviceError):
+    """The device cannot be opened (not plugged in, path missing, busy); reconnect() retries it."""

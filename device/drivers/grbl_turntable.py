@@ -4,6 +4,15 @@ Send-response flow control: one line at a time, each waits for its ``ok`` /
 ``error:N``. GRBL answers ``ok`` when a move is queued, not when it ends, so
 ``wait_settled`` polls ``?`` until GRBL reports Idle at the target. Works the
 same against a real GRBL board or hil_sim.grbl_twin behind a pty.
+
+Robustness: before each command or status request the driver drains what GRBL
+sent unasked (a stray ``ok``, a late status report, an alarm, line noise), so a
+stray ``ok`` cannot be taken for the next command's; lines that are no GRBL
+output at all are counted (``counters``) and ignored. Every wait has a timeout.
+When the link goes away (USB unplugged) the waiting call fails at once with
+LinkClosed, and so does every later one until reconnect() reopens the same path
+with backoff and redoes the open handshake (banner, settings check, unlock or
+homing). GRBL loses its planner on a power cycle: re-send the move after a reconnect.
 """
 
 from __future__ import annotations
@@ -16,7 +25,8 @@ import time
 
 import serial
 
-from .errors import DeviceError, DeviceTimeout, LinkClosed
+from .errors import DeviceError, DeviceTimeout, DeviceUnavailable, LinkClosed
+from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +83,13 @@ GRBL_ALARMS = {
 }
 
 _STATUS_RE = re.compile(r"^<([A-Za-z]+)(?::(\d+))?\|(.*)>$")
+# every line GRBL 1.1 prints: ok, error:N, ALARM:N, <status>, [feedback], $N=value / $Nn=line, >startup:ok, banner
+_GRBL_LINE_RE = re.compile(r"^(ok|error:\d+|ALARM:\d+|<[^<>]*>|\[[^\[\]]*\]|\$[0-9A-Z]+=.*|>.*|Grbl \d.*)$")
+
+
+def is_grbl_line(line: str) -> bool:
+    """True if line (CR/LF stripped) has the form of some GRBL 1.1 output; False for line noise."""
+    return all(" " <= ch <= "~" for ch in line) and _GRBL_LINE_RE.match(line) is not None
 
 
 class GrblError(DeviceError):
@@ -124,21 +141,30 @@ class GrblTurntable:
         self._wanted_steps = steps_per_degree
         self.steps_per_degree: float | None = steps_per_degree
         self._baudrate = baudrate
-        self._factory = serial_factory or (lambda p, b: serial.serial_for_url(p, baudrate=b, timeout=0.05))
+        self._factory = serial_factory or (lambda p, b: serial.serial_for_url(
+            p, baudrate=b, timeout=0.05, write_timeout=timeout_s))
         self._ser = None
+        self._link_error: str | None = None
         self._buf = bytearray()
         self._lock = threading.RLock()
         self._wco = [0.0, 0.0, 0.0]
         self.last_alarm: int | None = None
         self.messages: list[str] = []  # [MSG:...] feedback seen
         self.resets_seen = 0
+        self.garbage_lines = 0  # line noise: not any GRBL output
+        self.bad_status_reports = 0  # '<...>' that does not parse
+        self.unexpected_replies = 0  # ok / error:N answering no command
+        self.stray_reports = 0  # status reports nobody asked for (e.g. late answers)
+        self.reconnects = 0
 
     # ---- lifecycle ------------------------------------------------------
     def open(self) -> "GrblTurntable":
         try:
             self._ser = self._factory(self.port, self._baudrate)
         except (serial.SerialException, OSError) as e:
-            raise DeviceError(f"{self._who()}: cannot open: {e}") from e
+            raise DeviceUnavailable(f"{self._who()}: cannot open: {e}") from e
+        self._link_error = None
+        self._buf = bytearray()
         try:
             self._start()
         except BaseException:
@@ -173,6 +199,29 @@ class GrblTurntable:
                 pass
         self._ser = None
 
+    @property
+    def connected(self) -> bool:
+        """True while the port is open and the link has not failed."""
+        return self._ser is not None and self._link_error is None
+
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
+        """Reopen the port with exponential backoff and redo the open handshake.
+
+        DeviceTimeout if GRBL is not back within timeout_s. A move that was running
+        when the link went away is lost: send it again.
+        """
+        self.close()
+        retry_with_backoff(self.open, self._who(), timeout_s, backoff)
+        self.reconnects += 1
+        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Link health: noise and unexpected lines dropped, resets and reconnects seen."""
+        return {"garbage_lines": self.garbage_lines, "bad_status_reports": self.bad_status_reports,
+                "unexpected_replies": self.unexpected_replies, "stray_reports": self.stray_reports,
+                "resets_seen": self.resets_seen, "reconnects": self.reconnects}
+
     def __enter__(self):
         return self.open()
 
@@ -189,15 +238,22 @@ class GrblTurntable:
         else:
             self.command(f"G90 G1 X{angle_deg:.3f} F{feed_deg_min:.1f}")
 
-    def status(self) -> tuple[str, float]:
+    def status(self, timeout_s: float | None = None) -> tuple[str, float]:
         """(state, machine position in degrees) from a realtime '?' report."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
         with self._lock:
+            self._drain()
             self._write(b"?")
-            deadline = time.monotonic() + self.timeout_s
+            deadline = time.monotonic() + timeout_s
             while True:
-                line = self._read_line(deadline, "status report ('?')")
-                if line.startswith("<"):
-                    return self._parse_position(line)
+                line = self._read_line(deadline, "status report ('?')", timeout_s)
+                if line.startswith("<") and is_grbl_line(line):
+                    try:
+                        return self._parse_position(line)
+                    except DeviceError as e:
+                        self.bad_status_reports += 1
+                        log.debug("%s", e)
+                        continue
                 self._note_async(line)
 
     def wait_settled(self, target_deg: float, tol_deg: float | None = None,
@@ -207,16 +263,26 @@ class GrblTurntable:
             tol_deg = 0.5 / self.steps_per_degree + 1e-6 if self.steps_per_degree else 0.01
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout_s
+        last_pos, moved_at = None, time.monotonic()
         while True:
-            state, pos = self.status()
+            state, pos = self.status(max(0.05, min(self.timeout_s, deadline - time.monotonic())))
+            now = time.monotonic()
+            if pos != last_pos:
+                last_pos, moved_at = pos, now
             if state == "Alarm":
                 raise GrblAlarm(f"{self._who()}: in alarm at {pos:.3f} deg while moving to {target_deg:.3f} deg"
                                 + self._alarm_text(self.last_alarm), self.last_alarm)
             if state == "Idle" and abs(pos - target_deg) <= tol_deg:
                 return pos
-            if time.monotonic() >= deadline:
+            if now >= deadline:
+                still = now - moved_at
+                why = ""
+                if state != "Idle" and still >= 2 * self.poll_s:
+                    why = f"; no movement for {still:.2f} s: stalled?"
+                elif state == "Idle":
+                    why = "; GRBL is idle elsewhere: was the move lost?"
                 raise DeviceTimeout(f"{self._who()}: not settled at {target_deg:.3f} deg within {timeout_s:g} s "
-                                    f"(state {state}, at {pos:.3f} deg)")
+                                    f"(state {state}, at {pos:.3f} deg{why})")
             time.sleep(self.poll_s)
 
     def home(self, timeout_s: float = 60.0) -> None:
@@ -240,11 +306,16 @@ class GrblTurntable:
             raise ValueError(f"{self._who()}: one line at a time, got {line!r}")
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         with self._lock:
+            self._drain()
             self._write(line.encode("ascii") + b"\n")
             deadline = time.monotonic() + timeout_s
             collected = []
             while True:
                 reply = self._read_line(deadline, repr(line), timeout_s)
+                if not is_grbl_line(reply):
+                    self.garbage_lines += 1
+                    log.debug("%s: line noise %r ignored", self._who(), reply)
+                    continue
                 if reply == "ok":
                     return collected
                 if reply.startswith("error:"):
@@ -275,8 +346,16 @@ class GrblTurntable:
         return f": ALARM:{code}: {GRBL_ALARMS.get(code, 'unknown alarm code')}"
 
     def _note_async(self, line: str) -> None:
-        """Lines that can arrive at any time: alarms, banners after a reset, messages."""
-        if line.startswith("ALARM:"):
+        """Lines outside a command's reply: alarms, banners after a reset, messages; the rest is counted."""
+        if not is_grbl_line(line):
+            self.garbage_lines += 1
+            log.debug("%s: line noise %r ignored", self._who(), line)
+        elif line == "ok" or line.startswith("error:"):
+            self.unexpected_replies += 1
+            log.debug("%s: unexpected %r ignored", self._who(), line)
+        elif line.startswith("<"):
+            self.stray_reports += 1
+        elif line.startswith("ALARM:"):
             code = line[6:]
             self.last_alarm = int(code) if code.isdigit() else None
             log.warning("%s: %s", self._who(), line + self._alarm_text(self.last_alarm))
@@ -308,13 +387,38 @@ class GrblTurntable:
         except DeviceTimeout:
             return False
 
+    def _drain(self) -> None:
+        """Handle what GRBL sent unasked before a new request, so it cannot pass for that request's reply."""
+        if self._ser is None or self._link_error is not None:
+            return  # _write reports it
+        try:
+            while waiting := self._ser.in_waiting:
+                self._buf.extend(self._ser.read(waiting))
+        except (serial.SerialException, OSError) as e:
+            self._lost(f"lost (unplugged? {e})", "before a request")
+        while (nl := self._buf.find(b"\n")) >= 0:
+            line = bytes(self._buf[:nl]).decode("ascii", "replace").strip()
+            del self._buf[:nl + 1]
+            if line:
+                self._note_async(line)
+
+    def _lost(self, why: str, doing: str):
+        """Remember that the link died (later calls fail at once) and raise LinkClosed."""
+        self._link_error = why
+        raise LinkClosed(f"{self._who()}: link {why} {doing}; reconnect() when it is back")
+
     def _write(self, data: bytes) -> None:
         if self._ser is None:
             raise LinkClosed(f"{self._who()}: not open")
+        if self._link_error is not None:
+            raise LinkClosed(f"{self._who()}: link {self._link_error}; reconnect() when it is back")
         try:
             self._ser.write(data)
+        except serial.SerialTimeoutException as e:
+            raise DeviceTimeout(f"{self._who()}: write not accepted within {self.timeout_s:g} s "
+                                f"(the device is not reading)") from e
         except (serial.SerialException, OSError) as e:
-            raise LinkClosed(f"{self._who()}: link failed on write: {e}") from e
+            self._lost(f"failed on write (unplugged? {e})", f"sending {data!r}")
 
     def _read_line(self, deadline: float, request: str, timeout_s: float | None = None) -> str:
         """Next non-empty line (without CR/LF) before deadline, else DeviceTimeout naming the request."""
@@ -330,8 +434,10 @@ class GrblTurntable:
             if time.monotonic() >= deadline:
                 t = f" within {timeout_s:g} s" if timeout_s is not None else ""
                 raise DeviceTimeout(f"{self._who()}: no reply to {request}{t}")
+            if self._ser is None:
+                raise LinkClosed(f"{self._who()}: not open, waiting for {request}")
             try:
                 chunk = self._ser.read(self._ser.in_waiting or 1)
             except (serial.SerialException, OSError) as e:
-                raise LinkClosed(f"{self._who()}: link lost waiting for {request}: {e}") from e
+                self._lost(f"lost (unplugged? {e})", f"waiting for {request}")
             self._buf.extend(chunk)

@@ -5,6 +5,17 @@ knows the device path (or a pyserial URL). A background reader thread decodes
 frames, hands each reply to the request waiting for its sequence number, and
 queues TRIGGER_EVENTs (stamped with host monotonic ns at reception) and FAULTs.
 Every wait times out with a DeviceTimeout naming the device and the request.
+
+When the link goes away (USB unplugged) every waiting request and wait_event
+fails at once with LinkClosed. reconnect() reopens the same path with backoff
+(a by-id symlink survives a replug), redoes the HELLO/version check and restores
+the lines, strobe and dimming configured before, so the caller can arm() again.
+A replug is a power cycle for the controller: it comes back disarmed and its
+trigger ids restart at 1 (``reconnects`` tells the epochs apart).
+
+Link noise never stops the reader: corrupt frames, bad CRCs, undecodable
+messages, replies to a sequence number nobody waits for and replies of the
+wrong type for a request are counted (``counters``) and dropped.
 """
 
 from __future__ import annotations
@@ -20,7 +31,8 @@ import serial
 from protocol import controller as c
 from protocol import framing
 
-from .errors import DeviceError, DeviceTimeout, LinkClosed
+from .errors import DeviceError, DeviceTimeout, DeviceUnavailable, LinkClosed
+from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +43,18 @@ class DeviceNack(DeviceError):
     def __init__(self, message, reason):
         super().__init__(message)
         self.reason = reason
+
+
+class ControllerFault(DeviceError):
+    """The controller latched a fault (FAULT message); it is disarmed until disarm() clears it."""
+
+    def __init__(self, message, code):
+        super().__init__(message)
+        self.code = code
+
+
+# the reply each request expects besides NACK; anything else under its seq is counted and dropped
+_EXPECTED_REPLY = {c.HELLO: c.HELLO_REPLY, c.GET_STATUS: c.STATUS}
 
 
 @dataclass(frozen=True)
@@ -51,8 +75,9 @@ class Fault:
 
 
 class _Pending:
-    def __init__(self, request: str):
+    def __init__(self, request: str, expected: int):
         self.request = request
+        self.expected = expected
         self.done = threading.Event()
         self.reply: c.Message | None = None
 
@@ -65,9 +90,11 @@ class TriggerController:
         self.timeout_s = timeout_s
         self.name = name
         self._baudrate = baudrate
-        self._factory = serial_factory or (lambda p, b: serial.serial_for_url(p, baudrate=b, timeout=0.05))
+        self._factory = serial_factory or (lambda p, b: serial.serial_for_url(
+            p, baudrate=b, timeout=0.05, write_timeout=timeout_s))
         self._ser = None
         self._reader: threading.Thread | None = None
+        self._link_gen = 0  # bumped per open: a reader of an old link cannot touch the new one
         self._frames = framing.FrameDecoder()
         self._messages = c.MessageDecoder()
         self._lock = threading.RLock()  # seq allocation, pending table, writes
@@ -78,20 +105,30 @@ class TriggerController:
         self._link_error: str | None = None
         self._closing = False
         self._last_event_seq: int | None = None
+        self._unreported_fault: Fault | None = None
         self.unmatched_replies = 0
+        self.mismatched_replies = 0
         self.events_dropped = 0
         self.event_seq_gaps = 0
+        self.reconnects = 0
+        # what was configured, replayed after a reconnect (the controller boots with defaults)
+        self._lines: tuple[int, int] | None = None
+        self._strobe: tuple[int, int] | None = None
+        self._dimming: dict[int, int] = {}
 
     # ---- lifecycle ------------------------------------------------------
     def open(self) -> "TriggerController":
         try:
-            self._ser = self._factory(self.port, self._baudrate)
+            ser = self._factory(self.port, self._baudrate)
         except (serial.SerialException, OSError) as e:
-            raise DeviceError(f"{self._who()}: cannot open: {e}") from e
+            raise DeviceUnavailable(f"{self._who()}: cannot open: {e}") from e
+        self._ser = ser
         self._closing = False
         self._link_error = None
         self._frames.reset()
-        self._reader = threading.Thread(target=self._read_loop, name="trigger-controller-reader", daemon=True)
+        self._link_gen += 1
+        self._reader = threading.Thread(target=self._read_loop, args=(ser, self._link_gen),
+                                        name="trigger-controller-reader", daemon=True)
         self._reader.start()
         self._write(b"\x00")  # a lone delimiter ends any partial frame on the device side
         return self
@@ -108,6 +145,45 @@ class TriggerController:
                 pass
         self._ser = None
 
+    @property
+    def connected(self) -> bool:
+        """True while the port is open and the link has not failed."""
+        return self._ser is not None and self._link_error is None
+
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> dict:
+        """Reopen the port (with exponential backoff), check HELLO, restore lines/strobe/dimming.
+
+        The controller comes back disarmed; arm() to continue. DeviceTimeout if it
+        is not back within timeout_s; a wrong protocol version fails at once.
+        Returns the HELLO information.
+        """
+        self.close()
+
+        def attempt():
+            try:
+                self.open()
+                info = self.hello()
+                self._restore_configuration()
+            except BaseException:
+                self.close()
+                raise
+            return info
+
+        info = retry_with_backoff(attempt, self._who(), timeout_s, backoff)
+        self._last_event_seq = None  # the controller's event counter restarted with it
+        self._unreported_fault = None
+        self.reconnects += 1
+        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
+        return info
+
+    def _restore_configuration(self) -> None:
+        if self._lines is not None:
+            self.configure_lines(*self._lines)
+        if self._strobe is not None:
+            self.set_strobe(*self._strobe)
+        for channel, level in sorted(self._dimming.items()):
+            self.set_dimming(channel, level)
+
     def __enter__(self):
         return self.open()
 
@@ -120,10 +196,15 @@ class TriggerController:
         return {
             "frames": self._frames.frames,
             "corrupt_frames": self._frames.errors,
+            "bad_crc": self._frames.bad_crc,
+            "bad_cobs": self._frames.bad_cobs,
             "bad_messages": self._messages.errors,
             "unmatched_replies": self.unmatched_replies,
+            "mismatched_replies": self.mismatched_replies,
             "events_dropped": self.events_dropped,
             "event_seq_gaps": self.event_seq_gaps,
+            "faults": len(self.faults),
+            "reconnects": self.reconnects,
         }
 
     # ---- requests -------------------------------------------------------
@@ -136,18 +217,23 @@ class TriggerController:
 
     def configure_lines(self, mask: int, pulse_us: int) -> None:
         self._request(c.CONFIGURE_LINES, lines_mask=mask, pulse_us=pulse_us)
+        self._lines = (mask, pulse_us)
 
     def set_strobe(self, delay_us: int, width_us: int) -> None:
         self._request(c.SET_STROBE, delay_us=delay_us, width_us=width_us)
+        self._strobe = (delay_us, width_us)
 
     def set_dimming(self, channel: int, level: int) -> None:
         self._request(c.SET_DIMMING, channel=channel, level=level)
+        self._dimming[channel] = level
 
     def arm(self) -> None:
         self._request(c.ARM)
+        self._unreported_fault = None
 
     def disarm(self) -> None:
         self._request(c.DISARM)
+        self._unreported_fault = None
 
     def fire(self, count: int = 1) -> None:
         """Fire now; each trigger's TriggerEvent arrives asynchronously (wait_event)."""
@@ -170,16 +256,22 @@ class TriggerController:
 
     # ---- events ---------------------------------------------------------
     def wait_event(self, timeout_s: float | None = None) -> TriggerEvent:
-        """Next trigger event; DeviceTimeout if none within timeout_s, LinkClosed if the link died."""
+        """Next trigger event; DeviceTimeout if none within timeout_s, LinkClosed if the link died,
+        ControllerFault if the controller latched a fault (it is disarmed: no event would come)."""
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                return self._events.get(timeout=min(0.05, max(0.0, deadline - time.monotonic())))
+                return self._events.get(timeout=min(0.02, max(0.0, deadline - time.monotonic())))
             except queue.Empty:
                 pass
             if self._link_error is not None:
                 raise LinkClosed(f"{self._who()}: link {self._link_error} while waiting for a trigger event")
+            fault, self._unreported_fault = self._unreported_fault, None
+            if fault is not None:
+                raise ControllerFault(f"{self._who()}: controller fault {c.FAULT_NAMES.get(fault.code, fault.code)} "
+                                      f"({fault.code}) while waiting for a trigger event: {fault.text}; "
+                                      f"disarm() clears it", fault.code)
             if time.monotonic() >= deadline:
                 raise DeviceTimeout(f"{self._who()}: no trigger event within {timeout_s:g} s")
 
@@ -204,6 +296,9 @@ class TriggerController:
             raise LinkClosed(f"{self._who()}: link {self._link_error or 'not open'}")
         try:
             self._ser.write(data)
+        except serial.SerialTimeoutException as e:
+            raise DeviceTimeout(f"{self._who()}: write not accepted within {self.timeout_s:g} s "
+                                f"(the device is not reading)") from e
         except (serial.SerialException, OSError) as e:
             self._link_lost(f"failed ({e})")
             raise LinkClosed(f"{self._who()}: link failed on write: {e}") from e
@@ -216,11 +311,11 @@ class TriggerController:
             self._seq = self._seq % 0xFFFF + 1  # 1..65535
             seq = self._seq
             frame = framing.encode_frame(c.encode(msg_type, seq, **fields))
-            pending = _Pending(req)
+            pending = _Pending(req, _EXPECTED_REPLY.get(msg_type, c.ACK))
             self._pending[seq] = pending
             try:
                 self._write(frame)
-            except LinkClosed:
+            except (LinkClosed, DeviceTimeout):
                 self._pending.pop(seq, None)
                 raise
         if not pending.done.wait(self.timeout_s):
@@ -235,14 +330,13 @@ class TriggerController:
             raise DeviceNack(f"{self._who()}: {req} refused: {c.nack_reason(reason)} (NACK {reason})", reason)
         return reply
 
-    def _read_loop(self) -> None:
-        ser = self._ser
-        while not self._closing:
+    def _read_loop(self, ser, gen: int) -> None:
+        while not self._closing and gen == self._link_gen:
             try:
                 data = ser.read(ser.in_waiting or 1)
             except (serial.SerialException, OSError, TypeError, AttributeError) as e:
-                if not self._closing:
-                    self._link_lost(f"lost ({e})")
+                if not self._closing and gen == self._link_gen:
+                    self._link_lost(f"lost (unplugged? {e})")
                 return
             if not data:
                 continue
@@ -257,7 +351,12 @@ class TriggerController:
     def _dispatch(self, msg: c.Message, host_ns: int) -> None:
         if msg.type in c.REPLIES:
             with self._lock:
-                pending = self._pending.pop(msg.seq, None)
+                pending = self._pending.get(msg.seq)
+                if pending is not None and msg.type not in (pending.expected, c.NACK):
+                    self.mismatched_replies += 1  # keep waiting for the right reply (or time out)
+                    log.debug("%s: %s for %s (seq %d) dropped", self._who(), msg.name, pending.request, msg.seq)
+                    return
+                self._pending.pop(msg.seq, None)
             if pending is None:
                 self.unmatched_replies += 1
                 return
@@ -276,7 +375,9 @@ class TriggerController:
                 self.events_dropped += 1
         elif msg.type == c.FAULT:
             log.warning("%s: FAULT %d: %s", self._who(), msg["code"], msg["text"])
-            self.faults.append(Fault(msg["code"], msg["text"], host_ns))
+            fault = Fault(msg["code"], msg["text"], host_ns)
+            self.faults.append(fault)
+            self._unreported_fault = fault
         else:  # a request type coming from the device
             self.unmatched_replies += 1
 
