@@ -1,15 +1,19 @@
 """Rig configuration (TOML): which device is real and which a twin, and the session's settings.
 
-Every field is checked against the table below; a wrong field gets one error
-naming the file, the section, the field and what was expected.
+Every device section has a `backend`: `sim` (its twin, started by
+`device/sim_rig.py`), the real link (`serial`, `aravis`, `hid`, `can`, `i2c`,
+`libusb`), or `none` for a part this rig does not have. Every field is checked
+against SCHEMA; a wrong field gets one error naming the file, the section, the
+field and what was expected.
 """
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, NamedTuple
 
 from protocol.errors import UserError
 
@@ -18,54 +22,119 @@ class ConfigError(UserError, ValueError):
     """An invalid rig configuration; the message names the file and the field."""
 
 
-def _positive(x) -> bool:
-    return x > 0
+class Field(NamedTuple):
+    types: type | tuple
+    default: Any  # None: required
+    check: Callable[[Any], bool] | None
+    what: str  # what a valid value is, for the error message
 
 
-def _non_negative(x) -> bool:
-    return x >= 0
-
-
-# section -> field -> (types, default (None = required), check, what)
 _NUM = (int, float)
-SCHEMA: dict[str, dict[str, tuple]] = {
+_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def _choice(*values: str) -> Field:
+    return Field(str, values[0], lambda v: v in values, " or ".join(repr(v) for v in values))
+
+
+def _relay_names(names: dict) -> bool:
+    return (all(isinstance(k, str) and _NAME.match(k) for k in names)
+            and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8 for v in names.values())
+            and len(set(names.values())) == len(names))
+
+
+def _usb_devices(devices: list) -> bool:
+    def ok(d):
+        return (isinstance(d, dict) and set(d) <= {"name", "vid", "pid", "serial"}
+                and isinstance(d.get("name"), str) and _NAME.match(d["name"])
+                and all(isinstance(d.get(k), int) and 0 <= d[k] <= 0xFFFF for k in ("vid", "pid"))
+                and isinstance(d.get("serial", ""), str))
+    return all(ok(d) for d in devices) and len({d["name"] for d in devices}) == len(devices)
+
+
+def _camera_head() -> dict[str, Field]:
+    return {
+        "serial": Field(str, "", None, "the camera's serial number (aravis)"),
+        "address": Field(str, "", None, "the camera's IP address (aravis)"),
+        "device_id": Field(str, "", None, "the Aravis device id (aravis)"),
+    }
+
+
+SCHEMA: dict[str, dict[str, Any]] = {
     "rig": {
-        "name": (str, "rig", None, "a name"),
+        "name": Field(str, "rig", None, "a name"),
+        "calibration": Field(str, "", None, "a calibration JSON path, relative to this file (real cameras)"),
     },
     "cameras": {
-        "backend": (str, "sim", lambda v: v in ("sim",), "'sim' (Aravis arrives with the drivers issue)"),
-        "exposure_s": (_NUM, 0.0003, lambda v: 1e-6 <= v <= 1.0, "seconds in 1e-6 .. 1"),
-        "gain": (_NUM, 1.0, lambda v: 1.0 <= v <= 16.0, "a gain in 1 .. 16"),
-        "frame_timeout_s": (_NUM, 10.0, _positive, "seconds > 0"),
+        "backend": _choice("sim", "aravis"),
+        "exposure_s": Field(_NUM, 0.0003, lambda v: 1e-6 <= v <= 1.0, "seconds in 1e-6 .. 1"),
+        "gain": Field(_NUM, 1.0, lambda v: 1.0 <= v <= 16.0, "a gain in 1 .. 16"),
+        "frame_timeout_s": Field(_NUM, 10.0, lambda v: v > 0, "seconds > 0"),
+        "pixel_format": Field(str, "", None, "a GenICam pixel format such as 'RGB8' or 'BayerRG8' (empty: keep)"),
+        "left": _camera_head(),
+        "right": _camera_head(),
     },
     "trigger": {
-        "backend": (str, "sim", lambda v: v in ("sim", "serial"), "'sim' or 'serial'"),
-        "port": (str, "", None, "a serial device path"),
-        "pulse_us": (int, 100, lambda v: 1 <= v <= 100_000, "microseconds in 1 .. 100000"),
-        "strobe_delay_us": (int, 0, _non_negative, "microseconds >= 0"),
-        "strobe_width_us": (int, 1500, lambda v: 1 <= v <= 100_000, "microseconds in 1 .. 100000"),
+        "backend": _choice("sim", "serial"),
+        "port": Field(str, "", None, "a serial device path"),
+        "pulse_us": Field(int, 100, lambda v: 1 <= v <= 100_000, "microseconds in 1 .. 100000"),
+        "strobe_delay_us": Field(int, 0, lambda v: v >= 0, "microseconds >= 0"),
+        "strobe_width_us": Field(int, 1500, lambda v: 1 <= v <= 100_000, "microseconds in 1 .. 100000"),
     },
     "turntable": {
-        "backend": (str, "sim", lambda v: v in ("sim", "serial"), "'sim' or 'serial'"),
-        "port": (str, "", None, "a serial device path"),
-        "steps_per_degree": (_NUM, 80.0, _positive, "a number > 0"),
-        "settle_tolerance_deg": (_NUM, 0.05, _positive, "degrees > 0"),
-        "move_timeout_s": (_NUM, 30.0, _positive, "seconds > 0"),
-        "max_rate_deg_s": (_NUM, 90.0, _positive, "degrees per second > 0 (twin)"),
-        "accel_deg_s2": (_NUM, 180.0, _positive, "degrees per second squared > 0 (twin)"),
+        "backend": _choice("sim", "serial", "none"),
+        "port": Field(str, "", None, "a serial device path"),
+        "steps_per_degree": Field(_NUM, 80.0, lambda v: v > 0, "a number > 0"),
+        "settle_tolerance_deg": Field(_NUM, 0.05, lambda v: v > 0, "degrees > 0"),
+        "move_timeout_s": Field(_NUM, 30.0, lambda v: v > 0, "seconds > 0"),
+        "max_rate_deg_s": Field(_NUM, 90.0, lambda v: v > 0, "degrees per second > 0 (twin)"),
+        "accel_deg_s2": Field(_NUM, 180.0, lambda v: v > 0, "degrees per second squared > 0 (twin)"),
+    },
+    "relay": {
+        "backend": _choice("sim", "hid", "none"),
+        "serial": Field(str, "", None, "the board serial inside its feature report (hid)"),
+        "path": Field(str, "", None, "a hidraw path (hid)"),
+        "channels": Field(int, 4, lambda v: v in (1, 2, 4, 8), "1, 2, 4 or 8 (twin)"),
+        "names": Field(dict, {"projector_top": 1, "projector_side": 2, "led_supply": 3, "strobe_power": 4},
+                       _relay_names, "a table of relay names (lower_case) to distinct channels 1 .. 8"),
+    },
+    "odometry": {
+        "backend": _choice("none", "sim", "can"),
+        "interface": Field(str, "socketcan", None, "a python-can interface name"),
+        "channel": Field(str, "can0", None, "a CAN channel"),
+        "bitrate": Field(int, 250_000, lambda v: v > 0, "bits per second > 0"),
+        "speed_m_s": Field(_NUM, 1.5, lambda v: 0 <= v <= 10, "metres per second in 0 .. 10 (twin)"),
+    },
+    "light_sensor": {
+        "backend": _choice("sim", "i2c", "none"),
+        "bus": Field(int, 1, lambda v: v >= 0, "an I2C bus number"),
+        "address": Field(int, 0x10, lambda v: 0x03 <= v <= 0x77, "a 7-bit I2C address"),
+        "lux": Field(_NUM, 20_000.0, lambda v: v >= 0, "lux >= 0 (twin)"),
+    },
+    "usb": {
+        "backend": _choice("sim", "libusb", "none"),
+        "devices": Field(list, [], _usb_devices,
+                         "a list of {name, vid, pid, serial} tables with distinct lower_case names"),
     },
     "plan": {
-        "views": (int, 8, lambda v: 1 <= v <= 360, "an integer in 1 .. 360"),
-        "step_deg": (_NUM, 45.0, lambda v: 0 < v <= 360, "degrees in (0, 360]"),
-        "start_deg": (_NUM, 0.0, None, "degrees"),
+        "views": Field(int, 8, lambda v: 1 <= v <= 360, "an integer in 1 .. 360"),
+        "step_deg": Field(_NUM, 45.0, lambda v: 0 < v <= 360, "degrees in (0, 360]"),
+        "start_deg": Field(_NUM, 0.0, None, "degrees"),
     },
     "sim": {
-        "seed": (int, 0, _non_negative, "an integer >= 0"),
-        "width": (int, 1280, lambda v: 64 <= v <= 8192 and v % 2 == 0, "an even number of pixels in 64 .. 8192"),
-        "height": (int, 1024, lambda v: 64 <= v <= 8192 and v % 2 == 0, "an even number of pixels in 64 .. 8192"),
-        "n_leaves": (int, 8, lambda v: 1 <= v <= 16, "an integer in 1 .. 16"),
-        "record_pixel_truth": (bool, True, None, "true or false"),
+        "seed": Field(int, 0, lambda v: v >= 0, "an integer >= 0"),
+        "width": Field(int, 1280, lambda v: 64 <= v <= 8192 and v % 2 == 0, "an even number of pixels in 64 .. 8192"),
+        "height": Field(int, 1024, lambda v: 64 <= v <= 8192 and v % 2 == 0, "an even number of pixels in 64 .. 8192"),
+        "n_leaves": Field(int, 8, lambda v: 1 <= v <= 16, "an integer in 1 .. 16"),
+        "record_pixel_truth": Field(bool, True, None, "true or false"),
     },
+}
+
+# The real backends that need an address of some kind, and which field gives it.
+_NEEDS = {
+    ("trigger", "serial"): ("port",),
+    ("turntable", "serial"): ("port",),
+    ("relay", "hid"): ("serial", "path"),
 }
 
 
@@ -78,15 +147,17 @@ class RigConfig:
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.sections[section]
 
+    def uses_sim(self) -> bool:
+        return any(s.get("backend") == "sim" for s in self.sections.values())
+
+    def calibration_path(self) -> Path | None:
+        rel = self.sections["rig"]["calibration"]
+        return (Path(self.source).parent / rel) if rel else None
+
     def with_values(self, **changes: dict[str, Any]) -> "RigConfig":
         """A validated copy with fields changed, e.g. with_values(sim={"seed": 3})."""
         sections = {name: {**fields, **changes.get(name, {})} for name, fields in self.sections.items()}
-        text = "".join(f"[{name}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in fields.items()) + "\n"
-                       for name, fields in sections.items())
-        return parse(text, f"{self.source} (with {changes})")
-
-    def uses_sim(self) -> bool:
-        return any(self.sections[s]["backend"] == "sim" for s in ("cameras", "trigger", "turntable"))
+        return parse(to_toml(sections), self.source)
 
 
 def _toml_value(v: Any) -> str:
@@ -94,7 +165,41 @@ def _toml_value(v: Any) -> str:
         return "true" if v else "false"
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     return repr(v)
+
+
+def to_toml(sections: dict[str, dict[str, Any]]) -> str:
+    out = []
+    for name, fields in sections.items():
+        out.append(f"[{name}]")
+        out += [f"{k} = {_toml_value(v)}" for k, v in fields.items()]
+        out.append("")
+    return "\n".join(out)
+
+
+def _validate(spec: dict, given: Any, where: str, source: str) -> dict:
+    if not isinstance(given, dict):
+        raise ConfigError(f"{source}: '{where}' must be a [{where}] table")
+    bad = sorted(set(given) - set(spec))
+    if bad:
+        raise ConfigError(f"{source}: [{where}] has unknown field '{bad[0]}' (known: {', '.join(spec)})")
+    out = {}
+    for key, f in spec.items():
+        if isinstance(f, dict):
+            out[key] = _validate(f, given.get(key, {}), f"{where}.{key}", source)
+            continue
+        value = given.get(key, f.default)
+        if value is None:
+            raise ConfigError(f"{source}: [{where}] {key} is required ({f.what})")
+        ok_type = isinstance(value, f.types) and not (isinstance(value, bool) and f.types is not bool)
+        if not ok_type or (f.check is not None and not f.check(value)):
+            raise ConfigError(f"{source}: [{where}] {key} must be {f.what}, got {value!r}")
+        out[key] = float(value) if f.types is _NUM else value
+    return out
 
 
 def parse(text: str, source: str = "config") -> RigConfig:
@@ -105,27 +210,21 @@ def parse(text: str, source: str = "config") -> RigConfig:
     unknown = sorted(set(raw) - set(SCHEMA))
     if unknown:
         raise ConfigError(f"{source}: unknown section [{unknown[0]}] (known: {', '.join(SCHEMA)})")
-    sections: dict[str, dict[str, Any]] = {}
-    for name, fields in SCHEMA.items():
-        given = raw.get(name, {})
-        if not isinstance(given, dict):
-            raise ConfigError(f"{source}: '{name}' must be a [{name}] section")
-        bad = sorted(set(given) - set(fields))
-        if bad:
-            raise ConfigError(f"{source}: [{name}] has unknown field '{bad[0]}' (known: {', '.join(fields)})")
-        out = {}
-        for field, (types, default, check, what) in fields.items():
-            value = given.get(field, default)
-            if value is None:
-                raise ConfigError(f"{source}: [{name}] {field} is required ({what})")
-            ok_type = isinstance(value, types) and not (isinstance(value, bool) and types is not bool)
-            if not ok_type or (check is not None and not check(value)):
-                raise ConfigError(f"{source}: [{name}] {field} must be {what}, got {value!r}")
-            out[field] = float(value) if types is _NUM else value
-        sections[name] = out
-    for dev in ("trigger", "turntable"):
-        if sections[dev]["backend"] == "serial" and not sections[dev]["port"]:
-            raise ConfigError(f"{source}: [{dev}] backend 'serial' needs a port")
+    sections = {name: _validate(spec, raw.get(name, {}), name, source) for name, spec in SCHEMA.items()}
+    for (section, backend), fields in _NEEDS.items():
+        s = sections[section]
+        if s["backend"] == backend and not any(s[f] for f in fields):
+            raise ConfigError(f"{source}: [{section}] backend '{backend}' needs {' or '.join(fields)}")
+    if sections["cameras"]["backend"] == "aravis":
+        for side in ("left", "right"):
+            if not any(sections["cameras"][side].values()):
+                raise ConfigError(f"{source}: [cameras.{side}] backend 'aravis' needs serial, address or device_id")
+    relay = sections["relay"]
+    if relay["backend"] != "none":
+        too_high = [n for n, ch in relay["names"].items() if relay["backend"] == "sim" and ch > relay["channels"]]
+        if too_high:
+            raise ConfigError(f"{source}: [relay] names: '{too_high[0]}' is on channel "
+                              f"{relay['names'][too_high[0]]} but the board has {relay['channels']}")
     return RigConfig(sections, source, text)
 
 

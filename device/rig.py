@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from .cameras.base import Camera
-from .config import ConfigError, RigConfig
-from .drivers.grbl_turntable import GrblTurntable
-from .drivers.trigger_controller import TriggerController
+from protocol.calibration import StereoCalibration
+
+from .config import RigConfig
+from .devices import configured_parts, open_part
 
 
 class Rig:
@@ -14,50 +14,48 @@ class Rig:
     def __init__(self, config: RigConfig):
         self.config = config
         self.sim = None
-        self.cameras: dict[str, Camera] = {}
-        self.trigger: TriggerController | None = None
-        self.turntable: GrblTurntable | None = None
+        self.parts: dict[str, object] = {}
         try:
             if config.uses_sim():
                 from .sim_rig import SimRig
 
                 self.sim = SimRig(config)
-            self._open_devices()
+            for part in configured_parts(config):
+                self.parts[part] = open_part(part, config, self.sim)
         except BaseException:
             self.close()
             raise
 
-    def _open_devices(self) -> None:
-        cfg = self.config
-        if cfg["cameras"]["backend"] == "sim":
-            from .cameras.sim import SimCamera
-
-            for name in ("left", "right"):
-                cam = SimCamera(name, self.sim.world.heads[name])
-                cam.open()
-                self.cameras[name] = cam
-        port = self.sim.trigger.port if cfg["trigger"]["backend"] == "sim" else cfg["trigger"]["port"]
-        self.trigger = TriggerController(port)
-        self.trigger.open()
-        tt = cfg["turntable"]
-        port = self.sim.grbl.port if tt["backend"] == "sim" else tt["port"]
-        self.turntable = GrblTurntable(port, steps_per_degree=tt["steps_per_degree"])
-        self.turntable.open()
+    @property
+    def cameras(self) -> dict:
+        return {side: self.parts[f"camera_{side}"] for side in ("left", "right")}
 
     @property
-    def calibration(self):
-        if self.sim is not None:
+    def trigger(self):
+        return self.parts["trigger"]
+
+    @property
+    def turntable(self):
+        return self.parts.get("turntable")
+
+    @property
+    def calibration(self) -> StereoCalibration | None:
+        """The simulator's exact calibration, or the configured file; None if a real rig has none."""
+        if self.config["cameras"]["backend"] == "sim":
             return self.sim.calibration
-        raise ConfigError(f"{self.config.source}: a real rig needs a calibration file (not yet supported)")
+        path = self.config.calibration_path()
+        return StereoCalibration.load(path) if path else None
 
     def close(self) -> None:
-        for cam in self.cameras.values():
-            cam.close()
-        for dev in (self.trigger, self.turntable):
-            if dev is not None:
+        for dev in reversed(list(self.parts.values())):
+            try:
                 dev.close()
+            except Exception:
+                pass  # closing is best effort: the log is already safe
+        self.parts.clear()
         if self.sim is not None:
             self.sim.close()
+            self.sim = None
 
     def __enter__(self):
         return self

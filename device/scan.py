@@ -19,7 +19,7 @@ from protocol import images, topics
 
 from . import __version__
 from .cameras.base import Camera, Frame, FrameTimeout
-from .config import RigConfig
+from .config import ConfigError, RigConfig
 from .recorder import McapRecorder
 from .rig import Rig
 
@@ -60,6 +60,8 @@ def wait_frame(camera: Camera, trigger_id: int, timeout_s: float) -> Frame | Non
 
 def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=None) -> ScanSummary:
     cfg = rig.config
+    if rig.turntable is None:
+        raise ConfigError(f"{cfg.source}: a turntable scan needs a turntable ([turntable] backend is 'none')")
     plan = plan or ScanPlan.from_config(cfg)
     summary = ScanSummary(Path(out))
     t0 = time.monotonic()
@@ -69,7 +71,11 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
             "python": platform.python_version(), "log_format": topics.LOG_FORMAT_VERSION,
             "plan": json.dumps({"mode": "turntable", "angles_deg": plan.angles_deg}),
         })
-        rec.write_calibration(rig.calibration)
+        if rig.calibration is not None:
+            rec.write_calibration(rig.calibration)
+        else:
+            rec.write_json(topics.FAULT, {"device": "rig", "reason": "no calibration configured: the log cannot be "
+                                          "analysed until one is given ([rig] calibration)", "recovered": False})
         if rig.sim is not None:
             truth = rig.sim.truth()
             rec.write_json(topics.SIM_TRUTH, {"traits": {k: v for k, v in truth.items() if k != "params"},

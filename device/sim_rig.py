@@ -1,37 +1,86 @@
 """Start the twins for every device a configuration marks as `sim`.
 
 This is the one place in `device/` that imports `hil_sim`: it only starts the
-far ends (pseudo-terminals, camera heads) that the real drivers then open,
-exactly as they would open hardware.
+far ends (pseudo-terminals, camera heads, a virtual CAN bus, HID/I2C/USB
+transport objects) that the real drivers then open, exactly as they would open
+hardware.
 """
 
 from __future__ import annotations
 
+import itertools
+import os
+
 from .config import RigConfig
+
+_channels = itertools.count()
 
 
 class SimRig:
     def __init__(self, config: RigConfig):
-        from hil_sim.grbl_twin import GrblTwin
-        from hil_sim.optics import SimStereoRig
-        from hil_sim.render import StereoRenderer
-        from hil_sim.scene import PlantScene
-        from hil_sim.trigger_twin import TriggerControllerTwin
-        from hil_sim.world import SimWorld
+        self._closers = []
+        try:
+            self._start(config)
+        except BaseException:
+            self.close()
+            raise
 
+    def _start(self, config: RigConfig) -> None:
         sim = config["sim"]
-        self.scene = PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"])
-        self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
-        self.renderer = StereoRenderer(self.scene, self.optics)
+        self.scene = self.optics = self.renderer = self.world = None
+        self.grbl = self.trigger = self.hid_bus = self.light_twin = self.vehicle = self.usb_backend = None
+        if config["cameras"]["backend"] == "sim" or config["trigger"]["backend"] == "sim":
+            from hil_sim.optics import SimStereoRig
+            from hil_sim.render import StereoRenderer
+            from hil_sim.scene import PlantScene
+            from hil_sim.world import SimWorld
+
+            self.scene = PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"])
+            self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
+            self.renderer = StereoRenderer(self.scene, self.optics)
+            self.world = SimWorld(self.renderer, self._angle_deg, record_truth=sim["record_pixel_truth"],
+                                  noise_seed=sim["seed"])
+            self._closers.append(self.world.close)
         tt = config["turntable"]
-        self.grbl = None
         if tt["backend"] == "sim":
+            from hil_sim.grbl_twin import GrblTwin
+
             self.grbl = GrblTwin(steps_per_unit=tt["steps_per_degree"], max_rate_deg_s=tt["max_rate_deg_s"],
                                  accel_deg_s2=tt["accel_deg_s2"])
-        angle_source = (lambda: self.grbl.position_deg) if self.grbl else (lambda: 0.0)
-        self.world = SimWorld(self.renderer, angle_source, record_truth=sim["record_pixel_truth"],
-                              noise_seed=sim["seed"])
-        self.trigger = TriggerControllerTwin(on_fire=self.world.on_fire) if config["trigger"]["backend"] == "sim" else None
+            self._closers.append(self.grbl.close)
+        if config["trigger"]["backend"] == "sim":
+            from hil_sim.trigger_twin import TriggerControllerTwin
+
+            self.trigger = TriggerControllerTwin(on_fire=self.world.on_fire)
+            self._closers.append(self.trigger.close)
+        relay = config["relay"]
+        if relay["backend"] == "sim":
+            from hil_sim.hid_relay_twin import HidRelayTwin, TwinBus
+
+            self.relay_serial = "PHNR1"
+            self.hid_bus = TwinBus([HidRelayTwin(self.relay_serial, channels=relay["channels"])])
+        light = config["light_sensor"]
+        if light["backend"] == "sim":
+            from hil_sim.veml7700_twin import Veml7700Twin
+
+            self.light_twin = Veml7700Twin(lambda: light["lux"], address=light["address"], seed=sim["seed"])
+        odo = config["odometry"]
+        if odo["backend"] == "sim":
+            from hil_sim.vehicle_twin import VehicleTwin
+
+            self.can_channel = f"phenorig-sim-{os.getpid()}-{next(_channels)}"
+            self.vehicle = VehicleTwin(self.can_channel, speed_m_s=odo["speed_m_s"], seed=sim["seed"])
+            self._closers.append(self.vehicle.close)
+        if config["usb"]["backend"] == "sim":
+            from hil_sim.usb_twin import UsbTwinBackend, UsbTwinDevice
+
+            self.usb_backend = UsbTwinBackend([
+                UsbTwinDevice(d["vid"], d["pid"], d.get("serial") or None, "phenorig sim", d["name"],
+                              bus=1, address=i + 2, port_numbers=(i + 1,))
+                for i, d in enumerate(config["usb"]["devices"])])
+
+    def _angle_deg(self) -> float:
+        return self.grbl.position_deg if self.grbl is not None else 0.0
 
     @property
     def calibration(self):
@@ -41,7 +90,8 @@ class SimRig:
         return self.scene.truth()
 
     def close(self) -> None:
-        for twin in (self.trigger, self.grbl):
-            if twin is not None:
-                twin.close()
-        self.world.close()
+        while self._closers:
+            try:
+                self._closers.pop()()
+            except Exception:
+                pass

@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("host.demo:main", "scan a simulated plant on the built-in rig, analyse it, print traits beside truth"),
     "scan": ("device.scan:main", "one acquisition session on the configured rig (real or simulated)"),
     "analyze": ("analysis.pipeline:main", "traits of one log: traits.csv, truth.csv, cloud.ply, analysis.rrd"),
+    "doctor": ("device.doctor:main", "check every configured device: present, version, answering"),
 }
 
 
@@ -31,6 +32,8 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "scan":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
         p.add_argument("--out", required=True, help="MCAP log to write")
+    elif name == "doctor":
+        p.add_argument("--config", required=True, help="rig configuration (TOML)")
     elif name == "analyze":
         p.add_argument("log", help="MCAP log")
         p.add_argument("--out", required=True, help="output folder")

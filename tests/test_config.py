@@ -4,6 +4,13 @@ from device import config
 from device.config import ConfigError
 
 
+def test_builtin_aravis_fake_config_is_valid():
+    cfg = config.load(config.builtin("aravis-fake"))
+    assert cfg["cameras"]["backend"] == "aravis"
+    assert cfg["cameras"]["left"]["address"] == "127.0.0.1" and cfg["cameras"]["right"]["address"] == "127.0.0.2"
+    assert all(cfg[s]["backend"] == "sim" for s in ("trigger", "turntable", "relay", "odometry", "light_sensor", "usb"))
+
+
 def test_builtin_sim_config_is_valid():
     cfg = config.load(config.builtin("sim"))
     assert cfg["plan"]["views"] == 8 and cfg["plan"]["step_deg"] == 45.0
@@ -15,9 +22,17 @@ def test_builtin_sim_config_is_valid():
     ("[plan]\nviews = 'eight'\n", r"\[plan\] views must be"),
     ("[plan]\nspeed = 3\n", r"\[plan\] has unknown field 'speed'"),
     ("[lasers]\n", r"unknown section \[lasers\]"),
-    ("[trigger]\nbackend = 'serial'\n", r"\[trigger\] backend 'serial' needs a port"),
+    ("[trigger]\nbackend = 'serial'\n", r"\[trigger\] backend 'serial' needs port"),
     ("[sim]\nrecord_pixel_truth = 1\n", r"record_pixel_truth must be true or false"),
     ("[plan\n", "not valid TOML"),
+    ("[cameras]\nbackend = 'aravis'\n", r"\[cameras.left\] backend 'aravis' needs serial, address or device_id"),
+    ("[cameras.left]\nserial = 3\n", r"\[cameras.left\] serial must be"),
+    ("[relay]\nbackend = 'hid'\n", r"\[relay\] backend 'hid' needs serial or path"),
+    ("[relay]\nnames = { projector_top = 1, led_supply = 1 }\n", r"\[relay\] names must be .*distinct"),
+    ("[relay]\nchannels = 2\n", r"'led_supply' is on channel 3 but the board has 2"),
+    ("[odometry]\nbackend = 'gps'\n", r"\[odometry\] backend must be 'none' or 'sim' or 'can', got 'gps'"),
+    ("[light_sensor]\naddress = 0x90\n", r"\[light_sensor\] address must be a 7-bit I2C address"),
+    ("[usb]\ndevices = [{ name = 'x', vid = 70000, pid = 1 }]\n", r"\[usb\] devices must be"),
 ])
 def test_wrong_fields_get_named(text, message):
     with pytest.raises(ConfigError, match=message):
