@@ -1,7 +1,7 @@
 """Stream stereo pairs out of an MCAP log without loading it whole.
 
 Images and their `/rig/pair` record share the MCAP sequence number (the
-trigger id); a pair is yielded when its record arrives and its images are
+session's pair number, see protocol/topics.py); a pair is yielded when its record arrives and its images are
 freed at once, so memory stays at a few pairs whatever the log's size.
 """
 
@@ -26,7 +26,7 @@ class LogError(UserError, RuntimeError):
 
 @dataclass
 class StereoPair:
-    trigger_id: int
+    sequence: int  # the session's pair number (MCAP sequence), unique in the log
     view: int
     turntable_angle_rad: float
     left: np.ndarray  # HxWx3 uint8 RGB
@@ -111,11 +111,11 @@ class LogReader:
                     seq = message.sequence
                     if channel.topic == topics.PAIR:
                         record = json.loads(message.data)
-                        parts = pending.pop(record["trigger_id"], {})
+                        parts = pending.pop(seq, {})
                         if record.get("dropped") or ("left", None) not in parts or ("right", None) not in parts:
                             continue
                         truth = {f"{c}_{k}": v for (c, k), v in parts.items() if k is not None}
-                        yield StereoPair(record["trigger_id"], record.get("view", 0),
+                        yield StereoPair(seq, record.get("view", 0),
                                          float(record.get("turntable_angle_rad", 0.0)),
                                          parts[("left", None)], parts[("right", None)], truth)
                         continue

@@ -20,6 +20,7 @@ from protocol import images, topics
 from . import __version__
 from .cameras.base import Camera, Frame, FrameTimeout
 from .config import ConfigError, RigConfig
+from .drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from .recorder import McapRecorder
 from .rig import Rig
 
@@ -43,6 +44,7 @@ class ScanSummary:
     drops: int = 0
     seconds: float = 0.0
     angles_deg: list[float] = field(default_factory=list)
+    resumes: int = 0  # views repeated after a device dropped off and came back
 
 
 def wait_frame(camera: Camera, trigger_id: int, timeout_s: float) -> Frame | None:
@@ -80,52 +82,109 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
             truth = rig.sim.truth()
             rec.write_json(topics.SIM_TRUTH, {"traits": {k: v for k, v in truth.items() if k != "params"},
                                               "scene": truth.get("params", {})})
-        trig, cams, tt = rig.trigger, rig.cameras, rig.turntable
-        trig.hello()
-        trig.configure_lines(BOTH_LINES, cfg["trigger"]["pulse_us"])
-        trig.set_strobe(cfg["trigger"]["strobe_delay_us"], cfg["trigger"]["strobe_width_us"])
-        for cam in cams.values():
-            cam.set_exposure(cfg["cameras"]["exposure_s"])
-            cam.set_gain(cfg["cameras"]["gain"])
-            cam.set_trigger("Line0")
-            cam.start()
-        trig.arm()
-        timeout = cfg["cameras"]["frame_timeout_s"]
+        shooter = _Shooter(rig, rec)
+        shooter.start()
         try:
             for view, angle in enumerate(plan.angles_deg):
-                tt.move_to(angle)
-                pos_deg = tt.wait_settled(angle, cfg["turntable"]["settle_tolerance_deg"],
-                                          cfg["turntable"]["move_timeout_s"])
-                now = time.monotonic_ns()
-                rec.write_json(topics.TURNTABLE, {"angle_rad": math.radians(pos_deg), "target_rad": math.radians(angle),
-                                                  "state": "Idle", "settled": True}, now)
-                rec.write_protobuf(topics.TF, images.turntable_transform(math.radians(pos_deg), now), now)
-                trig.fire()
-                ev = trig.wait_event(timeout)
-                rec.write_json(topics.TRIGGER, {
-                    "trigger_id": ev.trigger_id, "controller_us": ev.controller_us,
-                    "strobe_delay_us": cfg["trigger"]["strobe_delay_us"],
-                    "strobe_width_us": cfg["trigger"]["strobe_width_us"], "lines_mask": BOTH_LINES,
-                }, ev.host_ns, ev.trigger_id)
-                frames = {name: wait_frame(cam, ev.trigger_id, timeout) for name, cam in cams.items()}
-                _record_pair(rec, ev.trigger_id, view, math.radians(pos_deg), frames)
-                if all(frames.values()):
-                    summary.pairs += 1
-                else:
-                    summary.drops += 1
+                pos_deg, ok = shooter.shoot_resuming(view, angle)
+                summary.pairs += ok
+                summary.drops += not ok
                 summary.angles_deg.append(pos_deg)
                 if progress:
-                    progress(view + 1, len(plan.angles_deg), pos_deg, all(frames.values()))
+                    progress(view + 1, len(plan.angles_deg), pos_deg, ok)
         finally:
-            trig.disarm()
-            for cam in cams.values():
-                cam.stop()
+            shooter.stop()
+        summary.resumes = shooter.resumes
     summary.seconds = time.monotonic() - t0
     return summary
 
 
-def _record_pair(rec: McapRecorder, trigger_id: int, view: int, angle_rad: float,
+class _Shooter:
+    """Move, settle, fire, pair and record one view; survive a device that drops off and comes back."""
+
+    MAX_RESUMES_PER_VIEW = 3
+    RECONNECT_TIMEOUT_S = 30.0
+
+    def __init__(self, rig: Rig, rec: McapRecorder):
+        self.rig, self.rec, self.cfg = rig, rec, rig.config
+        self.sequence = 0  # session-wide pair number: unique even when the controller restarts its ids
+        self.resumes = 0
+
+    def start(self) -> None:
+        """Configure the controller and cameras, start the cameras, then arm (so frame n answers trigger n)."""
+        trig, c = self.rig.trigger, self.cfg
+        trig.hello()
+        trig.configure_lines(BOTH_LINES, c["trigger"]["pulse_us"])
+        trig.set_strobe(c["trigger"]["strobe_delay_us"], c["trigger"]["strobe_width_us"])
+        for cam in self.rig.cameras.values():
+            cam.set_exposure(c["cameras"]["exposure_s"])
+            cam.set_gain(c["cameras"]["gain"])
+            cam.set_trigger("Line0")
+            cam.start()
+        trig.arm()
+
+    def stop(self) -> None:
+        for dev in (self.rig.trigger, *self.rig.cameras.values()):
+            try:
+                dev.disarm() if dev is self.rig.trigger else dev.stop()
+            except DeviceError:
+                pass  # already gone: nothing to stop
+
+    def shoot_resuming(self, view: int, angle: float) -> tuple[float, bool]:
+        for attempt in range(self.MAX_RESUMES_PER_VIEW + 1):
+            try:
+                return self.shoot(view, angle)
+            except (LinkClosed, DeviceTimeout) as e:
+                if attempt == self.MAX_RESUMES_PER_VIEW:
+                    raise
+                self._fault(str(e), recovered=False)
+                self._recover()
+                self.resumes += 1
+        raise AssertionError("unreachable")
+
+    def _recover(self) -> None:
+        """Reconnect every serial device that lost its link; a restarted controller needs re-arming."""
+        trig, tt = self.rig.trigger, self.rig.turntable
+        if not tt.connected:
+            tt.reconnect(self.RECONNECT_TIMEOUT_S)
+            self._fault("turntable reconnected; view repeated", recovered=True)
+        if not trig.connected:
+            trig.reconnect(self.RECONNECT_TIMEOUT_S)
+            for cam in self.rig.cameras.values():
+                cam.stop()  # restart so the cameras' frame counters match the controller's fresh ids
+            self.start()
+            self._fault("trigger controller reconnected and re-armed; view repeated", recovered=True)
+
+    def _fault(self, reason: str, recovered: bool) -> None:
+        device = reason.split(":", 1)[0] if ":" in reason else "rig"
+        self.rec.write_json(topics.FAULT, {"device": device, "reason": reason, "recovered": recovered})
+
+    def shoot(self, view: int, angle: float) -> tuple[float, bool]:
+        c, rec, tt, trig = self.cfg, self.rec, self.rig.turntable, self.rig.trigger
+        tt.move_to(angle)
+        pos_deg = tt.wait_settled(angle, c["turntable"]["settle_tolerance_deg"], c["turntable"]["move_timeout_s"])
+        now = time.monotonic_ns()
+        rec.write_json(topics.TURNTABLE, {"angle_rad": math.radians(pos_deg), "target_rad": math.radians(angle),
+                                          "state": "Idle", "settled": True}, now)
+        rec.write_protobuf(topics.TF, images.turntable_transform(math.radians(pos_deg), now), now)
+        timeout = c["cameras"]["frame_timeout_s"]
+        trig.fire()
+        ev = trig.wait_event(timeout)
+        self.sequence += 1
+        seq = self.sequence
+        rec.write_json(topics.TRIGGER, {
+            "trigger_id": ev.trigger_id, "controller_us": ev.controller_us,
+            "strobe_delay_us": c["trigger"]["strobe_delay_us"],
+            "strobe_width_us": c["trigger"]["strobe_width_us"], "lines_mask": BOTH_LINES,
+        }, ev.host_ns, seq)
+        frames = {name: wait_frame(cam, ev.trigger_id, timeout) for name, cam in self.rig.cameras.items()}
+        _record_pair(rec, seq, ev.trigger_id, view, math.radians(pos_deg), frames)
+        return pos_deg, all(frames.values())
+
+
+def _record_pair(rec: McapRecorder, seq: int, trigger_id: int, view: int, angle_rad: float,
                  frames: dict[str, Frame | None]) -> None:
+    """Both images (or a fault for each missing one) and the pair record, all under MCAP sequence seq."""
     pair = {"trigger_id": trigger_id, "view": view, "turntable_angle_rad": angle_rad,
             "dropped": not all(frames.values())}
     for name, f in frames.items():
@@ -134,17 +193,15 @@ def _record_pair(rec: McapRecorder, trigger_id: int, view: int, angle_rad: float
                                           "recovered": True})
             continue
         t = time.monotonic_ns()
-        rec.write_image(name, f.image, f.timestamp_ns, t, trigger_id)
+        rec.write_image(name, f.image, f.timestamp_ns, t, seq)
         pair[f"{name}_log_time_ns"] = t
         pair[f"{name}_frame_id"] = f.frame_id
         if "depth" in f.extras:
             rec.write_protobuf(topics.sim_depth_topic(name),
-                               images.raw_image(f.extras["depth"], topics.CAMERA_FRAMES[name], f.timestamp_ns), t,
-                               trigger_id)
+                               images.raw_image(f.extras["depth"], topics.CAMERA_FRAMES[name], f.timestamp_ns), t, seq)
             rec.write_protobuf(topics.sim_labels_topic(name),
-                               images.png_image(f.extras["labels"], topics.CAMERA_FRAMES[name], f.timestamp_ns), t,
-                               trigger_id)
-    rec.write_json(topics.PAIR, pair, sequence=trigger_id)
+                               images.png_image(f.extras["labels"], topics.CAMERA_FRAMES[name], f.timestamp_ns), t, seq)
+    rec.write_json(topics.PAIR, pair, sequence=seq)
 
 
 def main(args) -> int:

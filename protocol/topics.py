@@ -7,9 +7,12 @@ any reader can decode with the standard library. Changing a field here is a
 change of the log format: add fields, never repurpose one.
 
 Message times: MCAP ``log_time`` is the rig's monotonic clock in nanoseconds;
-each message carries the device's own clock where it has one. Image messages
-and their ``/rig/pair`` record share the MCAP ``sequence`` number, which is the
-trigger id, so a reader pairs images by id and never by arrival order.
+each message carries the device's own clock where it has one. A trigger's
+event, its images (and simulator truth) and its ``/rig/pair`` record share the
+MCAP ``sequence`` number: the session's pair number, counted from 1, unique in
+the log even when the controller restarts its own trigger ids (which the
+records carry as ``trigger_id``). A reader pairs images by it, never by arrival
+order.
 """
 
 from __future__ import annotations

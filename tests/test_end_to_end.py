@@ -67,3 +67,41 @@ def test_log_opens_in_an_independent_reader(small_scan):
     for cam in ("left", "right"):  # decoded as images and pinhole cameras, not kept as opaque messages
         assert any(f"/cam/{cam}/image" in c and "Image:buffer" in c for c in chunks)
         assert any(f"/cam/{cam}/calibration" in c and "Pinhole:image_from_camera" in c for c in chunks)
+
+
+@pytest.mark.parametrize("twin_name, device, recovered_text", [
+    ("trigger", "trigger controller", "re-armed"),
+    ("grbl", "turntable", "turntable reconnected"),
+])
+def test_scan_resumes_after_a_device_drops_off(tmp_path, twin_name, device, recovered_text):
+    """Unplug a device's USB link mid-scan; it comes back: the scan reconnects and repeats the view."""
+    import threading
+
+    from analysis.logread import LogReader
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+    from protocol import topics
+
+    cfg = config.load(config.builtin("sim")).with_values(sim={"width": 160, "height": 128},
+                                                         plan={"views": 4, "step_deg": 90.0})
+    with Rig(cfg) as rig:
+        twin = getattr(rig.sim, twin_name)
+
+        def pull_the_cable(i, n, angle, ok):
+            if i == 2:
+                twin.unplug()
+                threading.Timer(0.5, twin.replug).start()
+
+        summary = run_scan(rig, tmp_path / "scan.mcap", progress=pull_the_cable)
+    assert (summary.pairs, summary.drops, summary.resumes) == (4, 0, 1)
+    assert summary.angles_deg == pytest.approx([0, 90, 180, 270], abs=0.05)
+    pairs = list(LogReader(tmp_path / "scan.mcap").pairs())
+    assert [p.view for p in pairs] == [0, 1, 2, 3]
+    assert [p.sequence for p in pairs] == [1, 2, 3, 4]  # unique, though the controller restarted its ids
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "scan.mcap", "rb") as f:
+        faults = [topics.decode_json(m.data) for _, _, m in make_reader(f).iter_messages(topics=[topics.FAULT])]
+    assert any(not f["recovered"] and device in f["reason"] for f in faults)
+    assert any(f["recovered"] and recovered_text in f["reason"] for f in faults)

@@ -29,7 +29,7 @@ def write_log(path, n=3, drop=None):
     return frames
 
 
-def test_pairs_come_back_by_trigger_id(tmp_path):
+def test_pairs_come_back_by_sequence(tmp_path):
     frames = write_log(tmp_path / "a.mcap")
     reader = LogReader(tmp_path / "a.mcap")
     info = reader.info()
@@ -37,16 +37,16 @@ def test_pairs_come_back_by_trigger_id(tmp_path):
     assert info.sim_truth["traits"]["plant_height"] == 0.3
     assert "views = 3" in info.session["config"]
     pairs = list(reader.pairs())
-    assert [p.trigger_id for p in pairs] == [1, 2, 3]
+    assert [p.sequence for p in pairs] == [1, 2, 3]
     for p in pairs:
-        assert np.array_equal(p.left, frames[(p.trigger_id, "left")])
-        assert np.array_equal(p.right, frames[(p.trigger_id, "right")])
-        assert p.turntable_angle_rad == pytest.approx(0.1 * p.trigger_id)
+        assert np.array_equal(p.left, frames[(p.sequence, "left")])
+        assert np.array_equal(p.right, frames[(p.sequence, "right")])
+        assert p.turntable_angle_rad == pytest.approx(0.1 * p.sequence)
 
 
 def test_dropped_pair_is_skipped(tmp_path):
     write_log(tmp_path / "a.mcap", drop=(2, "right"))
-    assert [p.trigger_id for p in LogReader(tmp_path / "a.mcap").pairs()] == [1, 3]
+    assert [p.sequence for p in LogReader(tmp_path / "a.mcap").pairs()] == [1, 3]
 
 
 def test_truncated_log_is_a_clear_error(tmp_path):
