@@ -109,7 +109,6 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "backend": _choice("sim", "i2c", "none"),
         "bus": Field(int, 1, lambda v: v >= 0, "an I2C bus number"),
         "address": Field(int, 0x10, lambda v: 0x03 <= v <= 0x77, "a 7-bit I2C address"),
-        "lux": Field(_NUM, 20_000.0, lambda v: v >= 0, "lux >= 0 (twin)"),
     },
     "usb": {
         "backend": _choice("sim", "libusb", "none"),
@@ -127,6 +126,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "height": Field(int, 1024, lambda v: 64 <= v <= 8192 and v % 2 == 0, "an even number of pixels in 64 .. 8192"),
         "n_leaves": Field(int, 8, lambda v: 1 <= v <= 16, "an integer in 1 .. 16"),
         "record_pixel_truth": Field(bool, True, None, "true or false"),
+        "ambient_lux": Field(_NUM, 500.0, lambda v: 0 <= v <= 150_000, "lux in 0 .. 150000 (sun or room light)"),
     },
 }
 

@@ -39,7 +39,7 @@ class SimRig:
             self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
             self.renderer = StereoRenderer(self.scene, self.optics)
             self.world = SimWorld(self.renderer, self._angle_deg, record_truth=sim["record_pixel_truth"],
-                                  noise_seed=sim["seed"])
+                                  noise_seed=sim["seed"], ambient_lux=sim["ambient_lux"])
             self._closers.append(self.world.close)
         tt = config["turntable"]
         if tt["backend"] == "sim":
@@ -63,7 +63,8 @@ class SimRig:
         if light["backend"] == "sim":
             from hil_sim.veml7700_twin import Veml7700Twin
 
-            self.light_twin = Veml7700Twin(lambda: light["lux"], address=light["address"], seed=sim["seed"])
+            lux = (lambda: self.world.ambient_lux) if self.world else (lambda: sim["ambient_lux"])
+            self.light_twin = Veml7700Twin(lux, address=light["address"], seed=sim["seed"])
         odo = config["odometry"]
         if odo["backend"] == "sim":
             from hil_sim.vehicle_twin import VehicleTwin

@@ -14,9 +14,14 @@ import queue
 import threading
 import time
 
+from .render import AMBIENT_DN_PER_S
+
 # Time from the trigger edge to the start of exposure in the simulated cameras
 # (industrial cameras have a fixed trigger latency of tens to hundreds of us).
 EXPOSURE_LATENCY_US = 100
+
+# The ambient light at which the renderer's ambient term is AMBIENT_DN_PER_S (a lit lab room).
+REFERENCE_AMBIENT_LUX = 500.0
 
 
 class CameraHead:
@@ -69,11 +74,14 @@ class CameraHead:
 class SimWorld:
     """Scene + renderer + the state the twins share (angle source, unplugged cameras)."""
 
-    def __init__(self, renderer, angle_deg_source, record_truth: bool = True, noise_seed: int = 0):
+    def __init__(self, renderer, angle_deg_source, record_truth: bool = True, noise_seed: int = 0,
+                 ambient_lux: float = REFERENCE_AMBIENT_LUX):
         self.renderer = renderer
         self.angle_deg_source = angle_deg_source  # callable: the turntable's physical angle now
         self.record_truth = record_truth
         self.noise_seed = noise_seed  # sensor noise is reproducible: seeded by (seed, frame number)
+        # Sun or room light on the scene: the light sensor twin reads it, and it adds to every exposure.
+        self.ambient_lux = ambient_lux
         self.heads = {
             "left": CameraHead(self, "left", 0b01, clock_offset_ns=1_000_000_000),
             "right": CameraHead(self, "right", 0b10, clock_offset_ns=2_000_000_000),
@@ -126,6 +134,7 @@ class SimWorld:
                 out = self.renderer.render(
                     math.radians(angle_deg), exposure_s=exposure_s, gain=gain,
                     strobe_overlap_s=self.strobe_overlap_s(exposure_s, strobe),
+                    ambient=AMBIENT_DN_PER_S * self.ambient_lux / REFERENCE_AMBIENT_LUX,
                     noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF)
                 self.renders += 1
                 for h, n in group:

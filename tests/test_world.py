@@ -74,3 +74,35 @@ def test_strobe_outside_the_exposure_leaves_the_frame_dark(sim):
     tc.fire()
     dark = world.heads["left"].frames.get(timeout=5.0)["image"]
     assert np.mean(dark) < 0.2 * np.mean(lit)
+
+
+def test_ambient_light_reaches_the_light_sensor_and_the_frames(sim):
+    """One sun for the scene: the VEML7700 twin reads it and unlit frames brighten with it."""
+    from device import config
+    from device.drivers.veml7700 import Veml7700
+    from device.sim_rig import SimRig
+
+    world, tc = sim
+    tc.configure_lines(0b11, 100)
+    tc.arm()
+    tc.set_strobe(5000, 100)  # strobe after the exposure: ambient light only
+
+    def unlit_mean():
+        tc.fire()
+        return float(np.mean(world.heads["left"].frames.get(timeout=5.0)["image"]))
+
+    world.ambient_lux = 2000.0
+    dim = unlit_mean()
+    world.ambient_lux = 20000.0
+    bright = unlit_mean()
+    assert 5 < bright / dim < 12  # 10x the light, less the read-noise floor and clipping
+
+    cfg = config.load(config.builtin("sim")).with_values(sim={"width": 160, "height": 128, "ambient_lux": 1234.0})
+    rig = SimRig(cfg)
+    try:
+        lux = Veml7700(rig.light_twin).open().read_lux(auto=True)
+        assert lux == pytest.approx(1234.0, rel=0.03)
+        rig.world.ambient_lux = 40000.0
+        assert Veml7700(rig.light_twin).open().read_lux(auto=True) == pytest.approx(40000.0, rel=0.03)
+    finally:
+        rig.close()
