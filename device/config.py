@@ -116,9 +116,25 @@ SCHEMA: dict[str, dict[str, Any]] = {
                          "a list of {name, vid, pid, serial} tables with distinct lower_case names"),
     },
     "plan": {
+        "mode": _choice("turntable", "free_run", "distance", "single"),
+        # turntable: step and shoot
         "views": Field(int, 8, lambda v: 1 <= v <= 360, "an integer in 1 .. 360"),
         "step_deg": Field(_NUM, 45.0, lambda v: 0 < v <= 360, "degrees in (0, 360]"),
         "start_deg": Field(_NUM, 0.0, None, "degrees"),
+        "projection": _choice("off", "on", "both"),  # random-dot projectors per view (paper 004)
+        # free_run: pairs at a rate; distance: one pair every spacing_m of travel (odometry)
+        "rate_hz": Field(_NUM, 14.0, lambda v: 0 < v <= 200, "pairs per second in (0, 200]"),
+        "spacing_m": Field(_NUM, 0.2, lambda v: 0 < v <= 100, "metres in (0, 100]"),
+        "pairs": Field(int, 0, lambda v: v >= 0, "a number of pairs (0: until stopped or duration_s)"),
+        "duration_s": Field(_NUM, 0.0, lambda v: v >= 0, "seconds (0: until stopped or pairs)"),
+    },
+    "light": {
+        "dimming": Field(list, [1.0, 1.0], lambda v: 1 <= len(v) <= 8 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1 for x in v),
+            "a list of 1 .. 8 LED levels in 0 .. 1, one per PWM channel"),
+        "projector_relays": Field(list, ["projector_top", "projector_side"],
+                                  lambda v: all(isinstance(x, str) for x in v), "a list of relay names"),
+        "auto_exposure": Field(bool, False, None, "true or false"),
     },
     "sim": {
         "seed": Field(int, 0, lambda v: v >= 0, "an integer >= 0"),
@@ -127,6 +143,9 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "n_leaves": Field(int, 8, lambda v: 1 <= v <= 16, "an integer in 1 .. 16"),
         "record_pixel_truth": Field(bool, True, None, "true or false"),
         "ambient_lux": Field(_NUM, 500.0, lambda v: 0 <= v <= 150_000, "lux in 0 .. 150000 (sun or room light)"),
+        "scene": _choice("turntable", "field"),
+        "wind_m_s": Field(_NUM, 0.0, lambda v: 0 <= v <= 20, "metres per second in 0 .. 20 (field scene)"),
+        "n_plants": Field(int, 12, lambda v: 1 <= v <= 200, "an integer in 1 .. 200 (field scene)"),
     },
 }
 
@@ -219,7 +238,16 @@ def parse(text: str, source: str = "config") -> RigConfig:
         for side in ("left", "right"):
             if not any(sections["cameras"][side].values()):
                 raise ConfigError(f"{source}: [cameras.{side}] backend 'aravis' needs serial, address or device_id")
-    relay = sections["relay"]
+    light, relay = sections["light"], sections["relay"]
+    if relay["backend"] != "none":
+        unknown = [r for r in light["projector_relays"] if r not in relay["names"]]
+        if unknown:
+            raise ConfigError(f"{source}: [light] projector_relays: no relay named '{unknown[0]}' in [relay] names")
+    plan = sections["plan"]
+    if plan["mode"] == "distance" and sections["odometry"]["backend"] == "none":
+        raise ConfigError(f"{source}: [plan] mode 'distance' needs odometry ([odometry] backend is 'none')")
+    if plan["mode"] == "turntable" and sections["turntable"]["backend"] == "none":
+        raise ConfigError(f"{source}: [plan] mode 'turntable' needs a turntable ([turntable] backend is 'none')")
     if relay["backend"] != "none":
         too_high = [n for n, ch in relay["names"].items() if relay["backend"] == "sim" and ch > relay["channels"]]
         if too_high:

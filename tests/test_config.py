@@ -33,6 +33,11 @@ def test_builtin_sim_config_is_valid():
     ("[odometry]\nbackend = 'gps'\n", r"\[odometry\] backend must be 'none' or 'sim' or 'can', got 'gps'"),
     ("[light_sensor]\naddress = 0x90\n", r"\[light_sensor\] address must be a 7-bit I2C address"),
     ("[usb]\ndevices = [{ name = 'x', vid = 70000, pid = 1 }]\n", r"\[usb\] devices must be"),
+    ("[plan]\nmode = 'distance'\n", r"mode 'distance' needs odometry"),
+    ("[plan]\nmode = 'turntable'\n[turntable]\nbackend = 'none'\n", r"mode 'turntable' needs a turntable"),
+    ("[light]\nprojector_relays = ['laser']\n", r"no relay named 'laser'"),
+    ("[light]\ndimming = [1.5]\n", r"\[light\] dimming must be a list of 1 .. 8 LED levels"),
+    ("[sim]\nscene = 'forest'\n", r"\[sim\] scene must be 'turntable' or 'field'"),
 ])
 def test_wrong_fields_get_named(text, message):
     with pytest.raises(ConfigError, match=message):
