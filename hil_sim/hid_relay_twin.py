@@ -8,8 +8,9 @@ the driver. Several twins sit on a TwinBus, whose ``enumerate`` and
 ``device`` stand in for ``hid.enumerate`` and ``hid.device``.
 
 Faults: ``unplug()`` (calls fail as hidapi's do: OSError, or -1 from
-send_feature_report), ``stick(channel)`` (a welded relay that ignores
-commands), ``corrupt_next_read()`` (one garbled state report).
+send_feature_report), ``replug()`` (back in enumeration, powered up with every
+relay off, handles opened before stay dead), ``stick(channel)`` (a welded relay
+that ignores commands), ``corrupt_next_read(count)`` (garbled state reports).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ class HidRelayTwin:
         self.is_open = False
         self.unplugged = False
         self._stuck: set[int] = set()
-        self._corrupt = False
+        self._corrupt = 0
 
     # ---- faults ---------------------------------------------------------
     def unplug(self) -> None:
@@ -43,8 +44,19 @@ class HidRelayTwin:
     def stick(self, channel: int) -> None:
         self._stuck.add(channel)
 
-    def corrupt_next_read(self) -> None:
-        self._corrupt = True
+    def replug(self, path: bytes | None = None) -> None:
+        """Plugged in again: enumerated (at ``path`` if given: hidraw numbers change), relays off
+        as after power-up. Handles from before stay closed, as a removed device's fd does."""
+        self.unplugged = False
+        self.is_open = False
+        self.state = 0
+        self._corrupt = 0
+        if path is not None:
+            self.path = path
+
+    def corrupt_next_read(self, count: int = 1) -> None:
+        """The next `count` state reports come back garbled."""
+        self._corrupt = count
 
     # ---- hid.device calls -----------------------------------------------
     def open(self, vendor_id: int = 0, product_id: int = 0, serial_number: str | None = None) -> None:
@@ -97,7 +109,7 @@ class HidRelayTwin:
             raise OSError("read error")
         data = list(self.serial.encode("ascii")) + [0, 0, self.state]
         if self._corrupt:
-            self._corrupt = False
+            self._corrupt -= 1
             data = [0xFF, 0x13, 0x00, 0x7F, 0xA5, 0x00, 0x00, 0xFF]
         return ([0] + data)[:length]
 

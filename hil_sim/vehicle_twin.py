@@ -5,7 +5,9 @@ the WBSD bytes every period (100 ms on a real tractor). It packs the bytes with
 struct from the ISO 11783-7 layout rather than from the DBC, so a test that
 runs it against the cantools driver checks the DBC too. Faults a real bus
 shows: silence (stop_bus), malformed frames, the distance counter wrapping at
-4 211 081 215 mm and an ECU zeroing it.
+4 211 081 215 mm and an ECU zeroing it. ``FlakyBusFactory`` is the receiver's
+side: a bus_factory whose real python-can buses fail recv on demand (interface
+down, USB-CAN adapter pulled) and which can refuse to open new ones for a while.
 """
 
 from __future__ import annotations
@@ -188,3 +190,59 @@ class VehicleTwin:
             if next_t < now:
                 next_t = now + self.period_s
             self._stop_event.wait(max(0.0, next_t - self._clock()))
+
+
+class FlakyBus:
+    """A real python-can bus whose recv raises can.CanOperationError once told to, like a downed interface."""
+
+    def __init__(self, bus: can.BusABC):
+        self.bus = bus
+        self.failing = False
+        self.shut_down = False
+
+    def fail(self) -> None:
+        """recv raises from now on (a dead socket stays dead; the driver must open a new bus)."""
+        self.failing = True
+
+    def recv(self, timeout=None):
+        if self.failing:
+            raise can.CanOperationError("Network is down [Errno 100] (twin: interface failed)")
+        return self.bus.recv(timeout=timeout)
+
+    def send(self, msg, timeout=None):
+        if self.failing:
+            raise can.CanOperationError("Network is down [Errno 100] (twin: interface failed)")
+        return self.bus.send(msg, timeout=timeout)
+
+    def shutdown(self) -> None:
+        self.shut_down = True
+        self.bus.shutdown()
+
+
+class FlakyBusFactory:
+    """Stands in for can.Bus as a driver's bus_factory: each call opens a virtual bus on the channel.
+
+    ``buses`` lists what was opened; ``refuse(n)`` makes the next n opens raise OSError (n=None: all,
+    until ``refuse(0)``), as opening can0 does while the adapter is unplugged."""
+
+    def __init__(self):
+        self.buses: list[FlakyBus] = []
+        self.refused = 0
+        self._refuse: int | None = 0
+
+    def refuse(self, n: int | None) -> None:
+        self._refuse = n
+
+    def __call__(self, channel, interface="virtual", **kw) -> FlakyBus:
+        if self._refuse is None or self._refuse > 0:
+            if self._refuse is not None:
+                self._refuse -= 1
+            self.refused += 1
+            raise OSError(19, f"No such device (twin: {channel} not there)")
+        bus = FlakyBus(can.Bus(channel=channel, interface="virtual", **kw))
+        self.buses.append(bus)
+        return bus
+
+    def fail_current(self) -> None:
+        """The bus opened last fails, as when the interface goes down under a running reader."""
+        self.buses[-1].fail()

@@ -11,6 +11,11 @@ The constants are written out here rather than imported from the driver so the
 twin is an independent statement of the datasheet (hil_sim does not import
 device.drivers), and a driver mistake shows up as a wrong lux in the tests.
 
+Faults: ``unplug()`` / ``replug()`` (the sensor loses power with the cable, so
+it comes back with the power-on registers: shut down, gain x1, 100 ms; whatever
+the driver configured is gone), ``nack_next(count)`` (transactions NACKed while
+the sensor stays powered, as a marginal bus does), ``set_id()``.
+
 Not modelled: timing (a read returns a sample of the current setting at once;
 tests check the driver's waits through its injected sleep), the threshold
 interrupt (ALS_INT reads 0), power saving's longer refresh, the WHITE channel's
@@ -59,12 +64,14 @@ class Veml7700Twin:
         self.noise = noise
         self.max_resolution_lx = max_resolution_lx
         self._rng = random.Random(seed)
-        # Power-on values: gain x1, 100 ms, shut down (ALS_SD = 1).
-        self.registers = {0x00: 0x0001, 0x01: 0x0000, 0x02: 0x0000, 0x03: 0x0000, 0x06: 0x0000,
-                          0x07: DEFAULT_ID}
+        self.id_value = DEFAULT_ID
+        self.registers = {}
+        self._power_on()
         self.log = []  # (op, address, register, value) for every call that reached the bus
         self.unplugged = False
         self.closed = False
+        self._nacks = 0
+        self.power_ups = 1
 
     # ---- fault injection ------------------------------------------------
     def unplug(self):
@@ -72,10 +79,23 @@ class Veml7700Twin:
         self.unplugged = True
 
     def replug(self):
+        """Plugged in again: powered up afresh, so every register holds its power-on value."""
         self.unplugged = False
+        self._power_on()
+        self.power_ups += 1
+
+    def nack_next(self, count=1):
+        """The next `count` transactions fail with a NACK; the sensor keeps power and registers."""
+        self._nacks = count
 
     def set_id(self, value):
-        self.registers[0x07] = value & 0xFFFF
+        self.id_value = value & 0xFFFF
+        self.registers[0x07] = self.id_value
+
+    def _power_on(self):
+        # Power-on values (datasheet): gain x1, 100 ms, shut down (ALS_SD = 1); thresholds and PSM 0.
+        self.registers = {0x00: 0x0001, 0x01: 0x0000, 0x02: 0x0000, 0x03: 0x0000, 0x06: 0x0000,
+                          0x07: self.id_value}
 
     # ---- model ----------------------------------------------------------
     @property
@@ -127,4 +147,7 @@ class Veml7700Twin:
         if self.closed:
             raise OSError(errno.EBADF, os.strerror(errno.EBADF))
         if self.unplugged or i2c_addr != self.address:
+            raise OSError(errno.EREMOTEIO, os.strerror(errno.EREMOTEIO))
+        if self._nacks:
+            self._nacks -= 1
             raise OSError(errno.EREMOTEIO, os.strerror(errno.EREMOTEIO))

@@ -21,7 +21,7 @@ from device.drivers.can_odometry import (
     wbsd_message,
 )
 from device.drivers.errors import DeviceError, DeviceTimeout, LinkClosed
-from hil_sim.vehicle_twin import VehicleTwin, wbsd_payload
+from hil_sim.vehicle_twin import FlakyBusFactory, VehicleTwin, wbsd_payload
 
 # 1.5 m/s = 1500 = 0x05DC; 123.456 m = 123456 = 0x0001E240; power time n/a; forward | key not off << 2 | n/a | n/a
 KNOWN_FRAME = bytes([0xDC, 0x05, 0x40, 0xE2, 0x01, 0x00, 0xFF, 0xF5])
@@ -349,3 +349,84 @@ def test_bus_that_cannot_open_is_a_device_error():
 
     with pytest.raises(DeviceError, match="odometry.*can0.*cannot open"):
         CanOdometry("can0", bus_factory=refuse)
+
+
+# ---- the bus going quiet, and the bus object failing ----------------------
+def test_bus_stopped_then_resumed_distance_carries_on_without_a_jump(channel):
+    with listen(channel) as odo, drive(channel, speed_m_s=1.5, noise_m_s=0.0) as twin:
+        assert wait_until(lambda: odo.frames_decoded >= 3)
+        twin.stop_bus()
+        assert wait_until(lambda: odo.stale)
+        d_quiet = odo.distance_m
+        time.sleep(0.1)
+        assert odo.distance_m == d_quiet  # nothing counted while nothing arrives
+        twin.resume()  # the vehicle kept moving: the first frame after the gap carries that travel
+        assert wait_until(lambda: not odo.stale)
+        odo.check()
+        assert odo.distance_m > d_quiet + 0.2  # ~0.3 m driven during the 0.15 s + 0.1 s gap
+        assert abs(twin.distance_m - odo.distance_m) < 0.1  # counted once: no jump beyond the real travel
+        assert odo.jumps_rejected == 0 and odo.resets_seen == 0
+        before = odo.distance_m
+        assert odo.wait_distance(0.1, timeout_s=2.0) >= before + 0.1 - 1e-9
+
+
+def test_bus_failure_is_link_closed_then_reconnect_recreates_it_and_distance_continues(channel):
+    factory = FlakyBusFactory()
+    with listen(channel, name="wheel odometry", bus_factory=factory) as odo, \
+            drive(channel, speed_m_s=1.5, noise_m_s=0.0) as twin:
+        assert wait_until(lambda: odo.frames_decoded >= 3)
+        assert odo.connected and odo.reconnects == 0
+        factory.fail_current()
+        assert wait_until(lambda: not odo.connected)
+        with pytest.raises(LinkClosed, match=rf"wheel odometry \(CAN virtual:{channel}\).*Network is down"):
+            odo.check()
+        with pytest.raises(LinkClosed, match="wheel odometry.*reconnect"):
+            odo.wait_distance(0.1, timeout_s=1.0)
+        d_down = odo.distance_m
+        factory.refuse(2)  # the interface is not back for the first two tries
+        odo.reconnect(timeout_s=2.0, backoff=(0.01, 0.02))
+        assert odo.connected and odo.reconnects == 1
+        assert factory.refused == 2 and len(factory.buses) == 2 and factory.buses[0].shut_down
+        n = odo.frames_decoded
+        assert wait_until(lambda: odo.frames_decoded > n + 2)
+        odo.check()
+        assert odo.distance_m > d_down  # carried on from where it was, not from zero
+        assert abs(twin.distance_m - odo.distance_m) < 0.1  # travel while down counted once
+        assert odo.jumps_rejected == 0 and odo.resets_seen == 0
+        before = odo.distance_m
+        assert odo.wait_distance(0.1, timeout_s=2.0) >= before + 0.1 - 1e-9
+
+
+def test_bus_that_stays_away_is_a_device_timeout_naming_the_device(channel):
+    factory = FlakyBusFactory()
+    odo = listen(channel, name="wheel odometry", bus_factory=factory)
+    try:
+        factory.fail_current()
+        assert wait_until(lambda: not odo.connected)
+        factory.refuse(None)
+        t0 = time.monotonic()
+        with pytest.raises(DeviceTimeout, match=r"wheel odometry \(CAN virtual.*within 0.2 s.*cannot open"):
+            odo.reconnect(timeout_s=0.2, backoff=(0.02, 0.05))
+        assert time.monotonic() - t0 < 0.6  # bounded
+        assert factory.refused >= 4 and not odo.connected and odo.reconnects == 0
+        with pytest.raises(LinkClosed, match="wheel odometry"):
+            odo.check()
+    finally:
+        odo.close()
+
+
+def test_reconnect_of_a_working_bus_that_cannot_reopen_is_not_connected(channel):
+    factory = FlakyBusFactory()
+    odo = listen(channel, bus_factory=factory)
+    try:
+        factory.refuse(None)
+        with pytest.raises(DeviceTimeout):
+            odo.reconnect(timeout_s=0.05, backoff=(0.01, 0.02))
+        assert not odo.connected and factory.buses[0].shut_down
+        with pytest.raises(LinkClosed, match="not reopened"):
+            odo.check()
+        factory.refuse(0)
+        odo.reconnect(timeout_s=1.0, backoff=(0.01, 0.02))
+        assert odo.connected and odo.reconnects == 1
+    finally:
+        odo.close()

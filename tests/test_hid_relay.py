@@ -3,7 +3,7 @@
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from device.drivers.errors import DeviceError, LinkClosed
+from device.drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from device.drivers.hid_relay import HidRelay, RelayNameError, parse_state_report
 from hil_sim.hid_relay_twin import HidRelayTwin, TwinBus
 
@@ -143,6 +143,110 @@ def test_corrupt_read_is_a_clear_error(rig):
     with pytest.raises(DeviceError, match="PHNR1.*no readable serial"):
         relay.get(1)
     assert relay.get(1) is False  # the next read is clean
+
+
+def test_one_corrupt_read_back_is_counted_and_survived(rig):
+    bus, relay = rig
+    bus.twins[0].corrupt_next_read()
+    relay.set("led_supply", True)  # the read-back after the switch is garbled once
+    assert relay.counters["corrupt_reads"] == 1
+    assert bus.twins[0].state == 0b100 and relay.get("led_supply")
+    bus.twins[0].corrupt_next_read(2)
+    relay.all_off()
+    assert relay.counters["corrupt_reads"] == 3 and bus.twins[0].state == 0
+
+
+def test_corrupt_read_back_three_times_fails_the_set(rig):
+    bus, relay = rig
+    bus.twins[0].corrupt_next_read(3)  # the first read and both retries
+    with pytest.raises(DeviceError, match="PHNR1.*no readable serial"):
+        relay.set("led_supply", True)
+    assert relay.counters["corrupt_reads"] == 3
+    relay.set("led_supply", False)  # the link goes on
+    assert relay.connected
+
+
+class FakeTime:
+    """clock/sleep for reconnect(): sleeping advances the clock at once and is logged."""
+
+    def __init__(self):
+        self.t, self.sleeps = 0.0, []
+
+    def clock(self):
+        return self.t
+
+    def sleep(self, s):
+        self.sleeps.append(round(s, 6))
+        self.t += s
+
+
+def test_unplug_replug_reconnect_restores_the_relays():
+    bus = TwinBus([HidRelayTwin("PHNR1", channels=4), HidRelayTwin("PHNR2", channels=2)])
+    relay = HidRelay(serial="PHNR1", names=NAMES, device_factory=bus.device, enumerate_fn=bus.enumerate)
+    board = bus.twins[0]
+    relay.set("projector_top", True)
+    relay.set("strobe_power", True)
+    relay.set("led_supply", False)
+    assert relay.connected and relay.reconnects == 0
+    board.unplug()
+    with pytest.raises(LinkClosed, match="relay board PHNR1"):
+        relay.get("projector_top")
+    assert not relay.connected
+    with pytest.raises(LinkClosed, match="relay board PHNR1.*reconnect"):
+        relay.set("projector_side", True)  # refused at once: nothing sent to a missing board
+    with pytest.raises(LinkClosed):
+        relay.set("strobe_power", False)  # meant off while away: must not come back on
+    board.replug(path=b"twin-hidrelay:renumbered")  # powers up all off, at another hidraw path
+    assert board.state == 0
+    relay.reconnect(timeout_s=1.0, backoff=(0.01, 0.05))
+    assert relay.connected and relay.reconnects == 1
+    assert relay.path == b"twin-hidrelay:renumbered"
+    assert board.state == 0b0001  # projector_top back on; the failed on and the failed off not replayed
+    assert bus.twins[1].state == 0  # the other board was not touched
+    relay.set("projector_side", True)  # works again
+    assert board.state == 0b0011
+    relay.close()
+
+
+def test_reconnect_waits_with_backoff_until_the_board_is_back():
+    ft = FakeTime()
+    bus = TwinBus([HidRelayTwin("PHNR1", channels=4)])
+    relay = HidRelay(serial="PHNR1", names=NAMES, device_factory=bus.device, enumerate_fn=bus.enumerate,
+                     clock=ft.clock, sleep=ft.sleep)
+    relay.set("led_supply", True)
+    bus.twins[0].unplug()
+
+    def sleep_then_replug(s):
+        ft.sleep(s)
+        if len(ft.sleeps) == 3:
+            bus.twins[0].replug()
+    relay._sleep = sleep_then_replug
+    relay.reconnect(timeout_s=5.0, backoff=(0.1, 0.3))
+    assert ft.sleeps == [0.1, 0.2, 0.3]  # doubling, capped
+    assert bus.twins[0].state == 0b100 and relay.reconnects == 1
+
+
+def test_board_that_stays_away_is_a_device_timeout_naming_it():
+    ft = FakeTime()
+    bus = TwinBus([HidRelayTwin("PHNR1", channels=4), HidRelayTwin("PHNR2", channels=2)])
+    relay = HidRelay(serial="PHNR1", device_factory=bus.device, enumerate_fn=bus.enumerate,
+                     clock=ft.clock, sleep=ft.sleep)
+    bus.twins[0].unplug()
+    with pytest.raises(DeviceTimeout, match=r"relay board PHNR1.*within 0.5 s.*no HID relay board with serial 'PHNR1'"):
+        relay.reconnect(timeout_s=0.5, backoff=(0.1, 0.2))
+    assert ft.t == pytest.approx(0.5)  # bounded: no attempt after the deadline
+    assert not relay.connected and relay.reconnects == 0
+
+
+def test_reconnect_to_a_board_with_a_stuck_relay_fails_at_once(rig):
+    bus, relay = rig
+    relay.set("led_supply", True)
+    bus.twins[0].unplug()
+    bus.twins[0].replug()
+    bus.twins[0].stick(3)
+    with pytest.raises(DeviceError, match="'led_supply' \\(channel 3\\) did not switch on") as info:
+        relay.reconnect(timeout_s=5.0, backoff=(0.01, 0.02))
+    assert not isinstance(info.value, DeviceTimeout)  # not retried for 5 s: a welded relay will not heal
 
 
 def test_wrong_name_or_channel_is_a_clear_error(rig):

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from device.drivers.errors import DeviceError, LinkClosed
+from device.drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from device.drivers.veml7700 import (AUTO_LADDER, GAIN_CODES, IT_CODES, SensorSaturated, Veml7700,
                                      conf_word, counts_to_lux, resolution)
 from hil_sim.veml7700_twin import Veml7700Twin, linear_lux
@@ -211,3 +211,102 @@ def test_twin_and_driver_agree(true_lux, setting):
         return  # outside the range auto_range accepts
     # one count of quantisation at >= 100 counts, amplified a little by the correction's slope
     assert counts_to_lux(raw, *setting) == pytest.approx(true_lux, rel=0.03)
+
+
+# ---- link loss and reconnect ----------------------------------------------
+def test_unplug_then_replug_and_reconnect_rewrites_the_configuration():
+    drv, twin, _ = make(lux=500.0, noise=0.0)
+    drv.open()
+    drv.configure(2.0, 200)
+    drv.read_lux()
+    assert drv.connected and drv.reconnects == 0
+    twin.unplug()
+    with pytest.raises(LinkClosed, match=r"light sensor \(VEML7700.*address 0x10\).*ALS"):
+        drv.read_lux()
+    assert not drv.connected
+    n = len(twin.log)
+    with pytest.raises(LinkClosed, match=r"light sensor \(VEML7700.*reconnect"):
+        drv.read_lux()  # refused at once: the sensor may have lost its setting
+    twin.replug()
+    assert twin.registers[0x00] == 0x0001  # powered up shut down at x1, 100 ms
+    drv.reconnect(timeout_s=1.0, backoff=(0.01, 0.05))
+    assert twin.log[n:n + 3] == [
+        ("read_word", 0x10, 0x07, 0xC481),    # ID check
+        ("write_word", 0x10, 0x03, 0x0000),   # power saving off
+        ("write_word", 0x10, 0x00, 0x0840),   # x2, 200 ms again, powered on
+    ]
+    assert drv.connected and drv.reconnects == 1
+    assert (twin.gain, twin.integration_ms) == (2.0, 200)
+    assert drv.read_lux() == pytest.approx(500.0, rel=1e-3)
+
+
+def test_one_nack_while_the_sensor_stays_is_link_closed_and_reconnect_resumes():
+    drv, twin, clock = make(lux=200.0, noise=0.0)
+    drv.open()
+    drv.configure(1.0, 100)
+    drv.read_lux()
+    twin.nack_next(1)
+    with pytest.raises(LinkClosed, match="address 0x10.*Remote I/O"):
+        drv.read_lux()
+    assert not drv.connected and twin.power_ups == 1  # the sensor itself never went away
+    t0 = clock.t
+    drv.reconnect(timeout_s=1.0, backoff=(0.01, 0.05))
+    assert clock.t == t0  # the first attempt answered: no backoff wait
+    assert drv.read_lux() == pytest.approx(200.0, rel=1e-3)
+    assert twin.registers[0x00] == 0x0000
+
+
+def test_sensor_that_stays_away_is_a_device_timeout_after_the_bounded_time():
+    drv, twin, clock = make()
+    drv.open()
+    twin.unplug()
+    start = clock.t
+    with pytest.raises(DeviceTimeout, match=r"light sensor \(VEML7700.*address 0x10\).*within 1 s"):
+        drv.reconnect(timeout_s=1.0, backoff=(0.1, 0.4))
+    assert clock.t - start == pytest.approx(1.0)  # never sleeps past the deadline
+    sleeps = [e[1] for e in clock.log if e[0] == "sleep"]
+    assert sleeps[:4] == [0.1, 0.2, 0.4, 0.3]  # doubling, capped at 0.4, the last one cut to the deadline
+    assert not drv.connected and drv.reconnects == 0
+
+
+def test_reconnect_to_a_wrong_device_fails_at_once():
+    drv, twin, clock = make()
+    drv.open()
+    twin.unplug()
+    twin.set_id(0x0060)
+    twin.replug()
+    start = clock.t
+    with pytest.raises(DeviceError, match="ID register reads 0x0060") as info:
+        drv.reconnect(timeout_s=5.0, backoff=(0.1, 0.4))
+    assert not isinstance(info.value, DeviceTimeout) and clock.t == start
+
+
+def test_reconnect_reopens_an_own_bus_that_was_gone_and_keeps_a_shutdown():
+    twin = Veml7700Twin(lambda: 500.0)
+    clock = FakeClock()
+    available = []
+
+    def factory(n):
+        if not available:
+            raise FileNotFoundError(2, "No such file or directory", f"/dev/i2c-{n}")
+        twin.closed = False  # a fresh handle on /dev/i2c-1
+        return twin
+    available.append(True)
+    drv = Veml7700(1, bus_factory=factory, sleep=clock.sleep, clock=clock.clock)
+    drv.open()
+    drv.shutdown()
+    twin.unplug()
+    available.clear()
+    with pytest.raises(LinkClosed):
+        drv.configure(1.0, 100)
+    assert drv.gain == 0.125  # the failed configure did not take
+
+    def sleep_then_back(s):
+        clock.sleep(s)
+        if not available:  # back during the first backoff wait
+            available.append(True)
+            twin.replug()
+    drv._sleep = sleep_then_back
+    drv.reconnect(timeout_s=2.0, backoff=(0.1, 0.4))
+    assert drv.reconnects == 1 and twin.registers[0x00] == 0x1001  # rewritten, and left shut down as asked
+    assert drv.read_lux() == pytest.approx(500.0, rel=0.02)

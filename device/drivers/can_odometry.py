@@ -11,6 +11,12 @@ went quiet instead of serving an old speed as if it were current.
 The byte layout lives in ``protocol/odometry.dbc`` (sources cited there) and
 is decoded with cantools; receivers match the PGN, not the whole CAN id, so any
 source address works unless ``source_address`` pins one.
+
+Two different failures: a quiet bus (the ECU stops sending; ``stale``, cleared
+by the next frame) and a failed bus object (recv raises: interface down, USB
+adapter unplugged), which is LinkClosed until ``reconnect()`` recreates the bus
+through ``bus_factory``. Either way the travelled distance carries on from the
+ECU's absolute counter, so travel during the gap is counted, not lost or doubled.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from functools import lru_cache
 import can
 import cantools
 
-from .errors import DeviceError, DeviceTimeout, LinkClosed
+from .errors import DeviceError, DeviceTimeout, DeviceUnavailable, LinkClosed
+from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -168,15 +175,36 @@ class CanOdometry:
         self.resets_seen = 0
         self.jumps_rejected = 0
         self.last_decode_error: str | None = None
+        self.reconnects = 0
         mask = 0x03FFFF00 | (0xFF if source_address is not None else 0)
         filters = [{"can_id": WBSD_PGN << 8 | (source_address or 0), "can_mask": mask, "extended": True}]
+        self._bus_factory = bus_factory
+        self._bus_kwargs = {"channel": channel, "interface": interface, "bitrate": bitrate, "can_filters": filters}
+        self._bus = self._open_bus()
+        self._start_reader()
+
+    def _open_bus(self):
         try:
-            self._bus = bus_factory(channel=channel, interface=interface, bitrate=bitrate, can_filters=filters)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise DeviceError(f"{self._who()}: cannot open CAN bus: {e}") from e
+            return self._bus_factory(**self._bus_kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as e:  # reconnect() retries DeviceUnavailable
+            raise DeviceUnavailable(f"{self._who()}: cannot open CAN bus: {e}") from e
+
+    def _start_reader(self) -> None:
+        """One reader thread per bus object; it gets its bus and stop event so a replaced one never
+        touches the new bus."""
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read_loop, name=f"{name}-can-reader", daemon=True)
+        self._thread = threading.Thread(target=self._read_loop, args=(self._bus, self._stop),
+                                        name=f"{self.name}-can-reader", daemon=True)
         self._thread.start()
+
+    def _stop_reader(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        try:
+            self._bus.shutdown()
+        except Exception:
+            pass
 
     # ---- lifecycle ------------------------------------------------------
     def close(self) -> None:
@@ -185,13 +213,35 @@ class CanOdometry:
                 return
             self._closed = True
             self._cond.notify_all()
-        self._stop.set()
-        if self._thread is not threading.current_thread():
-            self._thread.join(timeout=2.0)
-        try:
-            self._bus.shutdown()
-        except Exception:
-            pass
+        self._stop_reader()
+
+    @property
+    def connected(self) -> bool:
+        """True while the bus object works and close() was not called (a quiet bus is `stale`, not this)."""
+        with self._cond:
+            return not self._closed and self._link_error is None
+
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
+        """Recreate the bus through bus_factory (exponential backoff) and restart the reader.
+
+        The travelled distance, counters and on_distance registrations carry on: the next frame's
+        counter is folded in against the last one seen, so travel while the bus was down is counted
+        once (wraps, ECU resets and implausible jumps handled as ever). `stale` until that frame.
+        DeviceTimeout naming the device if the bus cannot be opened within timeout_s.
+        """
+        with self._cond:
+            if self._link_error is None:  # called on a working bus: it is down from here until reopened
+                self._link_error = "CAN bus shut down by reconnect(), not reopened yet"
+            self._cond.notify_all()
+        self._stop_reader()
+        bus = retry_with_backoff(self._open_bus, self._who(), timeout_s, backoff)
+        with self._cond:
+            self._bus = bus
+            self._link_error = None
+            self._closed = False
+            self.reconnects += 1
+        self._start_reader()
+        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
 
     def __enter__(self):
         return self
@@ -382,15 +432,15 @@ class CanOdometry:
             return f"no WBSD frame for {age:.2f} s: bus stopped or ECU off"
         return f"frames arrive, speed {self._speed} m/s: the vehicle is standing"
 
-    def _read_loop(self) -> None:
-        while not self._stop.is_set():
+    def _read_loop(self, bus, stop: threading.Event) -> None:
+        while not stop.is_set():
             try:
-                msg = self._bus.recv(timeout=self.poll_s)
+                msg = bus.recv(timeout=self.poll_s)
             except Exception as e:  # can.CanError, OSError: interface down, adapter unplugged
                 with self._cond:
-                    if not self._closed:
-                        self._link_error = f"CAN receive failed: {e}"
-                        log.error("%s", self._link_error)
+                    if not self._closed and not stop.is_set():
+                        self._link_error = f"CAN receive failed: {e}; reconnect() to recreate the bus"
+                        log.error("%s: %s", self._who(), self._link_error)
                     self._cond.notify_all()
                 return
             if msg is not None:

@@ -17,16 +17,28 @@ below is the one the open-source tools use:
 The boards report no USB serial number (all read back the same), so a board
 is found by the serial inside its feature report. Every switch is read back:
 a welded contact or a brown-out shows up as an error, not as a dark projector.
+
+Faults: an unplugged board is LinkClosed naming it; ``reconnect()`` finds it
+again (by its serial: the hidraw path can change on re-plug) with exponential
+backoff and switches back on the relays it had set, because a board powers up
+with every relay off. A garbled state report during a switch's read-back is
+counted in ``counters["corrupt_reads"]`` and read again (USB noise on these
+boards is transient; the switch itself was already sent).
 """
 
 from __future__ import annotations
 
+import logging
 import re
 import threading
+import time
 
 import hid
 
-from .errors import DeviceError, LinkClosed
+from .errors import DeviceError, DeviceUnavailable, LinkClosed
+from .reconnect import retry_with_backoff
+
+log = logging.getLogger(__name__)
 
 VENDOR_ID = 0x16C0
 PRODUCT_ID = 0x05DF
@@ -39,6 +51,7 @@ REPORT_LEN = 9  # report id + 8 data bytes
 SERIAL_LEN = 5
 MASK_INDEX = 7  # in the data bytes, after the report id
 MAX_CHANNELS = 8
+READBACK_RETRIES = 2  # extra state reads after a corrupt one before a switch counts as failed
 
 _PRODUCT_RE = re.compile(r"USBRelay(\d+)")
 
@@ -85,14 +98,22 @@ class HidRelay:
 
     def __init__(self, serial: str | None = None, path: bytes | str | None = None,
                  names: dict[str, int] | None = None, device_factory=hid.device,
-                 enumerate_fn=hid.enumerate, name: str = "relay board"):
+                 enumerate_fn=hid.enumerate, name: str = "relay board", clock=time.monotonic,
+                 sleep=time.sleep):
         """names maps configured relay names to channels 1..N. With neither serial nor path,
-        the single board present is opened. device_factory / enumerate_fn let tests use twins."""
+        the single board present is opened. device_factory / enumerate_fn let tests use twins;
+        clock / sleep are what reconnect() waits with."""
         self.name = name
         self._factory = device_factory
         self._enumerate = enumerate_fn
+        self._clock = clock
+        self._sleep = sleep
         self._lock = threading.RLock()
         self._dev = None
+        self._link_error: str | None = None
+        self._wanted: dict[int, bool] = {}  # what set()/all_off() last asked per channel, replayed by reconnect()
+        self.reconnects = 0
+        self.counters = {"corrupt_reads": 0}
         self.path = path.encode() if isinstance(path, str) else path
         self.serial: str | None = serial
         self.channels = 0
@@ -120,6 +141,35 @@ class HidRelay:
                 pass
         self._dev = None
 
+    @property
+    def connected(self) -> bool:
+        """True while the board is open and no call has found it gone."""
+        return self._dev is not None and self._link_error is None
+
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
+        """Find the board again (exponential backoff), then switch its relays back to what was last set.
+
+        A re-plugged board powers up with every relay off, so acquisition could not resume without
+        the restore. DeviceTimeout naming the board if it is not back within timeout_s; a board
+        that comes back with another channel count fails at once.
+        """
+        with self._lock:
+            self.close()
+
+        def attempt():  # the lock is held per attempt, not across the backoff sleeps
+            with self._lock:
+                self._reopen()
+                self._link_error = None  # the restore's own set() calls need the link
+                try:
+                    self._restore_relays()
+                except BaseException:
+                    self.close()
+                    raise
+
+        retry_with_backoff(attempt, self._who(), timeout_s, backoff, clock=self._clock, sleep=self._sleep)
+        self.reconnects += 1
+        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
+
     def __enter__(self):
         return self
 
@@ -131,11 +181,14 @@ class HidRelay:
         """Switch one relay and read it back; a relay that did not follow is a DeviceError."""
         ch = self._channel(relay)
         with self._lock:
+            if not on:  # remembered even if this fails: reconnect() must not switch on what was meant off
+                self._wanted[ch] = False
             self._send(command_report(CMD_ON if on else CMD_OFF, ch))
-            mask = self._read_mask()
-        if bool(mask >> (ch - 1) & 1) != bool(on):
-            raise DeviceError(f"{self._who()}: relay {self._label(ch)} did not switch "
-                              f"{'on' if on else 'off'} (board reports it {'on' if not on else 'off'})")
+            mask = self._read_mask(retries=READBACK_RETRIES)
+            if bool(mask >> (ch - 1) & 1) != bool(on):
+                raise DeviceError(f"{self._who()}: relay {self._label(ch)} did not switch "
+                                  f"{'on' if on else 'off'} (board reports it {'on' if not on else 'off'})")
+            self._wanted[ch] = bool(on)  # on only once confirmed: a failed set() is not replayed
 
     def get(self, relay: str | int) -> bool:
         ch = self._channel(relay)
@@ -150,8 +203,9 @@ class HidRelay:
     def all_off(self) -> None:
         """The safe state (0xFC), read back: any relay still on is named in the error."""
         with self._lock:
+            self._wanted = {ch: False for ch in range(1, self.channels + 1)}
             self._send(command_report(CMD_ALL_OFF))
-            mask = self._read_mask()
+            mask = self._read_mask(retries=READBACK_RETRIES)
         if mask:
             still = [self._label(ch) for ch in range(1, self.channels + 1) if mask >> (ch - 1) & 1]
             raise DeviceError(f"{self._who()}: all-off did not take, still on: {', '.join(still)}")
@@ -236,27 +290,91 @@ class HidRelay:
         raise DeviceError(f"{self.name}: no HID relay board{want} "
                           f"(VID 0x{VENDOR_ID:04x} PID 0x{PRODUCT_ID:04x}); {detail}")
 
+    def _reopen(self) -> None:
+        """Open the board with the serial seen at first open: at its last path if it is still there,
+        else wherever enumeration finds it. Not there (yet) is DeviceUnavailable, which reconnect retries."""
+        if self.path is not None:
+            try:
+                dev, channels, found = self._probe(self.path)
+            except DeviceError:
+                pass  # gone from that path, or re-enumerated elsewhere
+            else:
+                if found == self.serial:
+                    self._dev = dev
+                    self._check_channels(channels)
+                    return
+                dev.close()  # another board took the path
+        before = self.channels
+        try:
+            self._open_by_serial(self.serial)
+        except DeviceError as e:
+            raise DeviceUnavailable(str(e)) from e
+        found_channels, self.channels = self.channels, before
+        self._check_channels(found_channels)
+
+    def _check_channels(self, channels: int) -> None:
+        """The configured names refer to the channel count seen at first open; another count is another board."""
+        if channels != self.channels:
+            self.close()
+            raise DeviceError(f"{self._who()}: came back as USBRelay{channels}, was USBRelay{self.channels}")
+
+    def _restore_relays(self) -> None:
+        """Switch every channel whose state differs from the last one set (each read back)."""
+        if not self._wanted:
+            return
+        mask = self._read_mask(retries=READBACK_RETRIES)
+        for ch, on in sorted(self._wanted.items()):
+            if bool(mask >> (ch - 1) & 1) != on:
+                self.set(ch, on)
+
     def _feature(self, dev, who: str) -> list[int]:
         try:
             return dev.get_feature_report(REPORT_ID, REPORT_LEN)
         except (OSError, ValueError) as e:  # OSError: unplugged; ValueError: hidapi's 'not open'
             raise LinkClosed(f"{who}: link lost reading the state report: {e}") from e
 
-    def _read_mask(self) -> int:
+    def _read_mask(self, retries: int = 0) -> int:
+        """The on-bitmask. A garbled report is counted and, up to `retries` times, read again."""
         with self._lock:
-            if self._dev is None:
-                raise LinkClosed(f"{self._who()}: not open")
-            serial, mask = parse_state_report(self._feature(self._dev, self._who()), self._who(), self.channels)
-        if serial != self.serial:
-            raise DeviceError(f"{self._who()}: state report names board {serial!r}; garbled read or wrong board")
-        return mask
+            self._check_link()
+            attempts = 0
+            while True:
+                attempts += 1
+                try:
+                    raw = self._feature(self._dev, self._who())
+                except LinkClosed as e:
+                    self._lost(e)
+                    raise
+                try:
+                    serial, mask = parse_state_report(raw, self._who(), self.channels)
+                    if serial != self.serial:
+                        raise DeviceError(f"{self._who()}: state report names board {serial!r}; "
+                                          f"garbled read or wrong board")
+                    return mask
+                except DeviceError as e:
+                    self.counters["corrupt_reads"] += 1
+                    if attempts > retries:
+                        raise
+                    log.warning("%s: corrupt state report, reading again", e)
 
-    def _send(self, report: bytes) -> None:
+    def _check_link(self) -> None:
+        if self._link_error is not None:
+            raise LinkClosed(f"{self._link_error}; reconnect() when it is back")
         if self._dev is None:
             raise LinkClosed(f"{self._who()}: not open")
+
+    def _lost(self, e: LinkClosed) -> LinkClosed:
+        """Remember the first sign the board is gone, so later calls say so at once."""
+        if self._link_error is None:
+            self._link_error = str(e)
+            log.error("%s", e)
+        return e
+
+    def _send(self, report: bytes) -> None:
+        self._check_link()
         try:
             n = self._dev.send_feature_report(report)
         except (OSError, ValueError) as e:
-            raise LinkClosed(f"{self._who()}: link lost sending {report.hex(' ')}: {e}") from e
+            raise self._lost(LinkClosed(f"{self._who()}: link lost sending {report.hex(' ')}: {e}")) from e
         if n is not None and n < 0:  # cython-hidapi returns -1 here instead of raising
-            raise LinkClosed(f"{self._who()}: sending {report.hex(' ')} failed (unplugged?)")
+            raise self._lost(LinkClosed(f"{self._who()}: sending {report.hex(' ')} failed (unplugged?)"))

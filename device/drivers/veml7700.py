@@ -17,6 +17,11 @@ the old settings, so ``read_lux`` waits ``settle_factor`` x the integration time
 (Adafruit found 1x, the datasheet minimum, is not always enough and uses 2x).
 Every wait is bounded (at most 2 x 800 ms) and goes through the injectable
 ``sleep``. Works the same against a real sensor or hil_sim.veml7700_twin.
+
+A failed transaction (OSError: a NACK, or the adapter gone) is LinkClosed: the
+project treats an I2C NACK as the link going away, and later calls refuse at
+once until ``reconnect()`` reopens the bus, checks the ID and rewrites the
+configuration (a sensor that lost power is back at its power-on defaults).
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ import time
 
 import smbus2
 
-from .errors import DeviceError, LinkClosed
+from .errors import DeviceError, DeviceUnavailable, LinkClosed
+from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -123,18 +129,22 @@ class Veml7700:
         self._clock = clock
         self._smbus = None
         self._owns_bus = False
+        self._link_error: str | None = None
+        self.reconnects = 0
         self._shut_down = True  # the sensor powers up with ALS_SD = 1
+        self._shutdown_requested = False  # shutdown() was the last command: reconnect() keeps it off
         self._ready_at = 0.0    # clock time when the ALS register holds a sample of the current setting
         self.last_raw: int | None = None
 
     # ---- lifecycle ------------------------------------------------------
     def open(self) -> Veml7700:
         """Open the bus, check the ID register, turn power saving off and write the setting."""
+        self._link_error = None
         if isinstance(self.bus, int):
             try:
                 self._smbus = self._factory(self.bus)
-            except OSError as e:
-                raise DeviceError(f"{self._who()}: cannot open the I2C bus: {e}") from e
+            except OSError as e:  # /dev/i2c-N missing (USB adapter unplugged): reconnect() retries it
+                raise DeviceUnavailable(f"{self._who()}: cannot open the I2C bus: {e}") from e
             self._owns_bus = True
         else:
             self._smbus = self.bus
@@ -160,6 +170,31 @@ class Veml7700:
                 pass  # closing a bus whose adapter is gone: nothing left to release
         self._smbus = None
 
+    @property
+    def connected(self) -> bool:
+        """True while the bus is open and no transaction has failed since open()."""
+        return self._smbus is not None and self._link_error is None
+
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> Veml7700:
+        """Reopen (exponential backoff), check the ID, rewrite power saving and gain / integration time.
+
+        The sensor powers up shut down at x1, 100 ms, so without the rewrite lux would be computed
+        for the wrong setting. DeviceTimeout naming the sensor if it does not answer within
+        timeout_s; a wrong ID fails at once. Waits with the injected clock / sleep.
+        """
+        self.close()
+        keep_off = self._shutdown_requested
+
+        def attempt():
+            self.open()  # closes again itself if any step fails
+            if keep_off:
+                self.shutdown()
+
+        retry_with_backoff(attempt, self._who(), timeout_s, backoff, clock=self._clock, sleep=self._sleep)
+        self.reconnects += 1
+        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
+        return self
+
     def __enter__(self):
         return self.open()
 
@@ -173,12 +208,14 @@ class Veml7700:
         self._write(REG_ALS_CONF, word, "ALS_CONF")
         self.gain, self.integration_ms = gain, integration_ms
         self._shut_down = False
+        self._shutdown_requested = False
         self._ready_at = self._clock() + self.settle_factor * integration_ms / 1000.0
 
     def shutdown(self) -> None:
         """Set ALS_SD (about 0.5 uA); the next read_lux powers the sensor up again."""
         self._write(REG_ALS_CONF, conf_word(self.gain, self.integration_ms, shutdown=True), "ALS_CONF")
         self._shut_down = True
+        self._shutdown_requested = True
 
     def read_raw(self) -> int:
         """ALS count at the current setting, after waiting for a sample taken with it."""
@@ -230,22 +267,32 @@ class Veml7700:
         return f"{self.name} (VEML7700, I2C bus {bus}, address 0x{self.address:02X})"
 
     def _link(self):
+        if self._link_error is not None:
+            raise LinkClosed(f"{self._link_error}; reconnect() when it is back")
         if self._smbus is None:
             raise LinkClosed(f"{self._who()}: not open")
         return self._smbus
+
+    def _lost(self, e: LinkClosed) -> LinkClosed:
+        """Remember the failure: the sensor may have lost power (and its setting), so later calls
+        refuse until reconnect() has rewritten it, rather than read counts of an unknown setting."""
+        if self._link_error is None:
+            self._link_error = str(e)
+            log.error("%s", e)
+        return e
 
     def _read(self, reg: int, what: str) -> int:
         bus = self._link()
         try:
             return bus.read_word_data(self.address, reg) & 0xFFFF
         except OSError as e:
-            raise LinkClosed(f"{self._who()}: reading {what} (register 0x{reg:02X}) failed: {e} "
-                             f"(sensor unplugged, unpowered or at another address?)") from e
+            raise self._lost(LinkClosed(f"{self._who()}: reading {what} (register 0x{reg:02X}) failed: {e} "
+                                        f"(sensor unplugged, unpowered or at another address?)")) from e
 
     def _write(self, reg: int, value: int, what: str) -> None:
         bus = self._link()
         try:
             bus.write_word_data(self.address, reg, value)
         except OSError as e:
-            raise LinkClosed(f"{self._who()}: writing {what} (register 0x{reg:02X}) failed: {e} "
-                             f"(sensor unplugged, unpowered or at another address?)") from e
+            raise self._lost(LinkClosed(f"{self._who()}: writing {what} (register 0x{reg:02X}) failed: {e} "
+                                        f"(sensor unplugged, unpowered or at another address?)")) from e
