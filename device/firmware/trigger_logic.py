@@ -10,6 +10,12 @@ the host talks to one implementation of the protocol, real or simulated.
       returns the controller-clock microsecond of the edge (None: logic uses clock_us()).
   set_pwm(channel, level)    LED dimming, level 0..65535
   safe_state()               trigger lines and strobe low (called on DISARM and on faults)
+optional (the Pico's hardware.py has them, the twin's hw does not):
+  fire_at(trigger_id, lines_mask, pulse_us, strobe_delay_us, strobe_width_us, due_us) -> int or None
+      queue a trigger whose edge is at due_us (the PIO counts the period, not this loop);
+      returns the edge time, or None if it cannot be queued yet (asked again next poll)
+  lead_us                    how long before due_us fire_at may be called
+  fault() -> (code, text) or None    a hardware fault input; latched as a FAULT
 ``clock_us()`` returns the controller's monotonic microsecond clock (u64; on the
 RP2040 read the 64-bit timer, not ticks_us, which wraps).
 
@@ -33,9 +39,15 @@ class ControllerLogic:
     one loop; the twin holds a lock).
     """
 
-    def __init__(self, hw, clock_us, firmware_version="0.1.0", build_id="dev", n_lines=2, n_pwm=2):
+    def __init__(self, hw, clock_us, firmware_version="0.1.0", build_id="dev", n_lines=2, n_pwm=2,
+                 host_timeout_us=0):
         self.hw = hw
         self.clock_us = clock_us
+        self.host_timeout_us = host_timeout_us  # 0: off; else armed + silent that long -> FAULT 2
+        self._fire_at = getattr(hw, "fire_at", None)
+        self._lead_us = getattr(hw, "lead_us", 0)
+        self._hw_fault = getattr(hw, "fault", None)
+        self._scheduled = []  # (edge_us, trigger_id) handed to fire_at, reported once the edge passed
         self.firmware_version = firmware_version
         self.build_id = build_id
         self.n_lines = n_lines
@@ -58,6 +70,7 @@ class ControllerLogic:
         self._k = 0
         self._burst_left = 0
         self._burst_due = 0
+        self._last_rx = clock_us()
         self._handlers = {
             c.HELLO: self._hello,
             c.CONFIGURE_LINES: self._configure_lines,
@@ -74,6 +87,7 @@ class ControllerLogic:
     # ---- entry points -------------------------------------------------
     def handle(self, payload):
         """Process one request payload; return the reply payloads (and any event it caused)."""
+        self._last_rx = self.clock_us()
         msg = self.decoder.decode(payload)
         if msg is None:
             e = self.decoder.last_error
@@ -97,11 +111,17 @@ class ControllerLogic:
 
     def poll(self):
         """Fire free-run/burst triggers that are due; return async payloads to send."""
+        now = self.clock_us()
+        self._check_faults(now)
         out = self._pending
         self._pending = []
+        if self._scheduled:
+            self._release(now, out)
         if not self.armed:
             return out
-        now = self.clock_us()
+        if self._fire_at is not None:
+            self._poll_queued(now, out)
+            return out
         if self.running:
             if now >= self._due(self._k):
                 out.append(self._trigger(now))
@@ -121,13 +141,14 @@ class ControllerLogic:
         """Controller time of the next scheduled trigger, or None (lets a loop sleep)."""
         if self._pending:
             return 0
-        if not self.armed:
-            return None
-        if self.running:
-            return self._due(self._k)
-        if self._burst_left > 0:
-            return self._burst_due
-        return None
+        due = None
+        if self.armed and self.running:
+            due = self._due(self._k) - self._lead_us
+        elif self.armed and self._burst_left > 0:
+            due = self._burst_due - self._lead_us
+        if self._scheduled and (due is None or self._scheduled[0][0] < due):
+            due = self._scheduled[0][0]
+        return due
 
     def raise_fault(self, code, text):
         """Latch a fault: outputs to safe state, disarm, report FAULT on the next poll()."""
@@ -151,6 +172,57 @@ class ControllerLogic:
         self.running = False
         self._burst_left = 0
         self.hw.safe_state()
+        if self._scheduled:  # report what already fired; the rest never will, reuse their ids
+            now = self.clock_us()
+            self._release(now, self._pending)
+            if self._scheduled:
+                self.next_trigger_id = self._scheduled[0][1]
+                self._scheduled = []
+
+    def _check_faults(self, now):
+        """Host silence while armed, or the hardware's fault input, latch a fault."""
+        if self.fault != c.FAULT_NONE:
+            return
+        if self.host_timeout_us and self.armed and now - self._last_rx > self.host_timeout_us:
+            self.raise_fault(c.FAULT_WATCHDOG, "host silent for %d ms" % ((now - self._last_rx) // 1000))
+        elif self._hw_fault is not None:
+            f = self._hw_fault()
+            if f is not None:
+                self.raise_fault(f[0], f[1])
+
+    def _release(self, now, out):
+        """Move events of queued triggers whose edge has passed to ``out``, in order."""
+        while self._scheduled and self._scheduled[0][0] <= now:
+            edge, tid = self._scheduled.pop(0)
+            out.append(self._event(tid, edge))
+
+    def _poll_queued(self, now, out):
+        """Hand the next free-run slot or burst shot to hw.fire_at ahead of time."""
+        if self.running:
+            due = self._due(self._k)
+        elif self._burst_left > 0:
+            due = self._burst_due
+        else:
+            return
+        if now < due - self._lead_us:
+            return
+        tid = self.next_trigger_id
+        edge = self._fire_at(tid, self.lines_mask, self.pulse_us, self.strobe_delay_us,
+                             self.strobe_width_us, due)
+        if edge is None:
+            return  # FIFO full or too far ahead: next poll
+        self._take_id()
+        self._scheduled.append((edge, tid))
+        if self.running:
+            k_next = ((edge - self._t0) * self.rate_mhz) // 1000000000 + 1
+            if k_next < self._k + 1:
+                k_next = self._k + 1
+            self.overruns += k_next - self._k - 1
+            self._k = k_next
+        else:
+            self._burst_left -= 1
+            self._burst_due = edge + self.min_period_us()
+        self._release(now, out)
 
     def _next_event_seq(self):
         seq = self._event_seq
@@ -163,18 +235,26 @@ class ControllerLogic:
     def _nack(self, seq, reason, request_type):
         return c.encode(c.NACK, seq, reason=reason, request_type=request_type & 0xFF)
 
-    def _trigger(self, now):
+    def _take_id(self):
         tid = self.next_trigger_id
         self.next_trigger_id = tid + 1 if tid < 0xFFFFFFFF else 1
-        t = self.hw.fire(tid, self.lines_mask, self.pulse_us, self.strobe_delay_us, self.strobe_width_us)
-        if t is None:
-            t = now
+        return tid
+
+    def _event(self, tid, t):
         return c.encode(c.TRIGGER_EVENT, self._next_event_seq(), trigger_id=tid, controller_us=t,
                         strobe_delay_us=self.strobe_delay_us, strobe_width_us=self.strobe_width_us,
                         lines_mask=self.lines_mask)
 
+    def _trigger(self, now):
+        tid = self._take_id()
+        t = self.hw.fire(tid, self.lines_mask, self.pulse_us, self.strobe_delay_us, self.strobe_width_us)
+        if t is None:
+            t = now
+        self._last_edge = t
+        return self._event(tid, t)
+
     def _busy(self):
-        return self.running or self._burst_left > 0
+        return self.running or self._burst_left > 0 or len(self._scheduled) > 0
 
     def _period_ok(self, min_period):
         """While free-running, new settings must still fit in the running period."""
@@ -237,9 +317,9 @@ class ControllerLogic:
         if not 1 <= count <= MAX_BURST:
             return [self._nack(msg.seq, c.NACK_BAD_ARGUMENT, msg.type)]
         now = self.clock_us()
-        event = self._trigger(now)
+        event = self._trigger(now)  # at once, even with fire_at: ACK and event come back together
         self._burst_left = count - 1
-        self._burst_due = now + self.min_period_us()
+        self._burst_due = (self._last_edge if self._fire_at is not None else now) + self.min_period_us()
         return [self._ack(msg), event]
 
     def _start_rate(self, msg):
