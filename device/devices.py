@@ -66,7 +66,7 @@ def open_part(part: str, cfg: RigConfig, sim) -> Any:
     if part == "trigger":
         from .drivers.trigger_controller import TriggerController
 
-        return TriggerController(sim.trigger.port if twin else s["port"]).open()
+        return TriggerController(sim.trigger.port if twin else s["port"], keepalive_s=1.0).open()
     if part == "turntable":
         from .drivers.grbl_turntable import GrblTurntable
 

@@ -11,6 +11,7 @@ from device.drivers.trigger_controller import DeviceNack, TriggerController
 from device.firmware.trigger_logic import ControllerLogic
 from hil_sim.trigger_twin import TriggerControllerTwin
 from protocol import controller as c
+from protocol import framing
 from tests.scripted_serial import ScriptedSerial
 
 
@@ -267,3 +268,23 @@ def test_link_closed_is_a_clear_error(rig):
     with pytest.raises(LinkClosed):
         tc.wait_event(1.0)
     assert time.monotonic() - t0 < 0.4  # fails at once, not after the timeout
+
+
+def test_keepalive_keeps_a_quiet_link_talking():
+    """With keepalive_s, an idle driver sends GET_STATUS so the firmware's host-silence watchdog never trips."""
+    received = {}
+    for keepalive in (None, 0.1):
+        twin = TriggerControllerTwin()
+        try:
+            tc = TriggerController(twin.port, keepalive_s=keepalive).open()
+            try:
+                tc.hello()  # the opening delimiter and HELLO have arrived once it answers
+                start = twin._link.bytes_in
+                time.sleep(0.6)
+                received[keepalive] = twin._link.bytes_in - start
+            finally:
+                tc.close()
+        finally:
+            twin.close()
+    assert received[None] == 0
+    assert received[0.1] >= 3 * len(framing.encode_frame(c.encode(c.GET_STATUS, 1)))

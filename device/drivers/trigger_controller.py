@@ -84,9 +84,17 @@ class _Pending:
 
 class TriggerController:
     def __init__(self, port: str, timeout_s: float = 1.0, name: str = "trigger controller",
-                 baudrate: int = 115200, serial_factory=None, max_events: int = 100_000):
-        """serial_factory(port, baudrate) -> pyserial-like object; tests pass a fake."""
+                 baudrate: int = 115200, serial_factory=None, max_events: int = 100_000,
+                 keepalive_s: float | None = None):
+        """serial_factory(port, baudrate) -> pyserial-like object; tests pass a fake.
+
+        keepalive_s: send GET_STATUS whenever the link has been quiet this long, so the
+        firmware's host-silence watchdog (safe state when the host dies) never trips on a
+        healthy host that is only waiting, e.g. during a long free-run.
+        """
         self.port = port
+        self.keepalive_s = keepalive_s
+        self._last_write = time.monotonic()
         self.timeout_s = timeout_s
         self.name = name
         self._baudrate = baudrate
@@ -131,7 +139,19 @@ class TriggerController:
                                         name="trigger-controller-reader", daemon=True)
         self._reader.start()
         self._write(b"\x00")  # a lone delimiter ends any partial frame on the device side
+        if self.keepalive_s:
+            threading.Thread(target=self._keepalive_loop, args=(self._link_gen,),
+                             name="trigger-controller-keepalive", daemon=True).start()
         return self
+
+    def _keepalive_loop(self, gen: int) -> None:
+        while not self._closing and gen == self._link_gen and self._link_error is None:
+            if time.monotonic() - self._last_write >= self.keepalive_s:
+                try:
+                    self.status()
+                except DeviceError:
+                    pass  # the next real request reports the link's state
+            time.sleep(self.keepalive_s / 4)
 
     def close(self) -> None:
         self._closing = True
@@ -296,6 +316,7 @@ class TriggerController:
             raise LinkClosed(f"{self._who()}: link {self._link_error or 'not open'}")
         try:
             self._ser.write(data)
+            self._last_write = time.monotonic()
         except serial.SerialTimeoutException as e:
             raise DeviceTimeout(f"{self._who()}: write not accepted within {self.timeout_s:g} s "
                                 f"(the device is not reading)") from e

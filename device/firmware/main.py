@@ -11,7 +11,7 @@ FIRMWARE_VERSION = "0.1.0"
 BUILD_ID = "dev"  # replaced by README's flash step with the git commit
 N_LINES = 2  # camera trigger lines wired (up to 4: GP2..GP5)
 N_PWM = 2
-HOST_TIMEOUT_MS = 0  # >0: safe state + FAULT 2 when armed and the host is silent this long
+HOST_TIMEOUT_MS = 5000  # safe state + FAULT 2 when armed and the host is silent this long (0: off); the host driver sends a keepalive every second
 WATCHDOG_MS = 2000  # the loop must feed it; a hung loop resets the board (safe state at boot)
 
 try:
