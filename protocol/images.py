@@ -19,7 +19,11 @@ ENCODINGS = {
     "mono8": (np.uint8, 1),
     "mono16": (np.uint16, 1),
     "32FC1": (np.float32, 1),
+    # Raw sensor mosaic as industrial cameras send it (BayerRG8: R at (0,0), G, G, B), one byte a
+    # pixel: a third of rgb8's bytes, which is what lets a 2-core rig log two cameras at full rate.
+    "bayer_rggb8": (np.uint8, 1),
 }
+BAYER_ENCODINGS = {"bayer_rggb8"}
 
 
 class ImageDecodeError(ValueError):
@@ -34,10 +38,18 @@ def timestamp_ns(ts: Timestamp) -> int:
     return ts.seconds * 1_000_000_000 + ts.nanos
 
 
-def raw_image(image: np.ndarray, frame_id: str, stamp_ns: int) -> RawImage:
-    """RGB uint8 HxWx3, mono HxW (uint8/uint16) or float32 HxW to a RawImage."""
+def raw_image(image: np.ndarray, frame_id: str, stamp_ns: int, encoding: str | None = None) -> RawImage:
+    """RGB uint8 HxWx3, mono HxW (uint8/uint16) or float32 HxW to a RawImage.
+
+    A 2-D uint8 array is mono8 unless `encoding` names a Bayer mosaic ("bayer_rggb8").
+    """
     image = np.ascontiguousarray(image)
-    if image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8:
+    if encoding is not None and encoding in BAYER_ENCODINGS:
+        if image.ndim != 2 or image.dtype != np.uint8:
+            raise ValueError(f"a {encoding} image is HxW uint8, not shape {image.shape} dtype {image.dtype}")
+    elif encoding is not None:
+        raise ValueError(f"raw_image infers '{encoding}' from the array; only a Bayer encoding may be given")
+    elif image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8:
         encoding = "rgb8"
     elif image.ndim == 2 and image.dtype == np.uint8:
         encoding = "mono8"
@@ -59,7 +71,9 @@ def raw_image(image: np.ndarray, frame_id: str, stamp_ns: int) -> RawImage:
     )
 
 
-def decode_raw_image(msg: RawImage) -> np.ndarray:
+def decode_raw_image(msg: RawImage, demosaic: bool = True) -> np.ndarray:
+    """The message's pixels; Bayer mosaics come back demosaiced to RGB (the rest of the code's
+    image type) unless demosaic=False, which returns the HxW mosaic as stored."""
     if msg.encoding not in ENCODINGS:
         raise ImageDecodeError(f"unsupported image encoding '{msg.encoding}'")
     dtype, channels = ENCODINGS[msg.encoding]
@@ -71,7 +85,27 @@ def decode_raw_image(msg: RawImage) -> np.ndarray:
         )
     a = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, :row]
     a = a.view(dtype).reshape((msg.height, msg.width, channels) if channels > 1 else (msg.height, msg.width))
+    if msg.encoding in BAYER_ENCODINGS and demosaic:
+        return demosaic_rggb(a)
     return a
+
+
+def bayer_mosaic(rgb: np.ndarray) -> np.ndarray:
+    """HxWx3 RGB to the RGGB mosaic a BayerRG8 sensor would have seen (for the simulator and tests)."""
+    m = np.empty(rgb.shape[:2], np.uint8)
+    m[0::2, 0::2] = rgb[0::2, 0::2, 0]
+    m[0::2, 1::2] = rgb[0::2, 1::2, 1]
+    m[1::2, 0::2] = rgb[1::2, 0::2, 1]
+    m[1::2, 1::2] = rgb[1::2, 1::2, 2]
+    return m
+
+
+def demosaic_rggb(mosaic: np.ndarray) -> np.ndarray:
+    """RGGB mosaic to RGB (bilinear). OpenCV names Bayer codes from the second row, so an RGGB
+    sensor is its COLOR_BayerBG2RGB (checked by tests/test_recorder.py on a flat colour)."""
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(mosaic), cv2.COLOR_BayerBG2RGB)
 
 
 def png_image(image: np.ndarray, frame_id: str, stamp_ns: int) -> CompressedImage:

@@ -47,6 +47,8 @@ TRIGGER = "/rig/trigger"
 PAIR = "/rig/pair"
 TURNTABLE = "/rig/turntable"
 FAULT = "/rig/fault"
+LIGHT = "/rig/light"
+RECORDER = "/rig/recorder"  # the recorder's own health: queue, drops, bytes, free disk (about once a second)
 SIM_TRUTH = "/sim/truth"
 
 CAMERA_FRAMES = {"left": "cam_left", "right": "cam_right"}
@@ -82,8 +84,32 @@ SCHEMAS: dict[str, dict] = {
             "dropped": {"type": "boolean"},
             "turntable_angle_rad": _num,
             "view": _int,
+            "projection": {"type": "boolean", "description": "random-dot projectors on for this capture"},
+            "distance_m": {**_num, "description": "odometry distance travelled at the trigger (distance mode)"},
+            "distance_step": {**_int, "description": "n: the n-th spacing of travel this pair answers (distance mode)"},
+            "mode": _str,
+            "controller_us": _int,
+            "left_residual_ns": _int,
+            "right_residual_ns": _int,
+            "missing": {"type": "array", "items": _str},
+            "reason": _str,
         },
         "required": ["trigger_id", "dropped"],
+    },
+    "phenorig.LightState": {
+        "type": "object",
+        "description": "The light as set: strobe timing against the exposure, LED dimming, relay states.",
+        "properties": {
+            "strobe_delay_us": _int,
+            "strobe_width_us": _int,
+            "exposure_s": _num,
+            "trigger_latency_us": _num,
+            "dimming": {"type": "array", "items": _num},
+            "dimming_raw": {"type": "array", "items": _int},
+            "relays": {"type": "object"},
+            "projectors_on": {"type": ["boolean", "null"]},
+        },
+        "required": ["strobe_delay_us", "strobe_width_us", "dimming", "relays"],
     },
     "phenorig.TurntableState": {
         "type": "object",
@@ -96,6 +122,23 @@ SCHEMAS: dict[str, dict] = {
         "description": "A fault on the rig, with the device and the reason.",
         "properties": {"device": _str, "reason": _str, "recovered": {"type": "boolean"}},
         "required": ["device", "reason"],
+    },
+    "phenorig.RecorderState": {
+        "type": "object",
+        "description": "The recorder's queue, drops and disk, written by its writer thread about once a second.",
+        "properties": {
+            "queue_depth": _int,
+            "queue_bytes": _int,
+            "queue_capacity_bytes": _int,
+            "dropped": _int,
+            "dropped_by_topic": {"type": "object"},
+            "bytes_written": _int,
+            "file_bytes": _int,
+            "file_index": _int,
+            "free_disk_bytes": _int,
+            "stopped": _str,
+        },
+        "required": ["queue_depth", "dropped", "bytes_written"],
     },
     "phenorig.SimTruth": {
         "type": "object",
@@ -111,6 +154,8 @@ TOPIC_SCHEMAS = {
     PAIR: "phenorig.StereoPair",
     TURNTABLE: "phenorig.TurntableState",
     FAULT: "phenorig.Fault",
+    LIGHT: "phenorig.LightState",
+    RECORDER: "phenorig.RecorderState",
     SIM_TRUTH: "phenorig.SimTruth",
 }
 
