@@ -20,6 +20,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scan": ("device.scan:main", "one acquisition session on the configured rig (real or simulated)"),
     "analyze": ("analysis.pipeline:main", "traits of one log: traits.csv, truth.csv, cloud.ply, analysis.rrd"),
     "doctor": ("device.doctor:main", "check every configured device: present, version, answering"),
+    "info": ("device.logtools:info_main", "summarise a log: topics, counts, rates, pairs, drops, faults, duration"),
+    "recover": ("device.logtools:recover_main", "rescue what a crash left of a log into a new, complete one"),
+    "logger": ("device.logger:main", "the headless rig logger: runs sessions on command from the console"),
 }
 
 
@@ -34,6 +37,17 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", required=True, help="MCAP log to write")
     elif name == "doctor":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
+    elif name == "info":
+        p.add_argument("log", help="MCAP log")
+    elif name == "recover":
+        p.add_argument("input", help="truncated or damaged MCAP log")
+        p.add_argument("output", help="new MCAP log to write")
+    elif name == "logger":
+        p.add_argument("--config", required=True, help="rig configuration (TOML)")
+        p.add_argument("--bind", default="127.0.0.1:7400", help="control endpoint HOST:PORT (default 127.0.0.1:7400)")
+        p.add_argument("--token", default=None, help="token the console must present (required off loopback; "
+                       "or PHENORIG_TOKEN)")
+        p.add_argument("--log-dir", default="logs", help="folder for the session logs (default ./logs)")
     elif name == "analyze":
         p.add_argument("log", help="MCAP log")
         p.add_argument("--out", required=True, help="output folder")

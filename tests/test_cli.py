@@ -50,3 +50,25 @@ def test_scan_invalid_config(tmp_path):
 def test_demo_bad_size(tmp_path):
     proc = phenorig("demo", "--out", str(tmp_path), "--size", "big")
     assert_one_line_error(proc, "--size")
+
+
+def test_info_and_recover_from_the_command_line(tmp_path):
+    from analysis.logread import LogReader
+    from tests.test_log_roundtrip import write_log
+
+    write_log(tmp_path / "a.mcap", n=6)
+    data = (tmp_path / "a.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 3 // 4])
+    info = phenorig("info", str(tmp_path / "a.mcap"))
+    assert info.returncode == 0 and "complete" in info.stdout and "/rig/pair" in info.stdout
+    cut = phenorig("info", str(tmp_path / "cut.mcap"))
+    assert cut.returncode == 1 and "TRUNCATED" in cut.stdout
+    rec = phenorig("recover", str(tmp_path / "cut.mcap"), str(tmp_path / "fixed.mcap"))
+    assert rec.returncode == 0, rec.stderr
+    assert "kept" in rec.stdout
+    assert LogReader(tmp_path / "fixed.mcap").info().calibration.image_size == (1280, 1024)
+    assert phenorig("info", str(tmp_path / "fixed.mcap")).returncode == 0
+
+
+def test_info_of_a_missing_log(tmp_path):
+    assert_one_line_error(phenorig("info", str(tmp_path / "none.mcap")), "none.mcap")
