@@ -1,4 +1,4 @@
-"""The simulated stereo head: two OpenCV-model pinhole cameras on a turntable rig.
+"""The simulated stereo head: two OpenCV-model pinhole cameras on a turntable rig or on a field vehicle.
 
 The rig is the single source of truth for the geometry: the renderer casts its
 rays from it and ``rig.calibration`` hands analysis exactly the same numbers, so
@@ -25,6 +25,12 @@ RIGHT_ROTVEC_DEG = (0.08, -0.2, 0.05)  # small misalignment of the right camera 
 # points are off-centre and the two cameras differ, as real ones do.
 LEFT_INTRINSICS = ((1200.0, 1200.0, 643.2, 508.7), (-0.05, 0.01, 0.0004, -0.0003, 0.0))
 RIGHT_INTRINSICS = ((1203.5, 1203.5, 636.9, 514.1), (-0.047, 0.012, -0.0002, 0.0005, 0.0))
+
+# The field head (field_side_view): a wide lens, so one head sees a young maize plant from the soil to its
+# top at the 0.38-0.64 m camera-to-row distance of paper 002 (a 4 mm lens there; here ~93 x 87 deg).
+FIELD_INTRINSICS_LEFT = ((540.0, 540.0, 641.8, 510.3), (-0.06, 0.012, 0.0003, -0.0002, 0.0))
+FIELD_INTRINSICS_RIGHT = ((541.6, 541.6, 637.4, 514.8), (-0.058, 0.011, -0.0002, 0.0004, 0.0))
+FIELD_ROW_FOOT_MARGIN_DEG = 3.0  # default pitch keeps the row's foot this far above the bottom image edge
 
 # Inverse distortion by OpenCV's own iteration, run to convergence (its default
 # stops after 5 steps, ~2e-6 px off at the corners).
@@ -79,6 +85,49 @@ class SimStereoRig:
         Kl, Kr = camera_matrix(*LEFT_INTRINSICS[0]), camera_matrix(*RIGHT_INTRINSICS[0])
         rig = cls(BASE_SIZE, Kl, LEFT_INTRINSICS[1], Kr, RIGHT_INTRINSICS[1], R, T, wfl)
         return rig.scaled(width, height) if (width, height) != BASE_SIZE else rig
+
+    @classmethod
+    def field_side_view(cls, width: int = 1280, height: int = 1024, distance_m: float = 0.55,
+                        height_m: float = 0.5, pitch_deg: float | None = None) -> "SimStereoRig":
+        """The side-view head on the field vehicle, at travelled distance 0 (hil_sim/field.py frame).
+
+        The left camera sits at (0, 0, height_m) and looks along +y at a row distance_m away, tilted
+        down by pitch_deg; by default just enough (but never up) that the row's foot, the ground at
+        distance_m, stays FIELD_ROW_FOOT_MARGIN_DEG above the bottom image edge, which leaves the most
+        plant height in view. Image x is the direction of travel (world +x).
+
+        The baseline is horizontal, along the direction of travel (right camera ahead, at +x): stems
+        and leaf margins are mostly near-vertical edges, which give disparity across them with a
+        horizontal baseline but run along a vertical one, and analysis rectifies and matches along
+        image rows. Paper 002's module does not give its baseline; this is the turntable head's.
+        """
+        if not (distance_m > 0 and height_m > 0):
+            raise ValueError("distance_m and height_m must be positive")
+        (_, fy, _, cy), _ = FIELD_INTRINSICS_LEFT
+        if pitch_deg is None:  # the bottom edge's angle below the axis, pinhole (barrel distortion only widens it)
+            below_axis = math.degrees(math.atan((BASE_SIZE[1] - 1 - cy) / fy))
+            foot = math.degrees(math.atan2(height_m, distance_m))
+            pitch_deg = max(0.0, foot - below_axis + FIELD_ROW_FOOT_MARGIN_DEG)
+        p = math.radians(pitch_deg)
+        centre = np.array([0.0, 0.0, height_m])
+        wfl = np.eye(4)
+        wfl[:3, :3] = look_at(centre, centre + [0.0, math.cos(p), -math.sin(p)])
+        wfl[:3, 3] = centre
+        R, _ = cv2.Rodrigues(np.deg2rad(np.array(RIGHT_ROTVEC_DEG)))
+        T = -R @ np.array([BASELINE_M, 0.0, 0.0])
+        Kl, Kr = camera_matrix(*FIELD_INTRINSICS_LEFT[0]), camera_matrix(*FIELD_INTRINSICS_RIGHT[0])
+        rig = cls(BASE_SIZE, Kl, FIELD_INTRINSICS_LEFT[1], Kr, FIELD_INTRINSICS_RIGHT[1], R, T, wfl)
+        rig = rig.scaled(width, height) if (width, height) != BASE_SIZE else rig
+        rig.pitch_deg = float(pitch_deg)  # the pitch chosen, for the log and the tests
+        return rig
+
+    def moved(self, offset_m) -> "SimStereoRig":
+        """The same head translated in the world by offset_m (a vehicle's travel); shares the ray cache."""
+        wfl = self.world_from_left.copy()
+        wfl[:3, 3] += np.asarray(offset_m, float).reshape(3)
+        rig = SimStereoRig(self.image_size, self.K[0], self.D[0], self.K[1], self.D[1], self.R, self.T, wfl)
+        rig._rays = self._rays
+        return rig
 
     def scaled(self, width: int, height: int) -> "SimStereoRig":
         """The same rig with the sensor resampled to width x height."""

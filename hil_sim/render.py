@@ -17,6 +17,15 @@ tables) is built once; everything that does not depend on the exposure (the
 hits, albedo and shading) is kept for the last angle, so an auto-exposure loop
 re-exposing the same view only pays for the radiometry.
 
+Field passes (hil_sim/field.py) use the same machinery: ``rig_offset_m`` moves
+the head with the vehicle (only the ray origins change, so the rays stay
+cached per camera), and ``surfaces`` hands in the scene deformed by the wind at
+the trigger instant (same surfaces, faces, uv and textures, new vertices), which
+costs nothing extra because the Embree scene is rebuilt per render anyway.
+Surfaces with a ``plant_id`` attribute (field plants) also give a per-pixel
+plant-id image. Surfaces sharing one texture array share one atlas slot, so a
+row of plants can use a texture pool instead of overflowing the atlas.
+
 Exposure model, per colour channel, in DN::
 
     DN = clip(gain * albedo * (AMBIENT * exposure_s + STROBE * shading * overlap_s) + noise, 0, 255)
@@ -55,6 +64,7 @@ class CameraRender:
     image: np.ndarray  # HxWx3 uint8 RGB
     depth: np.ndarray  # HxW float32, Z in this camera's optical frame (m); +inf where no surface was hit
     labels: np.ndarray  # HxW uint8, protocol.labels values
+    plant_ids: np.ndarray | None = None  # HxW uint8 plant id (0: no plant) when the scene has plant ids
 
 
 @dataclass
@@ -66,6 +76,7 @@ class StereoRender:
     gain: float
     strobe_overlap_s: float
     noise_seed: int
+    rig_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -76,6 +87,7 @@ class _Hits:
     shading: np.ndarray  # HxW float32
     depth: np.ndarray  # HxW float32
     labels: np.ndarray  # HxW uint8
+    plant_ids: np.ndarray | None = None  # HxW uint8
 
 
 class StereoRenderer:
@@ -88,20 +100,29 @@ class StereoRenderer:
         if not surfaces:
             raise ValueError("the scene has no surfaces")
         offsets = np.cumsum([0] + [len(s.vertices) for s in surfaces])
+        self._vertex_counts = [len(s.vertices) for s in surfaces]
         self._vertices = np.concatenate([s.vertices for s in surfaces])
         self._rotating = np.concatenate([np.full(len(s.vertices), s.rotates) for s in surfaces])
         self._faces = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets)]).astype(np.int32)
         self._face_labels = np.concatenate([np.full(len(s.faces), s.label, np.uint8) for s in surfaces])
+        plant_ids = [int(getattr(s, "plant_id", 0)) for s in surfaces]
+        if not all(0 <= p <= 255 for p in plant_ids):
+            raise ValueError("plant ids must fit a uint8 image")
+        self._face_plants = (np.concatenate([np.full(len(s.faces), p, np.uint8) for s, p in zip(surfaces, plant_ids)])
+                             if any(plant_ids) else None)
 
         # Texture atlas: textures stacked vertically, one bilinear cv2.remap samples them all.
         width = max(s.texture.shape[1] for s in surfaces)
         rows, row = [], 0
         tex_params = []  # per surface: width, height, row offset (texels)
+        slots: dict[int, tuple] = {}  # id(texture) -> its params: a shared texture is stored once
         for s in surfaces:
-            h, w, _ = s.texture.shape
-            rows.append(np.pad(s.texture, ((0, 0), (0, width - w), (0, 0))))
-            tex_params.append((w, h, row))
-            row += h
+            if id(s.texture) not in slots:
+                h, w, _ = s.texture.shape
+                rows.append(np.pad(s.texture, ((0, 0), (0, width - w), (0, 0))))
+                slots[id(s.texture)] = (w, h, row)
+                row += h
+            tex_params.append(slots[id(s.texture)])
         if row > 32000 or width > 32000:  # cv2.remap works in 16-bit texel coordinates
             raise ValueError(f"textures too large for one atlas ({width} x {row} texels)")
         self._atlas = np.ascontiguousarray(np.concatenate(rows), dtype=np.float32)
@@ -110,27 +131,37 @@ class StereoRenderer:
         uv = np.concatenate([s.uv for s in surfaces])
         self._face_uv = uv[self._faces].astype(np.float32)  # (M, 3, 2)
 
-        self._origins = {}
+        self._centres = {}
         self._dirs = {}
         for cam in (0, 1):
             pose = rig.world_from_camera(cam)
             d = rig.rays(cam) @ pose[:3, :3].T  # camera-frame z = 1, so the hit distance is the depth Z
             self._dirs[cam] = np.ascontiguousarray(d, dtype=np.float32)
-            self._origins[cam] = np.ascontiguousarray(np.broadcast_to(pose[:3, 3], d.shape), dtype=np.float32)
-        self._cache: tuple[float, tuple[_Hits, _Hits]] | None = None
+            self._centres[cam] = pose[:3, 3].copy()
+        self._origins_offset: tuple | None = None
+        self._origins: dict[int, np.ndarray] = {}
+        self._cache: tuple[tuple, np.ndarray | None, tuple[_Hits, _Hits]] | None = None
         self._lock = threading.Lock()  # the cache is shared by whichever thread renders
 
     def render(self, turntable_angle_rad: float, exposure_s: float, gain: float = 1.0,
                strobe_overlap_s: float | None = None, ambient: float = AMBIENT_DN_PER_S,
-               noise_seed: int = 0) -> StereoRender:
+               noise_seed: int = 0, *, rig_offset_m=(0.0, 0.0, 0.0), surfaces=None) -> StereoRender:
         """One stereo pair. strobe_overlap_s is how long the strobe was lit during the exposure (default:
-        all of it, 0: ambient only); ambient is in DN/s for a white surface at gain 1."""
+        all of it, 0: ambient only); ambient is in DN/s for a white surface at gain 1.
+
+        rig_offset_m: the head's translation in the world from the rig's pose (a field vehicle's travel,
+        (x, 0, 0)); the strobe moves with it. surfaces: the scene's surfaces at this instant (e.g.
+        ``FieldScene.at_time(t)``), in the same order and with the same topology, labels and textures as
+        the scene the renderer was built for; only their vertices are used. None: the scene as built.
+        """
         if not exposure_s > 0 or not gain > 0:
             raise ValueError("exposure_s and gain must be positive")
         overlap = exposure_s if strobe_overlap_s is None else float(strobe_overlap_s)
         if not 0 <= overlap <= exposure_s * (1 + 1e-9):
             raise ValueError(f"strobe overlap {overlap} s must be within [0, exposure {exposure_s} s]")
-        hits = self._hits(float(turntable_angle_rad))
+        offset = tuple(float(v) for v in np.asarray(rig_offset_m, float).reshape(3))
+        vertices = None if surfaces is None else self._vertices_of(surfaces)
+        hits = self._hits(float(turntable_angle_rad), offset, vertices)
         rng = np.random.default_rng(noise_seed)
         cams = []
         for h in hits:
@@ -139,24 +170,41 @@ class StereoRenderer:
             sigma = np.sqrt(signal * (gain / ELECTRONS_PER_DN) + READ_NOISE_DN**2)
             noisy = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
             image = np.rint(np.clip(noisy, 0, 255)).astype(np.uint8)
-            cams.append(CameraRender(image, h.depth.copy(), h.labels.copy()))
+            plants = None if h.plant_ids is None else h.plant_ids.copy()
+            cams.append(CameraRender(image, h.depth.copy(), h.labels.copy(), plants))
         return StereoRender(cams[0], cams[1], float(turntable_angle_rad), float(exposure_s), float(gain),
-                            overlap, int(noise_seed))
+                            overlap, int(noise_seed), offset)
 
-    def _hits(self, angle: float) -> tuple[_Hits, _Hits]:
+    def _vertices_of(self, surfaces) -> np.ndarray:
+        surfaces = list(surfaces)
+        if [len(s.vertices) for s in surfaces] != self._vertex_counts:
+            raise ValueError("surfaces must be the renderer's scene surfaces (same order and vertex counts)")
+        return np.concatenate([s.vertices for s in surfaces])
+
+    def _hits(self, angle: float, offset: tuple, vertices: np.ndarray | None) -> tuple[_Hits, _Hits]:
         with self._lock:
-            return self._hits_locked(angle)
+            return self._hits_locked(angle, offset, vertices)
 
-    def _hits_locked(self, angle: float) -> tuple[_Hits, _Hits]:
-        if self._cache is not None and self._cache[0] == angle:
-            return self._cache[1]
-        verts = self._vertices.copy()
-        verts[self._rotating] = verts[self._rotating] @ rot_z(angle).T
+    def _hits_locked(self, angle: float, offset: tuple, vertices: np.ndarray | None) -> tuple[_Hits, _Hits]:
+        if self._cache is not None and self._cache[0] == (angle, offset):
+            cached = self._cache[1]
+            if (vertices is None and cached is None) or (
+                    vertices is not None and cached is not None and np.array_equal(vertices, cached)):
+                return self._cache[2]
+        verts = (self._vertices if vertices is None else vertices).copy()
+        if self._rotating.any():
+            verts[self._rotating] = verts[self._rotating] @ rot_z(angle).T
         embree = rtcs.EmbreeScene()
         TriangleMesh(embree, np.ascontiguousarray(verts, dtype=np.float32), self._faces)
-        light = self.rig.strobe_position.astype(np.float32)
+        shift = np.array(offset)
+        light = (self.rig.strobe_position + shift).astype(np.float32)
+        if self._origins_offset != offset:  # the ray origins: the camera centres, moved with the vehicle
+            for cam in (0, 1):
+                self._origins[cam] = np.ascontiguousarray(
+                    np.broadcast_to(self._centres[cam] + shift, self._dirs[cam].shape), dtype=np.float32)
+            self._origins_offset = offset
         hits = tuple(self._cast(embree, cam, light) for cam in (0, 1))
-        self._cache = (angle, hits)
+        self._cache = ((angle, offset), None if vertices is None else vertices.copy(), hits)
         return hits
 
     def _cast(self, embree, cam: int, light: np.ndarray) -> _Hits:
@@ -187,7 +235,11 @@ class StereoRenderer:
         cos = np.abs(dot) / np.sqrt(np.einsum("ij,ij->i", n, n) * r2 + 1e-30)
         shading = cos * (STROBE_REFERENCE_M**2 / r2)
         shading[miss] = 0.0
-        return _Hits(albedo, shading.astype(np.float32).reshape(h, w), depth.reshape(h, w), labels.reshape(h, w))
+        plants = None
+        if self._face_plants is not None:
+            plants = np.where(miss, 0, self._face_plants[prim]).astype(np.uint8).reshape(h, w)
+        return _Hits(albedo, shading.astype(np.float32).reshape(h, w), depth.reshape(h, w), labels.reshape(h, w),
+                     plants)
 
 
 def render_time_s(scene: Scene, rig: SimStereoRig, angles=(0.0, 0.7, 1.4), exposure_s=3e-4) -> float:
