@@ -39,7 +39,8 @@ class SimRig:
             self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
             self.renderer = StereoRenderer(self.scene, self.optics)
             self.world = SimWorld(self.renderer, self._angle_deg, record_truth=sim["record_pixel_truth"],
-                                  noise_seed=sim["seed"], ambient_lux=sim["ambient_lux"])
+                                  noise_seed=sim["seed"], ambient_lux=sim["ambient_lux"],
+                                  strobe_level_source=self._strobe_level)
             self._closers.append(self.world.close)
         tt = config["turntable"]
         if tt["backend"] == "sim":
@@ -79,6 +80,14 @@ class SimRig:
                 UsbTwinDevice(d["vid"], d["pid"], d.get("serial") or None, "phenorig sim", d["name"],
                               bus=1, address=i + 2, port_numbers=(i + 1,))
                 for i, d in enumerate(config["usb"]["devices"])])
+
+    def _strobe_level(self) -> float:
+        """The LEDs' dimming (0..1) as the controller twin drives its PWM outputs: the mean over its
+        channels (each an LED bank lit by the strobe pulse); a channel never set is at full power."""
+        if self.trigger is None:
+            return 1.0
+        n = self.trigger.logic.n_pwm
+        return sum(self.trigger.pwm.get(ch, 65535) for ch in range(n)) / (65535.0 * n)
 
     def _angle_deg(self) -> float:
         return self.grbl.position_deg if self.grbl is not None else 0.0

@@ -3,8 +3,11 @@
 When the trigger controller twin fires, each camera head on a fired line is
 exposed: the frame shows the scene at the turntable's angle at that instant,
 lit by the strobe for as long as its pulse overlaps the camera's exposure
-window. Rendering runs on a worker thread so the controller's clock never
-waits on it.
+window, scaled by the LED dimming level the controller's PWM outputs are at
+(``strobe_level_source``). Rendering runs on a worker thread so the
+controller's clock never waits on it. ``CameraHead.drop_next(n)`` withholds
+the next n exposures (the frame counter still advances, as a GigE camera's
+block id does when the transport loses a frame), for drop-handling tests.
 """
 
 from __future__ import annotations
@@ -39,7 +42,25 @@ class CameraHead:
         self.acquiring = False
         self.frame_counter = 0
         self._clock_offset_ns = clock_offset_ns
-        self.dropped = 0
+        self.dropped = 0  # frames lost to a full buffer queue
+        self.withheld = 0  # frames lost on purpose (drop_next)
+        self._withhold_next = 0
+        self._withhold_ids: set[int] = set()
+        self._fault_lock = threading.Lock()
+
+    def drop_next(self, n: int = 1) -> None:
+        """Fault injection: expose the next n triggers but never deliver their frames."""
+        with self._fault_lock:
+            self._withhold_next += n
+
+    def _count_exposure(self) -> int:
+        """Advance the frame counter for one exposure; remember it if it is to be withheld."""
+        with self._fault_lock:
+            self.frame_counter += 1
+            if self._withhold_next > 0:
+                self._withhold_next -= 1
+                self._withhold_ids.add(self.frame_counter)
+            return self.frame_counter
 
     def connect(self) -> None:
         if not self.world.camera_present(self.side):
@@ -50,7 +71,9 @@ class CameraHead:
         self.connected = False
 
     def start(self) -> None:
-        self.frame_counter = 0
+        with self._fault_lock:
+            self.frame_counter = 0
+            self._withhold_ids.clear()
         while not self.frames.empty():
             self.frames.get_nowait()
         self.acquiring = True
@@ -65,6 +88,11 @@ class CameraHead:
         return host_ns + self._clock_offset_ns
 
     def deliver(self, frame: dict) -> None:
+        with self._fault_lock:
+            if frame["frame_id"] in self._withhold_ids:
+                self._withhold_ids.discard(frame["frame_id"])
+                self.withheld += 1
+                return
         try:
             self.frames.put_nowait(frame)
         except queue.Full:
@@ -75,8 +103,11 @@ class SimWorld:
     """Scene + renderer + the state the twins share (angle source, unplugged cameras)."""
 
     def __init__(self, renderer, angle_deg_source, record_truth: bool = True, noise_seed: int = 0,
-                 ambient_lux: float = REFERENCE_AMBIENT_LUX):
+                 ambient_lux: float = REFERENCE_AMBIENT_LUX, strobe_level_source=None):
+        """strobe_level_source: callable -> 0..1, the LED dimming level now (None: always full)."""
         self.renderer = renderer
+        self.strobe_level_source = strobe_level_source
+        self.exposure_latency_us = EXPOSURE_LATENCY_US  # what the cameras' datasheet would say
         self.angle_deg_source = angle_deg_source  # callable: the turntable's physical angle now
         self.record_truth = record_truth
         self.noise_seed = noise_seed  # sensor noise is reproducible: seeded by (seed, frame number)
@@ -105,9 +136,9 @@ class SimWorld:
     def expose(self, heads, host_ns: int, strobe_window_us) -> None:
         """Freeze the instant (angle now), then render off-thread."""
         angle_deg = float(self.angle_deg_source())
-        for h in heads:
-            h.frame_counter += 1
-        self._jobs.put((list(heads), [h.frame_counter for h in heads], host_ns, angle_deg, strobe_window_us))
+        level = 1.0 if self.strobe_level_source is None else min(1.0, max(0.0, float(self.strobe_level_source())))
+        counters = [h._count_exposure() for h in heads]
+        self._jobs.put((list(heads), counters, host_ns, angle_deg, strobe_window_us, level))
 
     @staticmethod
     def strobe_overlap_s(exposure_s: float, strobe_window_us) -> float:
@@ -125,7 +156,7 @@ class SimWorld:
 
     def _render_loop(self) -> None:
         while (job := self._jobs.get()) is not None:
-            heads, counters, host_ns, angle_deg, strobe = job
+            heads, counters, host_ns, angle_deg, strobe, level = job
             # One render per distinct camera setting (normally one for the pair).
             by_setting: dict[tuple, list] = {}
             for h, n in zip(heads, counters):
@@ -133,7 +164,7 @@ class SimWorld:
             for (exposure_s, gain), group in by_setting.items():
                 out = self.renderer.render(
                     math.radians(angle_deg), exposure_s=exposure_s, gain=gain,
-                    strobe_overlap_s=self.strobe_overlap_s(exposure_s, strobe),
+                    strobe_overlap_s=self.strobe_overlap_s(exposure_s, strobe) * level,
                     ambient=AMBIENT_DN_PER_S * self.ambient_lux / REFERENCE_AMBIENT_LUX,
                     noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF)
                 self.renders += 1

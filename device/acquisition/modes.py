@@ -1,0 +1,197 @@
+"""The trigger modes: what decides when the engine fires.
+
+- turntable: move, settle, shoot (once, or with and without projection), next view;
+  a device that drops off mid-scan is reconnected and the capture repeated.
+- free_run: the controller fires at rate_hz on its own clock (no host timing in the loop).
+- distance: one pair every spacing_m of odometry travel (the CAN reader's on_distance hands
+  the step to this thread, which fires: the reader must stay quick).
+- single: shoot_once() pairs, one after the other.
+
+Each stops after `pairs` or `duration_s` (0: until stop_event), and returns its outcomes.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+from protocol import images, topics
+
+from ..drivers.errors import DeviceTimeout, LinkClosed
+from .pairing import Drop, Pair
+
+
+@dataclass
+class ModeResult:
+    pairs: int = 0
+    drops: int = 0
+    angles_deg: list[float] = field(default_factory=list)
+    resumes: int = 0
+
+    def add(self, outcome) -> bool:
+        ok = isinstance(outcome, Pair)
+        self.pairs += ok
+        self.drops += isinstance(outcome, Drop)
+        return ok
+
+
+def _limits_reached(plan: dict, t0: float, done: int, stop_event: threading.Event | None) -> bool:
+    if stop_event is not None and stop_event.is_set():
+        return True
+    if plan["pairs"] and done >= plan["pairs"]:
+        return True
+    return bool(plan["duration_s"]) and time.monotonic() - t0 >= plan["duration_s"]
+
+
+class TurntableRunner:
+    MAX_RESUMES_PER_CAPTURE = 3
+    RECONNECT_TIMEOUT_S = 30.0
+
+    def __init__(self, engine, angles_deg: list[float], projection: str = "off", progress=None):
+        self.engine, self.angles_deg, self.progress = engine, list(angles_deg), progress
+        has_relay = engine.relay is not None and engine.light.projector_relays
+        self.states = {"off": [False], "on": [True], "both": [False, True]}[projection] if has_relay else [None]
+        self.result = ModeResult()
+
+    def run(self, stop_event=None) -> ModeResult:
+        for view, angle in enumerate(self.angles_deg):
+            if stop_event is not None and stop_event.is_set():
+                break
+            ok_all, pos = True, angle
+            for projection in self.states:
+                pos, outcome = self._resuming(view, angle, projection)
+                ok_all &= self.result.add(outcome)
+            self.result.angles_deg.append(pos)
+            if self.progress:
+                self.progress(view + 1, len(self.angles_deg), pos, ok_all)
+        return self.result
+
+    def _resuming(self, view, angle, projection):
+        for attempt in range(self.MAX_RESUMES_PER_CAPTURE + 1):
+            try:
+                return self._shoot(view, angle, projection)
+            except (LinkClosed, DeviceTimeout) as e:
+                if attempt == self.MAX_RESUMES_PER_CAPTURE:
+                    raise
+                self.engine._fault(str(e).split(":", 1)[0] if ":" in str(e) else "rig", str(e), False)
+                self._recover()
+                self.result.resumes += 1
+        raise AssertionError("unreachable")
+
+    def _recover(self) -> None:
+        """Reconnect every device that lost its link; a restarted controller needs re-arming."""
+        eng = self.engine
+        tt, trig = eng.rig.turntable, eng.trigger
+        if not tt.connected:
+            tt.reconnect(self.RECONNECT_TIMEOUT_S)
+            eng._fault("turntable", "turntable reconnected; view repeated", True)
+        if not trig.connected:
+            trig.reconnect(self.RECONNECT_TIMEOUT_S)
+            eng.rearm()
+            eng._fault("trigger controller", "trigger controller reconnected and re-armed; view repeated", True)
+        if eng.relay is not None and not eng.relay.connected:
+            eng.relay.reconnect(self.RECONNECT_TIMEOUT_S)
+            eng._fault("relay board", "relay board reconnected; view repeated", True)
+
+    def _shoot(self, view, angle, projection):
+        eng, c = self.engine, self.engine.cfg
+        tt = eng.rig.turntable
+        tt.move_to(angle)
+        pos = tt.wait_settled(angle, c["turntable"]["settle_tolerance_deg"], c["turntable"]["move_timeout_s"])
+        now = time.monotonic_ns()
+        eng.rec.write_json(topics.TURNTABLE, {"angle_rad": math.radians(pos), "target_rad": math.radians(angle),
+                                              "state": "Idle", "settled": True}, now)
+        eng.rec.write_protobuf(topics.TF, images.turntable_transform(math.radians(pos), now), now)
+        context = {"mode": "turntable", "view": view, "turntable_angle_rad": math.radians(pos)}
+        if projection is not None:
+            if eng.light.projectors_on != projection:
+                eng.set_projectors(projection)
+            context["projection"] = projection
+        return pos, eng.capture(context)
+
+
+class FreeRunRunner:
+    def __init__(self, engine, plan: dict):
+        self.engine, self.plan = engine, plan
+
+    def run(self, stop_event=None) -> ModeResult:
+        eng, plan = self.engine, self.plan
+        before = dict(eng.pairer.counters)
+        t0 = time.monotonic()
+        eng.start_streaming(plan["rate_hz"], plan["pairs"])
+        try:
+            while not (eng.budget_spent.is_set() or _limits_reached({**plan, "pairs": 0}, t0, 0, stop_event)):
+                time.sleep(0.02)
+        finally:
+            eng.stop_streaming()
+        eng.wait_idle(eng.pairer.timeout_s + 1.0)
+        return _counted(eng, before)
+
+
+class DistanceRunner:
+    def __init__(self, engine, plan: dict):
+        if engine.odometry is None:
+            raise LinkClosed("odometry: distance mode needs the odometry ([odometry] backend is 'none')")
+        self.engine, self.plan = engine, plan
+        self.steps: queue.Queue = queue.Queue()
+
+    def run(self, stop_event=None) -> ModeResult:
+        eng, plan = self.engine, self.plan
+        before = dict(eng.pairer.counters)
+        t0 = time.monotonic()
+        fired = 0
+        unsubscribe = eng.odometry.on_distance(plan["spacing_m"], lambda n, d: self.steps.put((n, d)))
+        try:
+            while not _limits_reached(plan, t0, fired, stop_event):
+                try:
+                    n, distance = self.steps.get(timeout=0.05)
+                except queue.Empty:
+                    continue
+                ticket = eng.queue_capture({"mode": "distance", "distance_m": distance, "distance_step": n})
+                try:
+                    eng.trigger.fire()
+                except Exception as e:  # a refused or lost fire is a missed step, logged; keep driving
+                    eng._forget(ticket)
+                    eng._fault("trigger controller", f"distance step {n} at {distance:.3f} m not fired: {e}", True)
+                    continue
+                fired += 1
+        finally:
+            unsubscribe()
+        eng.wait_idle(eng.pairer.timeout_s + 1.0)
+        return _counted(eng, before)
+
+
+class SingleRunner:
+    def __init__(self, engine, plan: dict):
+        self.engine, self.plan = engine, plan
+        relay = engine.relay is not None and engine.light.projector_relays
+        self.states = {"off": [False], "on": [True], "both": [False, True]}[plan["projection"]] if relay else [None]
+
+    def run(self, stop_event=None) -> ModeResult:
+        eng, plan = self.engine, {**self.plan, "pairs": self.plan["pairs"] or 1}
+        result, t0, shots = ModeResult(), time.monotonic(), 0
+        while not _limits_reached(plan, t0, shots, stop_event):
+            for projection in self.states:
+                context = {}
+                if projection is not None:
+                    if eng.light.projectors_on != projection:
+                        eng.set_projectors(projection)
+                    context["projection"] = projection
+                result.add(eng.shoot_once(context))
+            shots += 1
+        return result
+
+
+def _counted(eng, before: dict) -> ModeResult:
+    after = eng.pairer.counters
+    return ModeResult(pairs=after["pairs"] - before["pairs"], drops=after["drops"] - before["drops"])
+
+
+def runner_for(engine, plan: dict, angles_deg=None, progress=None):
+    mode = engine.mode
+    if mode == "turntable":
+        return TurntableRunner(engine, angles_deg, plan["projection"], progress)
+    return {"free_run": FreeRunRunner, "distance": DistanceRunner, "single": SingleRunner}[mode](engine, plan)
