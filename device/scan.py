@@ -49,10 +49,15 @@ class ScanSummary:
 
 
 def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=None,
-             stop_event: threading.Event | None = None, on_pair=None) -> ScanSummary:
+             stop_event: threading.Event | None = None, on_pair=None, on_engine=None,
+             config: RigConfig | None = None) -> ScanSummary:
     """Record one session to out. A ScanPlan (or the config's mode 'turntable') scans the turntable;
-    otherwise the config's mode runs until [plan] pairs, duration_s or stop_event."""
-    cfg = rig.config
+    otherwise the config's mode runs until [plan] pairs, duration_s or stop_event.
+
+    config: the session's configuration when it differs from the rig's (the logger's per-session
+    plan); on_engine(engine): called once the engine runs, so a caller can change settings live.
+    """
+    cfg = config or rig.config
     mode = "turntable" if plan is not None else cfg["plan"]["mode"]
     if mode == "turntable" and rig.turntable is None:
         raise ConfigError(f"{cfg.source}: a turntable scan needs a turntable ([turntable] backend is 'none')")
@@ -77,10 +82,12 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
             truth = rig.sim.truth()
             rec.write_json(topics.SIM_TRUTH, {"traits": {k: v for k, v in truth.items() if k != "params"},
                                               "scene": truth.get("params", {})})
-        engine = AcquisitionEngine(rig, rec, mode=mode)
+        engine = AcquisitionEngine(rig, rec, mode=mode, config=cfg)
         if on_pair is not None:
             engine.on_pair(on_pair)
         engine.start()
+        if on_engine is not None:
+            on_engine(engine)
         try:
             result = runner_for(engine, cfg["plan"], plan.angles_deg if plan else None, progress).run(stop_event)
         finally:

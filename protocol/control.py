@@ -50,12 +50,8 @@ COMMANDS: dict[str, dict[str, tuple]] = {
                       "views": (*_int(1, 360), False), "step_deg": (*_num(0.01, 360), False),
                       "name": (str, lambda v: 0 < len(v) <= 80 and "/" not in v, "a file name without '/'", False)},
     "stop_session": {},
-    "pause": {},
-    "resume": {},
     "shoot_once": {},
     "set_exposure": {"seconds": (*_num(1e-6, 1.0), True)},
-    "set_gain": {"gain": (*_num(1.0, 16.0), True)},
-    "set_auto_exposure": {"enabled": (*_BOOL, True)},
     "set_strobe": {"delay_us": (*_int(0, 100_000), True), "width_us": (*_int(1, 100_000), True)},
     "set_dimming": {"levels": (list, lambda v: 1 <= len(v) <= 8 and all(
         isinstance(x, _NUMBER) and not isinstance(x, bool) and 0 <= x <= 1 for x in v),
@@ -69,6 +65,10 @@ COMMANDS: dict[str, dict[str, tuple]] = {
 
 class ProtocolError(ValueError):
     """A request that is not valid; the message says what is wrong, for the reply's `error`."""
+
+    def __init__(self, message: str, request_id=None):
+        super().__init__(message)
+        self.request_id = request_id  # echoed in the reply when the request had a readable id
 
 
 def parse_request(text: str | bytes) -> dict:
@@ -84,25 +84,25 @@ def parse_request(text: str | bytes) -> dict:
         raise ProtocolError("malformed request: 'id' must be an integer or a string")
     cmd = msg.get("cmd")
     if cmd not in COMMANDS:
-        raise ProtocolError(f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})")
+        raise ProtocolError(f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})", req_id)
     args = msg.get("args", {})
     if not isinstance(args, dict):
-        raise ProtocolError(f"{cmd}: 'args' must be a JSON object")
+        raise ProtocolError(f"{cmd}: 'args' must be a JSON object", req_id)
     spec = COMMANDS[cmd]
     unknown = sorted(set(args) - set(spec))
     if unknown:
-        raise ProtocolError(f"{cmd}: unknown argument '{unknown[0]}' (known: {', '.join(spec) or 'none'})")
+        raise ProtocolError(f"{cmd}: unknown argument '{unknown[0]}' (known: {', '.join(spec) or 'none'})", req_id)
     for name, (types, check, what, required) in spec.items():
         if name not in args:
             if required:
-                raise ProtocolError(f"{cmd}: missing argument '{name}' ({what})")
+                raise ProtocolError(f"{cmd}: missing argument '{name}' ({what})", req_id)
             continue
         v = args[name]
         ok = isinstance(v, types) and not (isinstance(v, bool) and types is not bool)
         if ok and isinstance(v, float) and not math.isfinite(v):
             ok = False
         if not ok or (check is not None and not check(v)):
-            raise ProtocolError(f"{cmd}: {name} must be {what}, got {v!r}")
+            raise ProtocolError(f"{cmd}: {name} must be {what}, got {v!r}", req_id)
     return {"id": req_id, "cmd": cmd, "args": args}
 
 

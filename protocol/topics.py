@@ -50,6 +50,7 @@ FAULT = "/rig/fault"
 LIGHT = "/rig/light"
 RECORDER = "/rig/recorder"  # the recorder's own health: queue, drops, bytes, free disk (about once a second)
 SIM_TRUTH = "/sim/truth"
+MARK = "/rig/mark"  # an operator's note, with its time
 
 CAMERA_FRAMES = {"left": "cam_left", "right": "cam_right"}
 
@@ -140,6 +141,12 @@ SCHEMAS: dict[str, dict] = {
         },
         "required": ["queue_depth", "dropped", "bytes_written"],
     },
+    "phenorig.Mark": {
+        "type": "object",
+        "description": "A note the operator marked during the session.",
+        "properties": {"note": _str, "time_unix_s": _num},
+        "required": ["note"],
+    },
     "phenorig.SimTruth": {
         "type": "object",
         "description": "Simulator ground truth: the scene's true traits and parameters.",
@@ -157,6 +164,7 @@ TOPIC_SCHEMAS = {
     LIGHT: "phenorig.LightState",
     RECORDER: "phenorig.RecorderState",
     SIM_TRUTH: "phenorig.SimTruth",
+    MARK: "phenorig.Mark",
 }
 
 

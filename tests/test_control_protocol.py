@@ -56,3 +56,9 @@ def test_replies_are_json_with_the_request_id():
     assert json.loads(control.reply_ok(4, {"a": 1})) == {"id": 4, "ok": True, "result": {"a": 1}}
     assert json.loads(control.reply_error(4, "no")) == {"id": 4, "ok": False, "error": "no"}
     assert json.loads(control.telemetry("health", disk_free_bytes=1)) == {"type": "health", "disk_free_bytes": 1}
+
+
+def test_a_refusal_echoes_the_request_id():
+    with pytest.raises(ProtocolError) as e:
+        parse_request('{"id": 9, "cmd": "set_exposure", "args": {"seconds": -1}}')
+    assert e.value.request_id == 9

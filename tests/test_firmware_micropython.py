@@ -7,7 +7,6 @@ Fuel (instruction count), not wall-clock time, bounds the VM, and the firmware c
 a fake one the harness advances, so nothing depends on this machine's speed.
 """
 
-import binascii
 import json
 import shutil
 import subprocess

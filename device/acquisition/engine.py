@@ -46,8 +46,9 @@ class _Ticket:
 
 
 class AcquisitionEngine:
-    def __init__(self, rig, recorder, pair_timeout_s: float | None = None, mode: str | None = None):
-        self.rig, self.rec, self.cfg = rig, recorder, rig.config
+    def __init__(self, rig, recorder, pair_timeout_s: float | None = None, mode: str | None = None,
+                 config=None):
+        self.rig, self.rec, self.cfg = rig, recorder, config or rig.config  # config: a session's own plan
         self.trigger = rig.trigger
         self.cameras = rig.cameras
         self.relay = rig.parts.get("relay")

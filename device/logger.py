@@ -1,0 +1,310 @@
+"""`phenorig logger --config RIG.toml`: the headless logger service of the rig computer.
+
+It opens the rig, serves the control and telemetry endpoint, and runs
+acquisition sessions on command, each into its own MCAP log in the log
+folder. A device fault during a session is logged in the file, the device
+reconnected and the session resumed (the acquisition engine does this); a rig
+that cannot be opened at start is retried with backoff instead of exiting, so
+a cable plugged in late is picked up. SIGTERM and SIGINT close the session's
+file cleanly.
+"""
+
+from __future__ import annotations
+
+import base64
+import collections
+import logging
+import os
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .config import RigConfig, load
+from .control_server import CommandRefused, ControlServer
+from .rig import Rig
+
+log = logging.getLogger(__name__)
+
+PREVIEW_WIDTH = 320  # the live stream is downsampled and JPEG-compressed; the log keeps full frames
+
+
+def read_temperatures() -> dict[str, float]:
+    """The rig computer's thermal zones in degC (empty where the kernel exposes none)."""
+    temps = {}
+    for zone in sorted(Path("/sys/class/thermal").glob("thermal_zone*")):
+        try:
+            temps[(zone / "type").read_text().strip()] = int((zone / "temp").read_text()) / 1000.0
+        except (OSError, ValueError):
+            continue
+    return temps
+
+
+class LoggerService:
+    """The rig, its sessions, and what the console may ask of them."""
+
+    def __init__(self, config: RigConfig, log_dir: str | Path):
+        self.config = config
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.rig: Rig | None = None
+        self.rig_error: str | None = None
+        self.engine = None
+        self.session: dict | None = None
+        self.last_session: dict = {}
+        self._session_stop: threading.Event | None = None
+        self._session_thread: threading.Thread | None = None
+        self._lock = threading.RLock()
+        self._events: collections.deque = collections.deque(maxlen=200)
+        self._event_seq = 0
+        self._previews: dict[str, dict] = {}
+        self._preview_seq = 0
+        self._stop = threading.Event()
+        self.started = time.monotonic()
+
+    # -- rig ----------------------------------------------------------------
+    def open_rig(self, retry_s: float = 2.0) -> None:
+        """Open the rig; on failure keep retrying in the background until it opens or the service stops."""
+        try:
+            self.rig = Rig(self.config)
+            self.rig_error = None
+            self._event("rig", state="open")
+        except Exception as e:  # any device missing: report and retry, never exit
+            self.rig_error = str(e).splitlines()[0] if str(e) else type(e).__name__
+            self._event("fault", device="rig", reason=self.rig_error)
+            if not self._stop.is_set():
+                threading.Timer(retry_s, self.open_rig, kwargs={"retry_s": min(retry_s * 2, 30.0)}).start()
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._lock:
+            if self.session is not None:
+                self._stop_session()
+            if self.rig is not None:
+                self.rig.close()
+                self.rig = None
+
+    def _need_rig(self) -> Rig:
+        if self.rig is None:
+            raise CommandRefused(f"the rig is not open ({self.rig_error or 'opening'})")
+        return self.rig
+
+    def _need_session(self):
+        if self.engine is None:
+            raise CommandRefused("no session is running")
+        return self.engine
+
+    # -- commands -------------------------------------------------------------
+    def command(self, cmd: str, args: dict) -> dict:
+        with self._lock:
+            handler = getattr(self, f"_cmd_{cmd}", None)
+            if handler is None:
+                raise CommandRefused("not supported by this logger")
+            return handler(**args) or {}
+
+    def _cmd_hello(self):
+        from . import __version__
+        from protocol import control
+
+        return {"logger": __version__, "protocol": control.PROTOCOL_VERSION, "rig": self.config["rig"]["name"]}
+
+    def _cmd_status(self):
+        return self.health()
+
+    def _cmd_start_session(self, name: str | None = None, **plan):
+        rig = self._need_rig()
+        if self.session is not None:
+            raise CommandRefused(f"a session is already running ({self.session['log']})")
+        cfg = self.config.with_values(plan=plan)
+        path = self.log_dir / f"{name or cfg['rig']['name']}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+        if path.exists():
+            raise CommandRefused(f"{path} exists already")
+        stop = threading.Event()
+        ready = threading.Event()
+        self.session = {"log": str(path), "mode": cfg["plan"]["mode"], "started": time.time(),
+                        "plan": cfg["plan"], "state": "starting"}
+
+        def on_engine(engine):
+            self.engine = engine
+            ready.set()
+
+        def run():
+            from .scan import run_scan
+
+            try:
+                summary = run_scan(rig, path, stop_event=stop, on_pair=self._on_pair, on_engine=on_engine,
+                                   config=cfg)
+                result = {"state": "finished", "pairs": summary.pairs, "drops": summary.drops,
+                          "seconds": round(summary.seconds, 2)}
+            except Exception as e:  # the session ends; the logger and its endpoint live on
+                log.exception("session %s failed", path)
+                result = {"state": "failed", "reason": str(e).splitlines()[0] if str(e) else type(e).__name__}
+            finally:
+                ready.set()
+            with self._lock:
+                self.engine = None
+                finished, self.session, self._session_stop = {**(self.session or {}), **result}, None, None
+            self.last_session = finished
+            self._event("session", **finished)
+
+        self._session_stop = stop
+        self._session_thread = threading.Thread(target=run, name="session", daemon=True)
+        self._session_thread.start()
+        self._lock.release()  # let the session thread reach its engine while we wait
+        try:
+            ready.wait(30.0)
+        finally:
+            self._lock.acquire()
+        if self.session is None:
+            raise CommandRefused(f"the session ended at once: {self.last_session.get('reason', 'see the log')}")
+        self.session["state"] = "running"
+        self._event("session", state="started", log=str(path), mode=cfg["plan"]["mode"])
+        return {"log": str(path)}
+
+    def _stop_session(self, timeout_s: float = 30.0) -> dict:
+        stop, thread = self._session_stop, self._session_thread
+        stop.set()
+        self._lock.release()  # the session thread takes the lock to finish
+        try:
+            thread.join(timeout_s)
+        finally:
+            self._lock.acquire()
+        return self.last_session
+
+    def _cmd_stop_session(self):
+        if self.session is None:
+            raise CommandRefused("no session is running")
+        return self._stop_session()
+
+    def _cmd_shoot_once(self):
+        from .acquisition.pairing import Drop
+
+        outcome = self._need_session().shoot_once()
+        return {"trigger_id": outcome.trigger_id, "dropped": isinstance(outcome, Drop)}
+
+    def _cmd_set_exposure(self, seconds: float):
+        return self._engine_or_rig("set_exposure", seconds)
+
+    def _cmd_set_strobe(self, delay_us: int, width_us: int):
+        return self._engine_or_rig("set_strobe", delay_us, width_us)
+
+    def _cmd_set_dimming(self, levels: list):
+        return self._engine_or_rig("set_dimming", levels)
+
+    def _cmd_set_projectors(self, on: bool):
+        return self._engine_or_rig("set_projectors", on)
+
+    def _cmd_turntable_move(self, angle_deg: float):
+        tt = self._need_rig().turntable
+        if tt is None:
+            raise CommandRefused("this rig has no turntable")
+        if self.engine is not None:
+            raise CommandRefused("a session is running: the turntable follows its plan")
+        tt.move_to(angle_deg)
+        pos = tt.wait_settled(angle_deg, self.config["turntable"]["settle_tolerance_deg"],
+                              self.config["turntable"]["move_timeout_s"])
+        return {"angle_deg": pos}
+
+    def _cmd_turntable_home(self):
+        tt = self._need_rig().turntable
+        if tt is None:
+            raise CommandRefused("this rig has no turntable")
+        tt.home()
+        return {"angle_deg": tt.status()[1]}
+
+    def _cmd_mark_event(self, note: str):
+        engine = self._need_session()
+        from protocol import topics
+
+        engine.rec.write_json(topics.MARK, {"note": note, "time_unix_s": time.time()})
+        self._event("mark", note=note)
+        return {"noted": note}
+
+    def _engine_or_rig(self, method: str, *args):
+        """Settings change the running session (checked and logged); between sessions they are refused."""
+        engine = self._need_session()
+        getattr(engine, method)(*args)
+        return engine.status()["light"]
+
+    # -- telemetry ------------------------------------------------------------
+    def health(self) -> dict:
+        disk = shutil.disk_usage(self.log_dir)
+        h = {
+            "rig": self.config["rig"]["name"], "rig_open": self.rig is not None, "rig_error": self.rig_error,
+            "uptime_s": round(time.monotonic() - self.started, 1),
+            "disk_free_bytes": disk.free, "disk_total_bytes": disk.total,
+            "temperatures_c": read_temperatures(), "session": self.session,
+        }
+        if self.engine is not None:
+            st = self.engine.status()
+            h["acquisition"] = st
+            rate = st.get("bytes_per_s") or 0
+            h["disk_time_left_s"] = disk.free / rate if rate else None
+        if self.rig is not None:
+            h["devices"] = self._device_states()
+        return h
+
+    def _device_states(self) -> dict:
+        states = {}
+        for part, dev in self.rig.parts.items():
+            connected = getattr(dev, "connected", True)
+            states[part] = {"connected": bool(connected)}
+        return states
+
+    def _on_pair(self, pair, record: dict | None = None) -> None:
+        """Keep the newest pair's previews (downsampled, JPEG): the live stream never touches the log."""
+        self._preview_seq += 1
+        sequence = self._preview_seq
+        for camera, frame in pair.frames.items():
+            image = frame.image
+            h, w = image.shape[:2]
+            small = cv2.resize(image, (PREVIEW_WIDTH, max(1, h * PREVIEW_WIDTH // w)), interpolation=cv2.INTER_AREA)
+            bgr = small[:, :, ::-1] if small.ndim == 3 else small
+            ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, 80])
+            if ok:
+                self._previews[camera] = {"camera": camera, "sequence": sequence, "width": small.shape[1],
+                                          "height": small.shape[0], "jpeg": base64.b64encode(jpeg).decode()}
+
+    def _on_engine_event(self, kind: str, **fields) -> None:
+        self._event(kind, **fields)
+
+    def previews(self) -> list[dict]:
+        return list(self._previews.values())
+
+    def _event(self, kind: str, **fields) -> None:
+        self._event_seq += 1
+        self._events.append({"seq": self._event_seq, "event": kind, "time": time.time(), **fields})
+
+    def events_since(self, subscription: dict) -> list[dict]:
+        last = subscription.get("last_event", 0)
+        new = [e for e in list(self._events) if e["seq"] > last]
+        if new:
+            subscription["last_event"] = new[-1]["seq"]
+        return new if subscription.get("health") else []
+
+
+def main(args) -> int:
+    """`phenorig logger --config RIG.toml [--bind HOST:PORT] [--token T] [--log-dir DIR]`"""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cfg = load(args.config)
+    host, _, port = (args.bind or "127.0.0.1:7400").rpartition(":")
+    token = args.token or os.environ.get("PHENORIG_TOKEN")
+    service = LoggerService(cfg, args.log_dir)
+    server = ControlServer(service, host or "127.0.0.1", int(port), token)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    service.open_rig()
+    server.start()
+    log.info("phenorig logger: %s, control endpoint %s, logs in %s", cfg["rig"]["name"], server.url, args.log_dir)
+    try:
+        stop.wait()
+    finally:
+        server.stop()
+        service.close()
+        log.info("phenorig logger: stopped cleanly")
+    return 0

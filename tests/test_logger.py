@@ -1,0 +1,136 @@
+"""The headless logger end to end: a real sim rig, the real endpoint, a real WebSocket client."""
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+from websockets.sync.client import connect
+
+from device import config
+from device.control_server import ControlServer, EndpointConfigError
+from device.logger import LoggerService
+
+
+def sim_config(**plan):
+    return config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False}, plan={"mode": "free_run", **plan})
+
+
+@pytest.fixture
+def logger(tmp_path):
+    service = LoggerService(sim_config(rate_hz=10.0), tmp_path / "logs")
+    service.open_rig()
+    server = ControlServer(service, "127.0.0.1", 0, health_period_s=0.2).start()
+    yield service, server
+    server.stop()
+    service.close()
+
+
+def call(ws, cmd, **args):
+    call.n = getattr(call, "n", 0) + 1
+    ws.send(json.dumps({"id": call.n, "cmd": cmd, "args": args}))
+    while True:
+        msg = json.loads(ws.recv(timeout=30))
+        if msg.get("id") == call.n:
+            return msg
+
+
+def test_a_session_from_start_to_stop_over_the_endpoint(logger):
+    service, server = logger
+    with connect(server.url) as ws:
+        assert call(ws, "hello")["result"]["rig"] == "sim-turntable"
+        started = call(ws, "start_session", mode="free_run", rate_hz=10.0)
+        assert started["ok"], started
+        assert call(ws, "start_session")["error"].startswith("start_session: a session is already running")
+        assert call(ws, "subscribe", health=True, preview=True)["ok"]
+        kinds, previews = set(), set()
+        deadline = time.monotonic() + 20
+        while not {"health"} <= kinds or previews != {"left", "right"}:
+            assert time.monotonic() < deadline, (kinds, previews)
+            msg = json.loads(ws.recv(timeout=10))
+            kinds.add(msg.get("type"))
+            if msg.get("type") == "preview":
+                previews.add(msg["camera"])
+                assert msg["width"] == 320 and msg["jpeg"]
+            if msg.get("type") == "health":
+                health = msg
+        assert health["rig_open"] and health["disk_free_bytes"] > 0
+        changed = call(ws, "set_strobe", delay_us=0, width_us=1200)
+        assert changed["ok"] and changed["result"]["strobe_width_us"] == 1200
+        refused = call(ws, "set_strobe", delay_us=5000, width_us=100)  # cannot enclose a 0.3 ms exposure
+        assert not refused["ok"] and "set_strobe" in refused["error"]
+        assert call(ws, "mark_event", note="plot 12 start")["ok"]
+        stopped = call(ws, "stop_session")
+        assert stopped["ok"] and stopped["result"]["state"] == "finished" and stopped["result"]["pairs"] > 0
+    log = stopped["result"]["log"]
+    info = subprocess.run([sys.executable, "-m", "host.cli", "info", log], capture_output=True, text=True)
+    assert info.returncode == 0 and "/rig/mark" in info.stdout and "complete" in info.stdout
+
+
+def test_malformed_and_refused_commands_get_a_reason(logger):
+    _, server = logger
+    with connect(server.url) as ws:
+        ws.send("{not json")
+        assert "malformed request" in json.loads(ws.recv(timeout=10))["error"]
+        ws.send(json.dumps({"id": 1, "cmd": "format_disk"}))
+        assert "unknown command 'format_disk'" in json.loads(ws.recv(timeout=10))["error"]
+        assert call(ws, "stop_session")["error"] == "stop_session: no session is running"
+        assert "seconds must be a number" in call(ws, "set_exposure", seconds=-1)["error"]
+
+
+def test_a_token_is_required_off_loopback_and_checked(tmp_path):
+    service = LoggerService(sim_config(), tmp_path)
+    with pytest.raises(EndpointConfigError, match="needs a token"):
+        ControlServer(service, "0.0.0.0", 0)
+    server = ControlServer(service, "127.0.0.1", 0, token="s3cret").start()
+    try:
+        with pytest.raises(Exception, match="401"):
+            connect(server.url + "?token=wrong").recv(timeout=5)
+        with connect(server.url + "?token=s3cret") as ws:
+            assert call(ws, "status")["ok"]
+        with connect(server.url, additional_headers={"Authorization": "Bearer s3cret"}) as ws:
+            assert call(ws, "status")["ok"]
+    finally:
+        server.stop()
+        service.close()
+
+
+def test_the_logger_service_stops_cleanly_on_sigterm_mid_session(tmp_path):
+    import signal
+    import socket
+
+    cfg = sim_config(rate_hz=10.0)
+    (tmp_path / "rig.toml").write_text(cfg.text)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "logger", "--config", str(tmp_path / "rig.toml"),
+                             "--bind", f"127.0.0.1:{port}", "--log-dir", str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                ws = connect(f"ws://127.0.0.1:{port}/", open_timeout=2)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+                time.sleep(0.2)
+        with ws:
+            deadline = time.monotonic() + 30
+            while not call(ws, "status")["result"]["rig_open"]:
+                assert time.monotonic() < deadline
+                time.sleep(0.2)
+            log = call(ws, "start_session")["result"]["log"]
+            time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    assert "stopped cleanly" in out
+    info = subprocess.run([sys.executable, "-m", "host.cli", "info", log], capture_output=True, text=True)
+    assert info.returncode == 0 and "complete" in info.stdout, info.stdout
