@@ -35,12 +35,21 @@ class SimRig:
             from hil_sim.scene import PlantScene
             from hil_sim.world import SimWorld
 
-            self.scene = PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"])
-            self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
+            field = sim["scene"] == "field"
+            if field:  # a side-view pass along a row: the rig rides the vehicle, the wind sways the leaves
+                from hil_sim.field import FieldScene
+
+                self.scene = FieldScene.generate(sim["seed"], n_plants=sim["n_plants"], wind_m_s=sim["wind_m_s"])
+                self.optics = SimStereoRig.field_side_view(width=sim["width"], height=sim["height"])
+            else:
+                self.scene = PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"])
+                self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
             self.renderer = StereoRenderer(self.scene, self.optics)
             self.world = SimWorld(self.renderer, self._angle_deg, record_truth=sim["record_pixel_truth"],
                                   noise_seed=sim["seed"], ambient_lux=sim["ambient_lux"],
-                                  strobe_level_source=self._strobe_level)
+                                  strobe_level_source=self._strobe_level,
+                                  travel_m_source=self._travel_m if field else None,
+                                  field_scene=self.scene if field else None)
             self._closers.append(self.world.close)
         tt = config["turntable"]
         if tt["backend"] == "sim":
@@ -88,6 +97,9 @@ class SimRig:
             return 1.0
         n = self.trigger.logic.n_pwm
         return sum(self.trigger.pwm.get(ch, 65535) for ch in range(n)) / (65535.0 * n)
+
+    def _travel_m(self) -> float:
+        return self.vehicle.distance_m if self.vehicle is not None else 0.0
 
     def _angle_deg(self) -> float:
         return self.grbl.position_deg if self.grbl is not None else 0.0

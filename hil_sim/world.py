@@ -103,8 +103,16 @@ class SimWorld:
     """Scene + renderer + the state the twins share (angle source, unplugged cameras)."""
 
     def __init__(self, renderer, angle_deg_source, record_truth: bool = True, noise_seed: int = 0,
-                 ambient_lux: float = REFERENCE_AMBIENT_LUX, strobe_level_source=None):
-        """strobe_level_source: callable -> 0..1, the LED dimming level now (None: always full)."""
+                 ambient_lux: float = REFERENCE_AMBIENT_LUX, strobe_level_source=None,
+                 travel_m_source=None, field_scene=None):
+        """strobe_level_source: callable -> 0..1, the LED dimming level now (None: always full).
+
+        A field pass: travel_m_source is the vehicle's travelled distance (the rig moves along
+        the row by it) and field_scene the row, swayed by the wind at each trigger's instant.
+        """
+        self.travel_m_source = travel_m_source
+        self.field_scene = field_scene
+        self._t0 = time.monotonic()
         self.renderer = renderer
         self.strobe_level_source = strobe_level_source
         self.exposure_latency_us = EXPOSURE_LATENCY_US  # what the cameras' datasheet would say
@@ -137,8 +145,10 @@ class SimWorld:
         """Freeze the instant (angle now), then render off-thread."""
         angle_deg = float(self.angle_deg_source())
         level = 1.0 if self.strobe_level_source is None else min(1.0, max(0.0, float(self.strobe_level_source())))
+        travel_m = float(self.travel_m_source()) if self.travel_m_source is not None else 0.0
+        t_s = time.monotonic() - self._t0
         counters = [h._count_exposure() for h in heads]
-        self._jobs.put((list(heads), counters, host_ns, angle_deg, strobe_window_us, level))
+        self._jobs.put((list(heads), counters, host_ns, angle_deg, strobe_window_us, level, travel_m, t_s))
 
     @staticmethod
     def strobe_overlap_s(exposure_s: float, strobe_window_us) -> float:
@@ -156,7 +166,9 @@ class SimWorld:
 
     def _render_loop(self) -> None:
         while (job := self._jobs.get()) is not None:
-            heads, counters, host_ns, angle_deg, strobe, level = job
+            heads, counters, host_ns, angle_deg, strobe, level, travel_m, t_s = job
+            field = {} if self.field_scene is None else {
+                "rig_offset_m": (travel_m, 0.0, 0.0), "surfaces": self.field_scene.at_time(t_s)}
             # One render per distinct camera setting (normally one for the pair).
             by_setting: dict[tuple, list] = {}
             for h, n in zip(heads, counters):
@@ -166,10 +178,11 @@ class SimWorld:
                     math.radians(angle_deg), exposure_s=exposure_s, gain=gain,
                     strobe_overlap_s=self.strobe_overlap_s(exposure_s, strobe) * level,
                     ambient=AMBIENT_DN_PER_S * self.ambient_lux / REFERENCE_AMBIENT_LUX,
-                    noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF)
+                    noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF, **field)
                 self.renders += 1
                 for h, n in group:
                     view = out.left if h.side == "left" else out.right
-                    truth = {"depth": view.depth, "labels": view.labels, "angle_deg": angle_deg} if self.record_truth else {}
+                    truth = {"depth": view.depth, "labels": view.labels, "angle_deg": angle_deg,
+                             "travel_m": travel_m, "time_s": t_s} if self.record_truth else {}
                     h.deliver({"image": view.image, "frame_id": n, "timestamp_ns": h.device_time_ns(host_ns),
                                "exposure_s": exposure_s, "gain": gain, "truth": truth})

@@ -1,0 +1,31 @@
+"""The side-view field pass: distance-triggered pairs along a simulated maize row, the rig moving with the vehicle."""
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from analysis.logread import LogReader
+from device import config
+from device.rig import Rig
+from device.scan import run_scan
+from protocol import topics
+
+
+def test_a_field_pass_shoots_every_spacing_along_the_row(tmp_path):
+    cfg = config.load(config.builtin("sim-field")).with_values(sim={"width": 320, "height": 256},
+                                                               plan={"pairs": 5})
+    assert cfg["plan"]["mode"] == "distance" and cfg["sim"]["scene"] == "field"
+    with Rig(cfg) as rig:
+        summary = run_scan(rig, tmp_path / "field.mcap")
+    assert (summary.pairs, summary.drops) == (5, 0)
+    with open(tmp_path / "field.mcap", "rb") as f:
+        records = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[topics.PAIR])]
+    distances = [r["distance_m"] for r in records]
+    assert np.all(np.diff(distances) > 0.1) and np.all(np.diff(distances) < 0.35)
+    assert np.mean(np.diff(distances)) == pytest.approx(0.2, abs=0.06)
+    pairs = list(LogReader(tmp_path / "field.mcap").pairs())
+    first, last = pairs[0].left.astype(float), pairs[-1].left.astype(float)
+    assert np.abs(first - last).mean() > 5  # the row moved past the cameras
+    assert all(p.truth["left_labels"].max() >= 10 for p in pairs)  # leaves in every view
