@@ -23,8 +23,11 @@ def test_a_field_pass_shoots_every_spacing_along_the_row(tmp_path):
     with open(tmp_path / "field.mcap", "rb") as f:
         records = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[topics.PAIR])]
     distances = [r["distance_m"] for r in records]
-    assert np.all(np.diff(distances) > 0.1) and np.all(np.diff(distances) < 0.35)
-    assert np.mean(np.diff(distances)) == pytest.approx(0.2, abs=0.06)
+    # dead reckoning between the 10 Hz odometry frames: one pair per 0.2 m step, none skipped or doubled;
+    # a step may fire a little late when the simulator's render thread holds the interpreter
+    assert [r["distance_step"] for r in records] == [1, 2, 3, 4, 5]
+    assert all(0.2 * r["distance_step"] - 0.01 <= r["distance_m"] <= 0.2 * r["distance_step"] + 0.15
+               for r in records), distances
     pairs = list(LogReader(tmp_path / "field.mcap").pairs())
     first, last = pairs[0].left.astype(float), pairs[-1].left.astype(float)
     assert np.abs(first - last).mean() > 5  # the row moved past the cameras

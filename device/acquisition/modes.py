@@ -13,7 +13,6 @@ Each stops after `pairs` or `duration_s` (0: until stop_event), and returns its 
 from __future__ import annotations
 
 import math
-import queue
 import threading
 import time
 from dataclasses import dataclass, field
@@ -132,34 +131,64 @@ class FreeRunRunner:
 
 
 class DistanceRunner:
+    """One pair every spacing_m of travel.
+
+    J1939 odometry arrives every 100 ms (0.15 m at 1.5 m/s), coarser than the 0.2 m spacing, so
+    the runner dead-reckons between frames: distance now = last reported distance + speed x time
+    since that report (at most MAX_EXTRAPOLATION_S ahead, so a silent bus cannot run away), and
+    fires when that crosses the next step. Each pair records the estimate it fired at and the
+    last reported distance.
+    """
+
+    POLL_S = 0.002
+    MAX_EXTRAPOLATION_S = 0.3
+
     def __init__(self, engine, plan: dict):
         if engine.odometry is None:
             raise LinkClosed("odometry: distance mode needs the odometry ([odometry] backend is 'none')")
         self.engine, self.plan = engine, plan
-        self.steps: queue.Queue = queue.Queue()
+
+    def distance_now(self) -> tuple[float, float] | None:
+        """(estimated distance now, last reported distance), or None before the first report."""
+        odo = self.engine.odometry
+        last_ns = odo.last_update_ns
+        if last_ns is None:
+            return None
+        reported = odo.distance_m
+        try:
+            speed = odo.speed_m_s or 0.0
+        except Exception:  # stale bus: no extrapolation
+            return reported, reported
+        ahead = min(self.MAX_EXTRAPOLATION_S, max(0.0, (time.monotonic_ns() - last_ns) / 1e9))
+        return reported + abs(speed) * ahead, reported
 
     def run(self, stop_event=None) -> ModeResult:
         eng, plan = self.engine, self.plan
+        spacing = plan["spacing_m"]
         before = dict(eng.pairer.counters)
         t0 = time.monotonic()
-        fired = 0
-        unsubscribe = eng.odometry.on_distance(plan["spacing_m"], lambda n, d: self.steps.put((n, d)))
-        try:
-            while not _limits_reached(plan, t0, fired, stop_event):
-                try:
-                    n, distance = self.steps.get(timeout=0.05)
-                except queue.Empty:
-                    continue
-                ticket = eng.queue_capture({"mode": "distance", "distance_m": distance, "distance_step": n})
-                try:
-                    eng.trigger.fire()
-                except Exception as e:  # a refused or lost fire is a missed step, logged; keep driving
-                    eng._forget(ticket)
-                    eng._fault("trigger controller", f"distance step {n} at {distance:.3f} m not fired: {e}", True)
-                    continue
+        fired, start, step = 0, None, 1
+        while not _limits_reached(plan, t0, fired, stop_event):
+            now = self.distance_now()
+            if now is None:
+                time.sleep(self.POLL_S)
+                continue
+            estimate, reported = now
+            if start is None:
+                start = reported  # steps count from where the session found the vehicle
+            if estimate - start < step * spacing:
+                time.sleep(self.POLL_S)
+                continue
+            ticket = eng.queue_capture({"mode": "distance", "distance_m": round(estimate - start, 4),
+                                        "distance_step": step, "odometry_distance_m": round(reported - start, 4)})
+            try:
+                eng.trigger.fire()
                 fired += 1
-        finally:
-            unsubscribe()
+            except Exception as e:  # a refused or lost fire is a missed step, logged; keep driving
+                eng._forget(ticket)
+                eng._fault("trigger controller", f"distance step {step} at {estimate - start:.3f} m not fired: {e}",
+                           True)
+            step += 1
         eng.wait_idle(eng.pairer.timeout_s + 1.0)
         return _counted(eng, before)
 
