@@ -34,6 +34,10 @@ def calibration_topic(camera: str) -> str:
     return f"/cam/{camera}/calibration"
 
 
+def exposure_topic(camera: str) -> str:
+    return f"/rig/exposure/{camera}"
+
+
 def sim_depth_topic(camera: str) -> str:
     return f"/sim/{camera}/depth"
 
@@ -142,6 +146,13 @@ SCHEMAS: dict[str, dict] = {
         },
         "required": ["queue_depth", "dropped", "bytes_written"],
     },
+    "phenorig.ExposureDecision": {
+        "type": "object",
+        "description": "One auto-exposure decision for the pair, with this camera's inputs.",
+        "properties": {"camera": _str, "exposure_s": _num, "gain": _num, "dimming": _num, "reason": _str,
+                       "inputs": {"type": "object"}, "stats": {"type": "object"}},
+        "required": ["exposure_s", "gain", "reason"],
+    },
     "phenorig.Mark": {
         "type": "object",
         "description": "A note the operator marked during the session.",
@@ -166,6 +177,7 @@ TOPIC_SCHEMAS = {
     RECORDER: "phenorig.RecorderState",
     SIM_TRUTH: "phenorig.SimTruth",
     MARK: "phenorig.Mark",
+    **{exposure_topic(c): "phenorig.ExposureDecision" for c in ("left", "right")},
 }
 
 

@@ -198,3 +198,32 @@ def test_shoot_once_with_a_withheld_frame_returns_a_drop(tmp_path):
     assert isinstance(ok, Pair) and ok.trigger_id == dropped.trigger_id + 1
     assert ok.frames["right"].frame_id == ok.frames["left"].frame_id == 2
     assert status["pairs"] == 1 and status["drops"] == 1 and status["devices"]["trigger"] == "connected"
+
+
+def test_auto_exposure_in_the_loop_pulls_an_overexposed_rig_back(tmp_path):
+    """[light] auto_exposure: each pair's decision is applied to both cameras and logged with its inputs."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+    from protocol import topics
+
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False},
+        cameras={"exposure_s": 0.0014}, light={"auto_exposure": True},  # ~5x too long: leaves clip
+        plan={"mode": "single", "pairs": 6})
+    with Rig(cfg) as rig:
+        summary = run_scan(rig, tmp_path / "ae.mcap")
+        final = {n: c._head.exposure_s for n, c in rig.cameras.items()}
+    assert summary.pairs == 6
+    with open(tmp_path / "ae.mcap", "rb") as f:
+        decisions = [(c.topic, json.loads(m.data)) for _, c, m in
+                     make_reader(f).iter_messages(topics=[topics.exposure_topic("left"), topics.exposure_topic("right")])]
+    assert len(decisions) == 12 and all("inputs" in d and "stats" in d for _, d in decisions)
+    assert decisions[0][1]["exposure_s"] < 0.0014  # the first decision already cuts
+    assert final["left"] == final["right"] < 0.0014 / 2  # one setting for the pair, well down
+    last = [d for t, d in decisions if t.endswith("left")][-1]
+    assert last["stats"]["saturated_share"] < 0.03

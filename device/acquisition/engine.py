@@ -29,6 +29,7 @@ from ..config import ConfigError
 from ..drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from ..drivers.trigger_controller import ControllerFault
 from .light import DEFAULT_TRIGGER_LATENCY_US, Light
+from .exposure import ExposureLoop
 from .pairing import Drop, Pair, Pairer
 
 log = logging.getLogger(__name__)
@@ -93,6 +94,9 @@ class AcquisitionEngine:
                               f"(mode 'turntable' or 'single'), not '{self.mode}'")
         self._started_at = time.monotonic()
         self._configure_and_arm(first=True)
+        if self.cfg["light"]["auto_exposure"] and not any(isinstance(cb, ExposureLoop) for cb in self._callbacks):
+            self.exposure_loop = ExposureLoop(self)
+            self._callbacks.insert(0, self.exposure_loop)
         for name, cam in self.cameras.items():
             self._spawn(self._read_loop, f"acq-reader-{name}", name, cam)
         self._spawn(self._event_loop, "acq-events")
