@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pytest
 from mcap.reader import make_reader
 
 from analysis.logread import LogReader
