@@ -115,6 +115,12 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "devices": Field(list, [], _usb_devices,
                          "a list of {name, vid, pid, serial} tables with distinct lower_case names"),
     },
+    "recorder": {
+        "max_file_mb": Field(_NUM, 0.0, lambda v: v >= 0, "megabytes per file before rotating (0: no limit)"),
+        "max_file_s": Field(_NUM, 0.0, lambda v: v >= 0, "seconds per file before rotating (0: no limit)"),
+        "disk_reserve_mb": Field(_NUM, 500.0, lambda v: v >= 0, "megabytes kept free: recording stops cleanly before"),
+        "queue_mb": Field(_NUM, 256.0, lambda v: 8 <= v <= 16384, "megabytes of frames buffered for the disk, 8 .. 16384"),
+    },
     "plan": {
         "mode": _choice("turntable", "free_run", "distance", "single"),
         # turntable: step and shoot

@@ -22,7 +22,7 @@ from . import __version__
 from .acquisition.engine import AcquisitionEngine
 from .acquisition.modes import runner_for
 from .config import ConfigError, RigConfig
-from .recorder import McapRecorder
+from .recorder import McapRecorder, install_signal_handlers
 from .rig import Rig
 
 
@@ -50,12 +50,13 @@ class ScanSummary:
 
 def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=None,
              stop_event: threading.Event | None = None, on_pair=None, on_engine=None,
-             config: RigConfig | None = None) -> ScanSummary:
+             config: RigConfig | None = None, install_signals: bool = False) -> ScanSummary:
     """Record one session to out. A ScanPlan (or the config's mode 'turntable') scans the turntable;
     otherwise the config's mode runs until [plan] pairs, duration_s or stop_event.
 
     config: the session's configuration when it differs from the rig's (the logger's per-session
-    plan); on_engine(engine): called once the engine runs, so a caller can change settings live.
+    plan); on_engine(engine): called once the engine runs, so a caller can change settings live;
+    install_signals: SIGTERM/SIGINT close the log cleanly (the command line; the logger has its own).
     """
     cfg = config or rig.config
     mode = "turntable" if plan is not None else cfg["plan"]["mode"]
@@ -65,7 +66,12 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
         plan = plan or ScanPlan.from_config(cfg)
     summary = ScanSummary(Path(out), mode=mode)
     t0 = time.monotonic()
-    with McapRecorder(out) as rec:
+    r, mib = cfg["recorder"], 1 << 20
+    recorder = McapRecorder(out, queue_bytes=int(r["queue_mb"] * mib), disk_reserve_bytes=int(r["disk_reserve_mb"] * mib),
+                            max_file_bytes=int(r["max_file_mb"] * mib) or None, max_file_seconds=r["max_file_s"] or None)
+    if install_signals:
+        install_signal_handlers(recorder)
+    with recorder as rec:
         plan_record = {"mode": mode, **({"angles_deg": plan.angles_deg} if plan else {}),
                        **{k: cfg["plan"][k] for k in ("rate_hz", "spacing_m", "pairs", "duration_s", "projection")}}
         rec.metadata(topics.META_SESSION, {
@@ -105,7 +111,7 @@ def main(args) -> int:
 
     cfg = load(args.config)
     with Rig(cfg) as rig:
-        s = run_scan(rig, args.out, progress=_print_progress)
+        s = run_scan(rig, args.out, progress=_print_progress, install_signals=True)
     print(f"wrote {s.path}: {s.mode}, {s.pairs} pairs, {s.drops} drops in {s.seconds:.1f} s "
           f"({s.status.get('duplicates', 0)} duplicate, {s.status.get('late', 0)} late frames)")
     return 0 if s.drops == 0 else 1

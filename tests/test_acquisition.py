@@ -227,3 +227,40 @@ def test_auto_exposure_in_the_loop_pulls_an_overexposed_rig_back(tmp_path):
     assert final["left"] == final["right"] < 0.0014 / 2  # one setting for the pair, well down
     last = [d for t, d in decisions if t.endswith("left")][-1]
     assert last["stats"]["saturated_share"] < 0.03
+
+
+def test_scan_rotates_files_by_duration_from_the_config(tmp_path):
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False},
+        plan={"mode": "free_run", "rate_hz": 20.0, "duration_s": 2.5}, recorder={"max_file_s": 1.0})
+    with Rig(cfg) as rig:
+        summary = run_scan(rig, tmp_path / "run.mcap")
+    files = sorted(tmp_path.glob("run*.mcap"))
+    assert summary.pairs > 20 and len(files) >= 2, files
+
+
+def test_phenorig_scan_closes_its_log_cleanly_on_sigterm(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from device import config
+
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False}, plan={"mode": "free_run", "rate_hz": 10.0})
+    (tmp_path / "rig.toml").write_text(cfg.text)
+    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "scan", "--config", str(tmp_path / "rig.toml"),
+                             "--out", str(tmp_path / "run.mcap")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    time.sleep(4.0)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    info = subprocess.run([sys.executable, "-m", "host.cli", "info", str(tmp_path / "run.mcap")],
+                          capture_output=True, text=True)
+    assert info.returncode == 0 and "complete" in info.stdout, out + info.stdout
+    assert "SIGTERM" in info.stdout  # the recorder logged why it stopped
