@@ -31,6 +31,7 @@ from .rig import Rig
 log = logging.getLogger(__name__)
 
 PREVIEW_WIDTH = 320  # the live stream is downsampled and JPEG-compressed; the log keeps full frames
+LUX_PERIOD_S = 5.0
 
 
 def read_temperatures() -> dict[str, float]:
@@ -63,6 +64,9 @@ class LoggerService:
         self._event_seq = 0
         self._previews: dict[str, dict] = {}
         self._preview_seq = 0
+        self._lux: float | None = None
+        self._lux_read_at = -1e9
+        self._lux_busy = threading.Event()
         self._stop = threading.Event()
         self.started = time.monotonic()
 
@@ -246,7 +250,30 @@ class LoggerService:
             h["disk_time_left_s"] = disk.free / rate if rate else None
         if self.rig is not None:
             h["devices"] = self._device_states()
+            h["light_lux"] = self._light_lux()
         return h
+
+    def _light_lux(self) -> float | None:
+        """The ambient light, read at most every LUX_PERIOD_S (an auto-ranged read takes up to ~1.6 s)."""
+        sensor = self.rig.parts.get("light_sensor")
+        if sensor is None:
+            return None
+        now = time.monotonic()
+        if now - self._lux_read_at >= LUX_PERIOD_S and not self._lux_busy.is_set():
+            self._lux_busy.set()
+            self._lux_read_at = now
+
+            def read():
+                try:
+                    self._lux = round(sensor.read_lux(auto=True), 1)
+                except Exception as e:  # a sensor fault is a device state, not a crash
+                    self._lux = None
+                    self._event("fault", device="light sensor", reason=str(e).splitlines()[0])
+                finally:
+                    self._lux_busy.clear()
+
+            threading.Thread(target=read, name="lux", daemon=True).start()
+        return self._lux
 
     def _device_states(self) -> dict:
         states = {}

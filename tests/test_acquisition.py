@@ -264,3 +264,44 @@ def test_phenorig_scan_closes_its_log_cleanly_on_sigterm(tmp_path):
                           capture_output=True, text=True)
     assert info.returncode == 0 and "complete" in info.stdout, out + info.stdout
     assert "SIGTERM" in info.stdout  # the recorder logged why it stopped
+
+
+@pytest.mark.parametrize("mode", ["free_run", "distance"])
+def test_streaming_modes_resume_after_the_controller_drops_off(tmp_path, mode):
+    """Unplug the controller mid-stream; it comes back: fault logged, reconnected, re-armed, pairs continue."""
+    import json
+    import threading
+    import time
+
+    from mcap.reader import make_reader
+
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+    from protocol import topics
+
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False},
+        plan={"mode": mode, "rate_hz": 10.0, "spacing_m": 0.2, "duration_s": 5.0})
+    with Rig(cfg) as rig:
+        twin = rig.sim.trigger
+
+        def pull_the_cable():
+            time.sleep(1.5)
+            twin.unplug()
+            time.sleep(0.5)
+            twin.replug()
+
+        threading.Thread(target=pull_the_cable, daemon=True).start()
+        summary = run_scan(rig, tmp_path / "s.mcap")
+    assert summary.resumes == 1
+    with open(tmp_path / "s.mcap", "rb") as f:
+        reader = make_reader(f)
+        faults = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[topics.FAULT])]
+    with open(tmp_path / "s.mcap", "rb") as f:
+        pair_times = [m.log_time for _, _, m in make_reader(f).iter_messages(topics=[topics.PAIR])
+                      if not json.loads(m.data)["dropped"]]
+    assert any("re-armed" in f["reason"] and f["recovered"] for f in faults)
+    t0 = pair_times[0]
+    assert any((t - t0) / 1e9 > 3.0 for t in pair_times)  # pairs after the cable came back
+    assert summary.pairs >= 25

@@ -57,6 +57,12 @@ def test_a_session_from_start_to_stop_over_the_endpoint(logger):
             if msg.get("type") == "health":
                 health = msg
         assert health["rig_open"] and health["disk_free_bytes"] > 0
+        assert health["devices"]["trigger"]["connected"] and "acquisition" in health
+        deadline = time.monotonic() + 10
+        while service.health()["light_lux"] is None:  # read off-thread, the first time on request
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        assert service.health()["light_lux"] == pytest.approx(500, rel=0.05)  # the sim's room light
         changed = call(ws, "set_strobe", delay_us=0, width_us=1200)
         assert changed["ok"] and changed["result"]["strobe_width_us"] == 1200
         refused = call(ws, "set_strobe", delay_us=5000, width_us=100)  # cannot enclose a 0.3 ms exposure

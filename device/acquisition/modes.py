@@ -45,6 +45,24 @@ def _limits_reached(plan: dict, t0: float, done: int, stop_event: threading.Even
     return bool(plan["duration_s"]) and time.monotonic() - t0 >= plan["duration_s"]
 
 
+RECONNECT_TIMEOUT_S = 30.0
+
+
+def recover_links(eng, then: str, timeout_s: float = RECONNECT_TIMEOUT_S) -> None:
+    """Reconnect every device that lost its link (with backoff, bounded); a restarted controller is re-armed."""
+    tt, trig = eng.rig.turntable, eng.trigger
+    if tt is not None and not tt.connected:
+        tt.reconnect(timeout_s)
+        eng._fault("turntable", f"turntable reconnected; {then}", True)
+    if not trig.connected:
+        trig.reconnect(timeout_s)
+        eng.rearm()
+        eng._fault("trigger controller", f"trigger controller reconnected and re-armed; {then}", True)
+    if eng.relay is not None and not eng.relay.connected:
+        eng.relay.reconnect(timeout_s)
+        eng._fault("relay board", f"relay board reconnected; {then}", True)
+
+
 class TurntableRunner:
     MAX_RESUMES_PER_CAPTURE = 3
     RECONNECT_TIMEOUT_S = 30.0
@@ -81,19 +99,7 @@ class TurntableRunner:
         raise AssertionError("unreachable")
 
     def _recover(self) -> None:
-        """Reconnect every device that lost its link; a restarted controller needs re-arming."""
-        eng = self.engine
-        tt, trig = eng.rig.turntable, eng.trigger
-        if not tt.connected:
-            tt.reconnect(self.RECONNECT_TIMEOUT_S)
-            eng._fault("turntable", "turntable reconnected; view repeated", True)
-        if not trig.connected:
-            trig.reconnect(self.RECONNECT_TIMEOUT_S)
-            eng.rearm()
-            eng._fault("trigger controller", "trigger controller reconnected and re-armed; view repeated", True)
-        if eng.relay is not None and not eng.relay.connected:
-            eng.relay.reconnect(self.RECONNECT_TIMEOUT_S)
-            eng._fault("relay board", "relay board reconnected; view repeated", True)
+        recover_links(self.engine, "view repeated", self.RECONNECT_TIMEOUT_S)
 
     def _shoot(self, view, angle, projection):
         eng, c = self.engine, self.engine.cfg
@@ -121,13 +127,26 @@ class FreeRunRunner:
         before = dict(eng.pairer.counters)
         t0 = time.monotonic()
         eng.start_streaming(plan["rate_hz"], plan["pairs"])
+        resumes = 0
         try:
             while not (eng.budget_spent.is_set() or _limits_reached({**plan, "pairs": 0}, t0, 0, stop_event)):
+                if not eng.trigger.connected:  # unplugged: log it, wait for it, carry on streaming
+                    eng._fault("trigger controller", "link lost during free-run", False)
+                    eng.stop_streaming()
+                    recover_links(eng, "free-run resumed")
+                    done = _counted(eng, before)
+                    remaining = plan["pairs"] - done.pairs - done.drops if plan["pairs"] else 0
+                    if plan["pairs"] and remaining <= 0:
+                        break
+                    eng.start_streaming(plan["rate_hz"], remaining)
+                    resumes += 1
                 time.sleep(0.02)
         finally:
             eng.stop_streaming()
         eng.wait_idle(eng.pairer.timeout_s + 1.0)
-        return _counted(eng, before)
+        result = _counted(eng, before)
+        result.resumes = resumes
+        return result
 
 
 class DistanceRunner:
@@ -167,8 +186,12 @@ class DistanceRunner:
         spacing = plan["spacing_m"]
         before = dict(eng.pairer.counters)
         t0 = time.monotonic()
-        fired, start, step = 0, None, 1
+        fired, start, step, resumes = 0, None, 1, 0
         while not _limits_reached(plan, t0, fired, stop_event):
+            if not eng.trigger.connected:  # the steps passed meanwhile are missed, and logged as such
+                eng._fault("trigger controller", "link lost during the distance pass", False)
+                recover_links(eng, "distance pass resumed")
+                resumes += 1
             now = self.distance_now()
             if now is None:
                 time.sleep(self.POLL_S)
@@ -190,7 +213,9 @@ class DistanceRunner:
                            True)
             step += 1
         eng.wait_idle(eng.pairer.timeout_s + 1.0)
-        return _counted(eng, before)
+        result = _counted(eng, before)
+        result.resumes = resumes
+        return result
 
 
 class SingleRunner:

@@ -156,6 +156,10 @@ def run() -> list[dict]:
                 fig(f"capture_{label}_seconds", r["elapsed"], "s"),
             ]
             figs += [fig(f"capture_{label}_cpu{i}_percent", c, "%") for i, c in enumerate(r["cpu"])]
+            if label == "rgb8":  # the names, followed from release to release: the lossless RGB log
+                figs += [fig("capture_sustained_pairs_per_s", r["pairs_per_s"], "pairs/s"),
+                         fig("capture_drops", r["drops"], "images"),
+                         fig("capture_write_mb_per_s", r["mb_per_s"], "MB/s")]
         lost, older = kill9_pairs_lost(d)
         figs.append(fig("recover_pairs_lost_older_than_1s", lost, "pairs"))
         figs.append(fig("recover_pairs_older_than_1s_checked", older, "pairs"))
