@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 
-from hil_sim.pty_link import PtyLink
+from hil_sim.pty_link import PtyLink, PtyTwin
 
 BANNER = "Grbl 1.1h ['$' for help]"
 PLANNER_BLOCKS = 15
@@ -92,7 +92,7 @@ class _Block:
         return self.x0 + self.dir * s, 0.0 if stalled else v
 
 
-class GrblTwin:
+class GrblTwin(PtyTwin):
     """A running GRBL twin; ``port`` is the device path. Call close() when done."""
 
     def __init__(self, steps_per_unit=80.0, max_rate_deg_s=90.0, accel_deg_s2=180.0,
@@ -128,15 +128,6 @@ class GrblTwin:
         self._write_banner()
 
     # ---- public ---------------------------------------------------------
-    @property
-    def port(self):
-        """Stable device path (a symlink to the current pty), the same after replug()."""
-        return self._link.port
-
-    @property
-    def plugged(self):
-        return self._link.plugged
-
     @property
     def position_deg(self):
         """Physical turntable angle now, in degrees, quantised to whole steps."""
@@ -200,12 +191,6 @@ class GrblTwin:
         self._link.close()
         if threading.current_thread() is not self._worker:
             self._worker.join(timeout=2.0)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ---- motion model -------------------------------------------------
     def _quantise(self, x):

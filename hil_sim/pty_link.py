@@ -190,3 +190,27 @@ class PtyLink:
                 self._on_data(data)
             except Exception:
                 log.exception("%s: on_data callback failed", self.name)
+
+
+class PtyTwin:
+    """What every serial twin shares: its stable port path behind a PtyLink in self._link."""
+
+    _link: PtyLink
+
+    @property
+    def port(self):
+        """Stable device path (a symlink to the current pty), the same after replug()."""
+        return self._link.port
+
+    @property
+    def plugged(self):
+        return self._link.plugged
+
+    def close(self):  # each twin stops its own threads
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -16,7 +16,7 @@ import threading
 import time
 
 from device.firmware.trigger_logic import ControllerLogic
-from hil_sim.pty_link import PtyLink
+from hil_sim.pty_link import PtyLink, PtyTwin
 from protocol import controller as c
 from protocol import framing
 
@@ -51,7 +51,7 @@ class _TwinHardware:
         self._twin.safe_state_count += 1
 
 
-class TriggerControllerTwin:
+class TriggerControllerTwin(PtyTwin):
     """A running twin; ``port`` is the device path to open. Call close() when done."""
 
     def __init__(self, on_fire=None, clock_offset_us=DEFAULT_CLOCK_OFFSET_US,
@@ -74,15 +74,6 @@ class TriggerControllerTwin:
         self._link = PtyLink(self._on_bytes, name="trigger-controller")
         self._poller = threading.Thread(target=self._poll_loop, name="trigger-twin-poll", daemon=True)
         self._poller.start()
-
-    @property
-    def port(self):
-        """Stable device path (a symlink to the current pty), the same after replug()."""
-        return self._link.port
-
-    @property
-    def plugged(self):
-        return self._link.plugged
 
     @property
     def decoder_errors(self):
@@ -141,12 +132,6 @@ class TriggerControllerTwin:
         self._link.close()
         if threading.current_thread() is not self._poller:
             self._poller.join(timeout=2.0)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ---- internals -------------------------------------------------------
     def _power_on(self):
