@@ -24,6 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from protocol import images
+
 from .config import RigConfig, load
 from .control_server import CommandRefused, ControlServer
 from .rig import Rig
@@ -287,7 +289,7 @@ class LoggerService:
         self._preview_seq += 1
         sequence = self._preview_seq
         for camera, frame in pair.frames.items():
-            image = frame.image
+            image = images.rggb_half_rgb(frame.image) if frame.encoding == "bayer_rggb8" else frame.image
             h, w = image.shape[:2]
             small = cv2.resize(image, (PREVIEW_WIDTH, max(1, h * PREVIEW_WIDTH // w)), interpolation=cv2.INTER_AREA)
             bgr = small[:, :, ::-1] if small.ndim == 3 else small

@@ -436,6 +436,10 @@ class McapRecorder:
                 item = self._next()
                 now = self._clock()
                 if self._stop_request is not None:
+                    if item is not None and item.kind in ("msg", "meta", "attach"):
+                        self._write_item(item)  # taken off the queue already: the drain below would miss it
+                    elif item is not None and item.kind == "sync":
+                        item.extra["event"].set()
                     self._stop(self._stop_request, drain=True)
                     break
                 if item is None and not main.is_alive():  # the program ended without close()

@@ -134,6 +134,15 @@ class SimWorld:
     def camera_present(self, side: str) -> bool:
         return side not in self._unplugged
 
+    def unplug_camera(self, side: str) -> None:
+        """Pull a camera's cable: it stops answering and loses its acquisition state."""
+        self._unplugged.add(side)
+        head = self.heads[side]
+        head.connected = head.acquiring = False
+
+    def replug_camera(self, side: str) -> None:
+        self._unplugged.discard(side)
+
     def on_fire(self, trigger_id: int, t_us: int, lines_mask: int, strobe_delay_us: int, strobe_width_us: int) -> None:
         """Callback of the trigger controller twin: a trigger edge on the lines in lines_mask."""
         heads = [h for h in self.heads.values()

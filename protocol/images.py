@@ -100,6 +100,14 @@ def bayer_mosaic(rgb: np.ndarray) -> np.ndarray:
     return m
 
 
+def rggb_half_rgb(mosaic: np.ndarray) -> np.ndarray:
+    """A half-size RGB view of an RGGB mosaic, one pixel per 2x2 cell: cheap, for previews and statistics."""
+    h, w = mosaic.shape[0] // 2 * 2, mosaic.shape[1] // 2 * 2
+    m = mosaic[:h, :w]
+    g = ((m[0::2, 1::2].astype(np.uint16) + m[1::2, 0::2]) // 2).astype(np.uint8)
+    return np.dstack([m[0::2, 0::2], g, m[1::2, 1::2]])
+
+
 def demosaic_rggb(mosaic: np.ndarray) -> np.ndarray:
     """RGGB mosaic to RGB (bilinear). OpenCV names Bayer codes from the second row, so an RGGB
     sensor is its COLOR_BayerBG2RGB (checked by tests/test_recorder.py on a flat colour)."""

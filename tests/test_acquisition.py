@@ -305,3 +305,40 @@ def test_streaming_modes_resume_after_the_controller_drops_off(tmp_path, mode):
     t0 = pair_times[0]
     assert any((t - t0) / 1e9 > 3.0 for t in pair_times)  # pairs after the cable came back
     assert summary.pairs >= 25
+
+
+@pytest.mark.parametrize("mode", ["free_run", "turntable"])
+def test_a_camera_that_drops_off_is_reconnected_and_pairing_goes_on(tmp_path, mode):
+    import json
+    import threading
+    import time
+
+    from mcap.reader import make_reader
+
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+    from protocol import topics
+
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False},
+        cameras={"frame_timeout_s": 2.0},
+        plan={"mode": mode, "rate_hz": 10.0, "duration_s": 5.0, "views": 6, "step_deg": 60.0})
+    with Rig(cfg) as rig:
+        world = rig.sim.world
+
+        def pull_the_cable():
+            time.sleep(1.5)
+            world.unplug_camera("right")
+            time.sleep(0.6)
+            world.replug_camera("right")
+
+        threading.Thread(target=pull_the_cable, daemon=True).start()
+        summary = run_scan(rig, tmp_path / "s.mcap")
+    with open(tmp_path / "s.mcap", "rb") as f:
+        faults = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[topics.FAULT])]
+    assert any(f["recovered"] and "camera reconnected" in f["reason"] for f in faults), faults
+    if mode == "turntable":
+        assert summary.pairs == 6 and summary.resumes >= 1  # every view, the lost one repeated
+    else:
+        assert summary.pairs >= 25

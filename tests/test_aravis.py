@@ -107,7 +107,7 @@ class StubHead:
 def test_sim_camera_bins_crops_and_converts_like_a_sensor():
     head = StubHead()
     with SimCamera("left", head) as cam:
-        assert cam.sensor_size == (64, 48) and cam.region == (0, 0, 64, 48) and cam.pixel_formats == ("RGB8", "Mono8")
+        assert cam.sensor_size == (64, 48) and cam.region == (0, 0, 64, 48) and cam.pixel_formats == ("RGB8", "Mono8", "BayerRG8")
         cam.set_binning(2, 2)
         assert cam.region == (0, 0, 32, 24)  # the region follows the binned sensor
         cam.set_region(4, 2, 10, 8)

@@ -105,3 +105,34 @@ def test_scan_resumes_after_a_device_drops_off(tmp_path, twin_name, device, reco
         faults = [topics.decode_json(m.data) for _, _, m in make_reader(f).iter_messages(topics=[topics.FAULT])]
     assert any(not f["recovered"] and device in f["reason"] for f in faults)
     assert any(f["recovered"] and recovered_text in f["reason"] for f in faults)
+
+
+def test_a_raw_bayer_scan_records_a_third_of_the_bytes_and_analyses_the_same(tmp_path):
+    """[cameras] pixel_format = "BayerRG8": the cameras' raw mosaic goes to the log; readers demosaic it."""
+    from analysis.logread import LogReader
+    from analysis.pipeline import analyze
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+
+    sizes = {}
+    for fmt in ("RGB8", "BayerRG8"):
+        cfg = config.load(config.builtin("sim")).with_values(
+            sim={"width": 640, "height": 512, "seed": 4, "record_pixel_truth": False},
+            cameras={"pixel_format": fmt}, plan={"views": 8})
+        with Rig(cfg) as rig:
+            run_scan(rig, tmp_path / f"{fmt}.mcap")
+        sizes[fmt] = (tmp_path / f"{fmt}.mcap").stat().st_size
+        pair = next(LogReader(tmp_path / f"{fmt}.mcap").pairs())
+        assert pair.left.shape == (512, 640, 3)  # RGB either way
+    assert sizes["BayerRG8"] < 0.45 * sizes["RGB8"]
+    errors = {}
+    for fmt in sizes:
+        result = analyze(tmp_path / f"{fmt}.mcap", tmp_path / f"out-{fmt}", rrd=False)
+        errors[fmt] = {r["trait"]: r for r in result.truth_rows}
+    bayer, rgb = errors["BayerRG8"], errors["RGB8"]
+    assert bayer["plant_height"]["rel_error"] < 0.03
+    assert bayer["mean_tilt_angle"]["abs_error"] < 5.0
+    # Demosaicing costs some texture at this half size (seed 4: leaf area -10.9 % vs -8.6 % from RGB;
+    # at the demo's 1280x1024 Bayer gives +3.2 %): close to the RGB result, not better.
+    assert abs(bayer["leaf_area"]["rel_error"] - rgb["leaf_area"]["rel_error"]) < 0.05

@@ -387,7 +387,7 @@ class AcquisitionEngine:
             record["controller_us"] = result.controller_us
         for name, f in result.frames.items():
             t = time.monotonic_ns()
-            rec.write_image(name, f.image, f.timestamp_ns, t, seq)
+            rec.write_image(name, f.image, f.timestamp_ns, t, seq, encoding=f.encoding)
             record[f"{name}_log_time_ns"] = t
             record[f"{name}_frame_id"] = f.frame_id
             if "depth" in f.extras:

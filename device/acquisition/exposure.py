@@ -14,7 +14,7 @@ import logging
 
 import numpy as np
 
-from protocol import topics
+from protocol import images, topics
 
 from ..autoexposure import AutoExposure, ExposureStats
 
@@ -52,9 +52,10 @@ class ExposureLoop:
             return
         stats = {}
         for name in ("left", "right"):
-            image = frames[name].image
+            frame = frames[name]
+            image = images.rggb_half_rgb(frame.image) if frame.encoding == "bayer_rggb8" else frame.image
             if image.ndim != 3:
-                return  # mono cameras: the loop works on RGB frames
+                return  # mono cameras: the loop works on colour frames
             mask = np.repeat(np.repeat(green_mask(image), 4, axis=0), 4, axis=1)[: image.shape[0], : image.shape[1]]
             stats[name] = ExposureStats.from_image(image, mask)
         odo = getattr(self.engine, "odometry", None) if self.moving else None

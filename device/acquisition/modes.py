@@ -48,9 +48,21 @@ def _limits_reached(plan: dict, t0: float, done: int, stop_event: threading.Even
 RECONNECT_TIMEOUT_S = 30.0
 
 
+def links_lost(eng) -> bool:
+    return not eng.trigger.connected or any(s == "lost" for s in eng.device_states.values())
+
+
 def recover_links(eng, then: str, timeout_s: float = RECONNECT_TIMEOUT_S) -> None:
-    """Reconnect every device that lost its link (with backoff, bounded); a restarted controller is re-armed."""
+    """Reconnect every device that lost its link (with backoff, bounded); a restarted controller, or a
+    camera whose frame counter restarted, means re-arming (cameras restarted, pairing re-based)."""
     tt, trig = eng.rig.turntable, eng.trigger
+    lost_cameras = [n for n, s in eng.device_states.items() if s == "lost"]
+    for name in lost_cameras:
+        eng.cameras[name].reconnect(timeout_s)
+        eng.device_states[name] = "ok"
+    if lost_cameras and trig.connected:
+        eng.rearm()
+        eng._fault(f"camera {', '.join(lost_cameras)}", f"camera reconnected, pairing re-based; {then}", True)
     if tt is not None and not tt.connected:
         tt.reconnect(timeout_s)
         eng._fault("turntable", f"turntable reconnected; {then}", True)
@@ -103,6 +115,8 @@ class TurntableRunner:
 
     def _shoot(self, view, angle, projection):
         eng, c = self.engine, self.engine.cfg
+        if any(s == "lost" for s in eng.device_states.values()):
+            raise LinkClosed("camera: a camera's link was lost")  # resumed by _resuming
         tt = eng.rig.turntable
         tt.move_to(angle)
         pos = tt.wait_settled(angle, c["turntable"]["settle_tolerance_deg"], c["turntable"]["move_timeout_s"])
@@ -115,7 +129,10 @@ class TurntableRunner:
             if eng.light.projectors_on != projection:
                 eng.set_projectors(projection)
             context["projection"] = projection
-        return pos, eng.capture(context)
+        outcome = eng.capture(context)
+        if isinstance(outcome, Drop) and any(s == "lost" for s in eng.device_states.values()):
+            raise LinkClosed(f"camera: lost during view {view}; the drop is logged and the view repeated")
+        return pos, outcome
 
 
 class FreeRunRunner:
@@ -130,8 +147,8 @@ class FreeRunRunner:
         resumes = 0
         try:
             while not (eng.budget_spent.is_set() or _limits_reached({**plan, "pairs": 0}, t0, 0, stop_event)):
-                if not eng.trigger.connected:  # unplugged: log it, wait for it, carry on streaming
-                    eng._fault("trigger controller", "link lost during free-run", False)
+                if links_lost(eng):  # unplugged: log it, wait for it, carry on streaming
+                    eng._fault("rig", "a device link was lost during free-run", False)
                     eng.stop_streaming()
                     recover_links(eng, "free-run resumed")
                     done = _counted(eng, before)
@@ -188,8 +205,8 @@ class DistanceRunner:
         t0 = time.monotonic()
         fired, start, step, resumes = 0, None, 1, 0
         while not _limits_reached(plan, t0, fired, stop_event):
-            if not eng.trigger.connected:  # the steps passed meanwhile are missed, and logged as such
-                eng._fault("trigger controller", "link lost during the distance pass", False)
+            if links_lost(eng):  # the steps passed meanwhile are missed, and logged as such
+                eng._fault("rig", "a device link was lost during the distance pass", False)
                 recover_links(eng, "distance pass resumed")
                 resumes += 1
             now = self.distance_now()

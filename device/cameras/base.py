@@ -46,6 +46,7 @@ class Frame:
     exposure_s: float
     gain: float
     extras: dict = field(default_factory=dict)  # backend-specific (the simulator's per-pixel truth)
+    encoding: str | None = None  # the log encoding of a raw sensor image, e.g. "bayer_rggb8" (None: RGB or mono)
 
 
 class Camera(ABC):

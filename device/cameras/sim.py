@@ -15,13 +15,16 @@ rather than blended.
 from __future__ import annotations
 
 import queue
+import time
 
 import cv2
 import numpy as np
 
-from .base import TRIGGER_SOURCES, Camera, CameraError, Frame, FrameTimeout
+from protocol import images
 
-SIM_PIXEL_FORMATS = ("RGB8", "Mono8")
+from .base import TRIGGER_SOURCES, Camera, CameraError, CameraLinkLost, Frame, FrameTimeout
+
+SIM_PIXEL_FORMATS = ("RGB8", "Mono8", "BayerRG8")  # BayerRG8: the raw mosaic, a third of the bytes
 SIM_MAX_BINNING = 4
 
 
@@ -36,10 +39,29 @@ class SimCamera(Camera):
         w, h = self.sensor_size
         self._region = (0, 0, w, h)
         self.counters = {"frames": 0, "incomplete": 0, "timeouts": 0}
+        self.reconnects = 0
 
     def open(self) -> None:
         self._head.connect()
         self._open = True
+
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
+        """Reopen the head when it is back (exponential backoff, bounded); acquisition restarts if it ran."""
+        deadline, delay = time.monotonic() + timeout_s, backoff[0]
+        while True:
+            try:
+                self._head.connect()
+                break
+            except ConnectionError as e:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise CameraLinkLost(f"camera {self.name}: did not come back within {timeout_s:g} s ({e})") from e
+                time.sleep(min(delay, left))
+                delay = min(delay * 2, backoff[1])
+        self._open = True
+        if self._acquiring:
+            self._head.start()
+        self.reconnects += 1
 
     def close(self) -> None:
         if self._open:
@@ -148,6 +170,8 @@ class SimCamera(Camera):
 
     def get_frame(self, timeout_s: float) -> Frame:
         self._need_open()
+        if not self._head.connected:
+            raise CameraLinkLost(f"camera {self.name}: the simulated camera is unplugged; reconnect() to go on")
         try:
             f = self._head.frames.get(timeout=timeout_s)
         except queue.Empty:
@@ -155,7 +179,8 @@ class SimCamera(Camera):
             raise FrameTimeout(f"camera {self.name}: no frame within {timeout_s:.2f} s") from None
         self.counters["frames"] += 1
         image, truth = self._shape(f["image"], f.get("truth", {}))
-        return Frame(image, f["frame_id"], f["timestamp_ns"], f["exposure_s"], f["gain"], truth)
+        return Frame(image, f["frame_id"], f["timestamp_ns"], f["exposure_s"], f["gain"], truth,
+                     encoding="bayer_rggb8" if self._pixel_format == "BayerRG8" else None)
 
     def _shape(self, image: np.ndarray, truth: dict) -> tuple[np.ndarray, dict]:
         """Binning, region and pixel format applied to a full-sensor RGB render (and its truth)."""
@@ -170,4 +195,6 @@ class SimCamera(Camera):
                      for k, v in truth.items()}
         if self._pixel_format == "Mono8":
             image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+        elif self._pixel_format == "BayerRG8":
+            image = images.bayer_mosaic(image)
         return np.ascontiguousarray(image), truth

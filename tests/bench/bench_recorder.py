@@ -161,7 +161,8 @@ def run() -> list[dict]:
                 fig(f"capture_{label}_queue_drain_s", r["drain_s"], "s"),
             ]
             figs += [fig(f"capture_{label}_cpu{i}_percent", c, "%") for i, c in enumerate(r["cpu"])]
-            if label == "rgb8":  # the issue's names, followed from release to release: the lossless RGB log
+            if label == "bayer":  # the issue's names, followed release to release: the full-rate setting
+                # ([cameras] pixel_format = "BayerRG8": the cameras' raw mosaic, lossless, readers demosaic)
                 figs += [fig("capture_sustained_pairs_per_s", r["pairs_per_s"], "pairs/s"),
                          fig("capture_drops", r["drops"], "images"),
                          fig("capture_write_mb_per_s", r["mb_per_s"], "MB/s")]
