@@ -87,6 +87,7 @@ class StubHead:
     def __init__(self, width=64, height=48):
         self.world = SimpleNamespace(renderer=SimpleNamespace(rig=SimpleNamespace(image_size=(width, height))))
         self.exposure_s, self.gain, self.trigger_source = 3e-4, 1.0, "Line0"
+        self.connected = True
         self.frames: queue.Queue = queue.Queue()
         rng = np.random.default_rng(0)
         self.image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
@@ -134,8 +135,16 @@ def test_sim_camera_bins_crops_and_converts_like_a_sensor():
             cam.set_region(30, 0, 10, 8)
         with pytest.raises(CameraError, match="horizontal binning 5 outside 1 .. 4"):
             cam.set_binning(5, 1)
-        with pytest.raises(CameraError, match="pixel format 'BayerRG8' not offered; it has RGB8, Mono8"):
-            cam.set_pixel_format("BayerRG8")
+        with pytest.raises(CameraError, match="pixel format 'BGR8' not offered; it has RGB8, Mono8, BayerRG8"):
+            cam.set_pixel_format("BGR8")
+        cam.set_binning(1, 1)
+        cam.set_pixel_format("BayerRG8")  # the raw mosaic, as a colour sensor sends it
+        cam.start()
+        cam.software_trigger()
+        raw = cam.get_frame(1.0)
+        assert raw.encoding == "bayer_rggb8" and raw.image.shape == (48, 64)
+        assert raw.image[0, 0] == head.image[0, 0, 0] and raw.image[1, 1] == head.image[1, 1, 2]  # R and B sites
+        cam.stop()
 
 
 # ---- against the fake GigE Vision cameras -----------------------------------------------------
