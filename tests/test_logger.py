@@ -140,3 +140,11 @@ def test_the_logger_service_stops_cleanly_on_sigterm_mid_session(tmp_path):
     assert "stopped cleanly" in out
     info = subprocess.run([sys.executable, "-m", "host.cli", "info", log], capture_output=True, text=True)
     assert info.returncode == 0 and "complete" in info.stdout, info.stdout
+
+
+def test_kill9_of_the_logger_mid_session_loses_no_pair_older_than_a_second(tmp_path):
+    from tests.bench.bench_logger import kill9_logger
+
+    lost, older, kept = kill9_logger(tmp_path)
+    assert older >= 20  # the session ran: pairs were handed over more than a second before the kill
+    assert lost == 0 and kept >= older
