@@ -250,3 +250,21 @@ def render_time_s(scene: Scene, rig: SimStereoRig, angles=(0.0, 0.7, 1.4), expos
     for a in angles:
         renderer.render(a, exposure_s)
     return (time.perf_counter() - start) / len(angles)
+
+
+class ReplayRenderer:
+    """Stands in for StereoRenderer with renders made beforehand, cycled per call.
+
+    For throughput benchmarks of the capture path: the cameras, trigger, pairing and
+    recorder run for real while rendering (not under test there) costs nothing.
+    """
+
+    def __init__(self, renders: list[StereoRender], rig):
+        self.renders = list(renders)
+        self.rig = rig
+        self.calls = 0
+
+    def render(self, turntable_angle_rad: float, exposure_s: float, gain: float = 1.0, **_) -> StereoRender:
+        out = self.renders[self.calls % len(self.renders)]
+        self.calls += 1
+        return out

@@ -147,7 +147,7 @@ def run() -> list[dict]:
     frames = render_pairs(2)
     with tempfile.TemporaryDirectory(dir=os.environ.get("PHENORIG_BENCH_DIR")) as d:
         raw = disk_raw_write_mb_per_s(d)
-        figs.append(fig("disk_raw_write_mb_per_s", raw, "MB/s"))
+        figs.append(fig("recorder_disk_raw_write_mb_per_s", raw, "MB/s"))  # the issue's capture_* names: bench_engine.py
         for encoding, label in ((None, "rgb8"), ("bayer_rggb8", "bayer")):
             r = capture(frames, encoding, d)
             figs += [
@@ -161,11 +161,6 @@ def run() -> list[dict]:
                 fig(f"capture_{label}_queue_drain_s", r["drain_s"], "s"),
             ]
             figs += [fig(f"capture_{label}_cpu{i}_percent", c, "%") for i, c in enumerate(r["cpu"])]
-            if label == "bayer":  # the issue's names, followed release to release: the full-rate setting
-                # ([cameras] pixel_format = "BayerRG8": the cameras' raw mosaic, lossless, readers demosaic)
-                figs += [fig("capture_sustained_pairs_per_s", r["pairs_per_s"], "pairs/s"),
-                         fig("capture_drops", r["drops"], "images"),
-                         fig("capture_write_mb_per_s", r["mb_per_s"], "MB/s")]
         lost, older = kill9_pairs_lost(d)
         figs.append(fig("recover_pairs_lost_older_than_1s", lost, "pairs"))
         figs.append(fig("recover_pairs_older_than_1s_checked", older, "pairs"))
