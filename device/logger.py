@@ -27,7 +27,7 @@ import numpy as np
 from protocol import images
 
 from .config import RigConfig, load
-from .control_server import CommandRefused, ControlServer
+from .control_server import CommandRefused, ControlServer, EndpointConfigError
 from .rig import Rig
 
 log = logging.getLogger(__name__)
@@ -193,16 +193,16 @@ class LoggerService:
         return {"trigger_id": outcome.trigger_id, "dropped": isinstance(outcome, Drop)}
 
     def _cmd_set_exposure(self, seconds: float):
-        return self._engine_or_rig("set_exposure", seconds)
+        return self._in_session("set_exposure", seconds)
 
     def _cmd_set_strobe(self, delay_us: int, width_us: int):
-        return self._engine_or_rig("set_strobe", delay_us, width_us)
+        return self._in_session("set_strobe", delay_us, width_us)
 
     def _cmd_set_dimming(self, levels: list):
-        return self._engine_or_rig("set_dimming", levels)
+        return self._in_session("set_dimming", levels)
 
     def _cmd_set_projectors(self, on: bool):
-        return self._engine_or_rig("set_projectors", on)
+        return self._in_session("set_projectors", on)
 
     def _cmd_turntable_move(self, angle_deg: float):
         tt = self._need_rig().turntable
@@ -230,8 +230,8 @@ class LoggerService:
         self._event("mark", note=note)
         return {"noted": note}
 
-    def _engine_or_rig(self, method: str, *args):
-        """Settings change the running session (checked and logged); between sessions they are refused."""
+    def _in_session(self, method: str, *args):
+        """A setting changes the running session (checked, applied and logged); between sessions it is refused."""
         engine = self._need_session()
         getattr(engine, method)(*args)
         return engine.status()["light"]
@@ -298,9 +298,6 @@ class LoggerService:
                 self._previews[camera] = {"camera": camera, "sequence": sequence, "width": small.shape[1],
                                           "height": small.shape[0], "jpeg": base64.b64encode(jpeg).decode()}
 
-    def _on_engine_event(self, kind: str, **fields) -> None:
-        self._event(kind, **fields)
-
     def previews(self) -> list[dict]:
         return list(self._previews.values())
 
@@ -321,9 +318,11 @@ def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cfg = load(args.config)
     host, _, port = (args.bind or "127.0.0.1:7400").rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise EndpointConfigError(f"--bind must be HOST:PORT, e.g. 127.0.0.1:7400, got {args.bind!r}")
     token = args.token or os.environ.get("PHENORIG_TOKEN")
     service = LoggerService(cfg, args.log_dir)
-    server = ControlServer(service, host or "127.0.0.1", int(port), token)
+    server = ControlServer(service, host, int(port), token)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -148,3 +148,14 @@ def test_kill9_of_the_logger_mid_session_loses_no_pair_older_than_a_second(tmp_p
     lost, older, kept = kill9_logger(tmp_path)
     assert older >= 20  # the session ran: pairs were handed over more than a second before the kill
     assert lost == 0 and kept >= older
+
+
+@pytest.mark.parametrize("bind, message", [("7400", "--bind must be HOST:PORT"),
+                                           ("0.0.0.0:7400", "needs a token")])
+def test_logger_refuses_a_bad_or_open_endpoint_in_one_line(tmp_path, bind, message):
+    (tmp_path / "rig.toml").write_text(sim_config().text)
+    proc = subprocess.run([sys.executable, "-m", "host.cli", "logger", "--config", str(tmp_path / "rig.toml"),
+                           "--bind", bind, "--log-dir", str(tmp_path / "logs")], capture_output=True, text=True,
+                          timeout=60, env={k: v for k, v in __import__("os").environ.items() if k != "PHENORIG_TOKEN"})
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
