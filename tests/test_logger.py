@@ -105,31 +105,16 @@ def test_a_token_is_required_off_loopback_and_checked(tmp_path):
 
 def test_the_logger_service_stops_cleanly_on_sigterm_mid_session(tmp_path):
     import signal
-    import socket
 
-    cfg = sim_config(rate_hz=10.0)
-    (tmp_path / "rig.toml").write_text(cfg.text)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "logger", "--config", str(tmp_path / "rig.toml"),
-                             "--bind", f"127.0.0.1:{port}", "--log-dir", str(tmp_path / "logs")],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    from tests.logger_process import Client, connect_when_up, start_logger
+
+    proc, url = start_logger(sim_config(rate_hz=10.0), tmp_path, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                ws = connect(f"ws://127.0.0.1:{port}/", open_timeout=2)
-                break
-            except OSError:
-                assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
-                time.sleep(0.2)
-        with ws:
-            deadline = time.monotonic() + 30
-            while not call(ws, "status")["result"]["rig_open"]:
-                assert time.monotonic() < deadline
-                time.sleep(0.2)
-            log = call(ws, "start_session")["result"]["log"]
+        with connect_when_up(url, proc) as ws:
+            client = Client(ws)
+            client.wait_rig_open()
+            log = client.call("start_session")["result"]["log"]
             time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=60)
