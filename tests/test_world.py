@@ -106,3 +106,24 @@ def test_ambient_light_reaches_the_light_sensor_and_the_frames(sim):
         assert Veml7700(rig.light_twin).open().read_lux(auto=True) == pytest.approx(40000.0, rel=0.03)
     finally:
         rig.close()
+
+
+def test_a_sim_camera_that_stays_unplugged_is_a_clear_link_loss():
+    from device.cameras.base import CameraLinkLost
+    from device.cameras.sim import SimCamera
+
+    renderer = StereoRenderer(PlantScene.generate(0), SimStereoRig.default(160, 128))
+    world = SimWorld(renderer, angle_deg_source=lambda: 0.0)
+    try:
+        cam = SimCamera("left", world.heads["left"])
+        cam.open()
+        world.unplug_camera("left")
+        with pytest.raises(CameraLinkLost, match="camera left: the simulated camera is unplugged"):
+            cam.get_frame(0.1)
+        with pytest.raises(CameraLinkLost, match="camera left: did not come back within 0.3 s"):
+            cam.reconnect(0.3, backoff=(0.05, 0.1))
+        world.replug_camera("left")
+        cam.reconnect(1.0)
+        assert cam.reconnects == 1
+    finally:
+        world.close()

@@ -15,13 +15,14 @@ rather than blended.
 from __future__ import annotations
 
 import queue
-import time
 
 import cv2
 import numpy as np
 
 from protocol import images
 
+from ..drivers.errors import DeviceTimeout
+from ..drivers.reconnect import retry_with_backoff
 from .base import TRIGGER_SOURCES, Camera, CameraError, CameraLinkLost, Frame, FrameTimeout
 
 SIM_PIXEL_FORMATS = ("RGB8", "Mono8", "BayerRG8")  # BayerRG8: the raw mosaic, a third of the bytes
@@ -47,17 +48,11 @@ class SimCamera(Camera):
 
     def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
         """Reopen the head when it is back (exponential backoff, bounded); acquisition restarts if it ran."""
-        deadline, delay = time.monotonic() + timeout_s, backoff[0]
-        while True:
-            try:
-                self._head.connect()
-                break
-            except ConnectionError as e:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise CameraLinkLost(f"camera {self.name}: did not come back within {timeout_s:g} s ({e})") from e
-                time.sleep(min(delay, left))
-                delay = min(delay * 2, backoff[1])
+        try:
+            retry_with_backoff(self._head.connect, f"camera {self.name}", timeout_s, backoff,
+                               retry_on=(ConnectionError,))
+        except DeviceTimeout as e:
+            raise CameraLinkLost(str(e)) from e  # as the Aravis backend reports a camera that stays away
         self._open = True
         if self._acquiring:
             self._head.start()
