@@ -131,6 +131,10 @@ class SimWorld:
         self._worker.start()
         self.renders = 0
 
+    def ambient_dn_per_s(self) -> float:
+        """The renderer's ambient term for the light on the scene now."""
+        return AMBIENT_DN_PER_S * self.ambient_lux / REFERENCE_AMBIENT_LUX
+
     def camera_present(self, side: str) -> bool:
         return side not in self._unplugged
 
@@ -186,7 +190,7 @@ class SimWorld:
                 out = self.renderer.render(
                     math.radians(angle_deg), exposure_s=exposure_s, gain=gain,
                     strobe_overlap_s=self.strobe_overlap_s(exposure_s, strobe) * level,
-                    ambient=AMBIENT_DN_PER_S * self.ambient_lux / REFERENCE_AMBIENT_LUX,
+                    ambient=self.ambient_dn_per_s(),
                     noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF, **field)
                 self.renders += 1
                 for h, n in group:

@@ -49,9 +49,9 @@ def simulate(target: float = TARGET) -> list[dict]:
     from analysis.segment import plant_mask
     from device.autoexposure import AutoExposure, ExposureStats
     from hil_sim.optics import SimStereoRig
-    from hil_sim.render import AMBIENT_DN_PER_S, StereoRenderer
+    from hil_sim.render import StereoRenderer
     from hil_sim.scene import PlantScene
-    from hil_sim.world import REFERENCE_AMBIENT_LUX, SimWorld
+    from hil_sim.world import SimWorld
 
     renderer = StereoRenderer(PlantScene.generate(0), SimStereoRig.default(*SIZE))
     world = SimWorld(renderer, angle_deg_source=lambda: 0.0, ambient_lux=OVERCAST)
@@ -69,7 +69,7 @@ def simulate(target: float = TARGET) -> list[dict]:
             out = renderer.render(
                 math.radians(2.0 * frame), exposure_s=exposure_s, gain=gain,
                 strobe_overlap_s=dimming * world.strobe_overlap_s(exposure_s, None),
-                ambient=AMBIENT_DN_PER_S * world.ambient_lux / REFERENCE_AMBIENT_LUX, noise_seed=frame)
+                ambient=world.ambient_dn_per_s(), noise_seed=frame)
             views = out.left, out.right
             stats = [ExposureStats.from_image(v.image, plant_mask(v.image)) for v in views]
             t0 = time.perf_counter()
