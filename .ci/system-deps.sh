@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# System packages and network setup for the Aravis camera tests (tests/test_aravis.py), on Debian, as root.
+# System packages and network setup for the Aravis camera tests (tests/test_aravis.py) and the console's
+# browser tests, on Debian, as root.
 # Idempotent. Not root (or not Debian): says what it skipped and exits 0; those tests then skip with the reason.
 set -euo pipefail
 
@@ -20,7 +21,8 @@ fi
 # gcc libc6-dev          the C compiler and libc headers those builds use (--no-install-recommends leaves libc6-dev out)
 # python3-dev            Python.h, when the venv is made from Debian's python3 (a pyenv Python brings its own)
 # iproute2               `ip`, to add 127.0.0.2 below and for the tests to check it
-packages="aravis-tools gir1.2-aravis-0.8 libgirepository1.0-dev libcairo2-dev pkg-config gcc libc6-dev python3-dev iproute2"
+# chromium               the headless browser the console tests drive with Playwright (nothing downloads a browser)
+packages="aravis-tools gir1.2-aravis-0.8 libgirepository1.0-dev libcairo2-dev pkg-config gcc libc6-dev python3-dev iproute2 chromium"
 missing=$(for p in $packages; do dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || echo "$p"; done)
 if [ -z "$missing" ]; then
     echo "system-deps.sh: Debian packages already installed"

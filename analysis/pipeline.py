@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ from protocol import labels as L
 
 from . import cloud, segment, traits
 from .logread import LogError, LogReader, StereoPair
+from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 
 
@@ -34,15 +35,6 @@ class AnalysisSettings:
     stem_radius_m: float = 0.012  # points this close to the stem axis are stem, not leaf
     leaf_cluster_tolerance_m: float = 0.005
     min_leaf_points: int = 300
-
-
-@dataclass
-class Result:
-    traits: list
-    truth_rows: list = field(default_factory=list)
-    timings: dict = field(default_factory=dict)
-    pairs: int = 0
-    diagnostics: dict = field(default_factory=dict)
 
 
 def rz(angle_rad: float) -> np.ndarray:
@@ -134,24 +126,55 @@ def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: 
     return out
 
 
-def truth_rows(measured: list, truth: dict) -> list[dict]:
-    rows = []
-    for tr in measured:
-        if tr.sample != "plant" or tr.trait not in truth:
-            continue
-        t = float(truth[tr.trait])
-        err = tr.value - t
-        rows.append({"trait": tr.trait, "measured": tr.value, "truth": t, "abs_error": abs(err),
-                     "rel_error": abs(err) / abs(t) if t else float("nan")})
-    return rows
+# What a log shows -> the module whose analyze_log(reader, info, out, rrd) -> Result handles it.
+KINDS = {
+    "turntable": "analysis.pipeline:analyze_turntable",  # paper 004: one plant, views merged by turntable angle
+    "canopy": "analysis.canopy_analysis:analyze_log",  # paper 000: nadir pairs over a plot, traits per pair
+    "row": "analysis.row_analysis:analyze_log",  # papers 001/002: side view along a row, traits per plant
+    "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
+}
+_SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 
 
-def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None = None, rrd: bool = True) -> Result:
-    settings = settings or AnalysisSettings()
+def detect_kind(info) -> str:
+    """The analysis a log needs, from its session config; a log without one (imported pairs) is a canopy."""
+    import tomllib
+
+    try:
+        cfg = tomllib.loads(info.session.get("config", ""))
+    except tomllib.TOMLDecodeError:
+        cfg = {}
+    if info.session.get("kind"):
+        return info.session["kind"]
+    cameras_sim = cfg.get("cameras", {}).get("backend") == "sim"
+    if cameras_sim and "sim" in cfg:
+        return _SIM_SCENE_KIND.get(cfg["sim"].get("scene", "turntable"), "turntable")
+    if cameras_sim:
+        return "turntable"
+    return "turntable" if cfg.get("plan", {}).get("mode") == "turntable" else "canopy"
+
+
+def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None = None, rrd: bool = True,
+            kind: str = "auto") -> Result:
+    """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth)."""
+    import importlib
+
     reader = LogReader(log)
     info = reader.info()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    kind = detect_kind(info) if kind == "auto" else kind
+    if kind not in KINDS:
+        raise LogError(f"{reader.path}: unknown analysis kind '{kind}' (known: {', '.join(KINDS)})")
+    if kind == "turntable":
+        return analyze_turntable(reader, info, out, rrd=rrd, settings=settings)
+    module, func = KINDS[kind].split(":")
+    return getattr(importlib.import_module(module), func)(reader, info, out, rrd=rrd)
+
+
+def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
+                      settings: AnalysisSettings | None = None) -> Result:
+    settings = settings or AnalysisSettings()
     rect = Rectifier.from_calibration(info.calibration)
     proc = ViewProcessor(rect, settings)
     timings: dict = {}
@@ -192,8 +215,8 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
     cloud.write_ply(out / "cloud.ply", pts, cols)
     result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
     if info.sim_truth is not None:
-        result.truth_rows = truth_rows(measured, info.sim_truth["traits"])
-        _write_truth_csv(out / "truth.csv", result.truth_rows)
+        result.truth_rows = truth_rows(measured, {"plant": info.sim_truth["traits"]})
+        write_truth_csv(out / "truth.csv", result.truth_rows)
     if rec:
         rec.log_cloud(pts, cols)
         rec.close()
@@ -209,19 +232,8 @@ def _segmentation_accuracy(mask: np.ndarray, pair: StereoPair, rect: Rectifier) 
     return segment.accuracy(mask, L.is_plant(truth))
 
 
-def _write_truth_csv(path: Path, rows: list[dict]) -> None:
-    import csv
-
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["trait", "measured", "truth", "abs_error", "rel_error"])
-        for r in rows:
-            w.writerow([r["trait"], f"{r['measured']:.6g}", f"{r['truth']:.6g}", f"{r['abs_error']:.6g}",
-                        f"{r['rel_error']:.6g}"])
-
-
 def main(args) -> int:
     """`phenorig analyze LOG --out DIR`"""
-    res = analyze(args.log, args.out, rrd=not args.no_rrd)
+    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"))
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0

@@ -149,7 +149,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "n_leaves": Field(int, 8, lambda v: 1 <= v <= 16, "an integer in 1 .. 16"),
         "record_pixel_truth": Field(bool, True, None, "true or false"),
         "ambient_lux": Field(_NUM, 500.0, lambda v: 0 <= v <= 150_000, "lux in 0 .. 150000 (sun or room light)"),
-        "scene": _choice("turntable", "field"),
+        "scene": _choice("turntable", "field", "canopy", "seedling"),
         "wind_m_s": Field(_NUM, 0.0, lambda v: 0 <= v <= 20, "metres per second in 0 .. 20 (field scene)"),
         "n_plants": Field(int, 12, lambda v: 1 <= v <= 200, "an integer in 1 .. 200 (field scene)"),
     },

@@ -30,20 +30,13 @@ class SimRig:
         self.scene = self.optics = self.renderer = self.world = None
         self.grbl = self.trigger = self.hid_bus = self.light_twin = self.vehicle = self.usb_backend = None
         if config["cameras"]["backend"] == "sim" or config["trigger"]["backend"] == "sim":
-            from hil_sim.optics import SimStereoRig
             from hil_sim.render import StereoRenderer
-            from hil_sim.scene import PlantScene
+            from hil_sim.scenes import build
             from hil_sim.world import SimWorld
 
-            field = sim["scene"] == "field"
-            if field:  # a side-view pass along a row: the rig rides the vehicle, the wind sways the leaves
-                from hil_sim.field import FieldScene
-
-                self.scene = FieldScene.generate(sim["seed"], n_plants=sim["n_plants"], wind_m_s=sim["wind_m_s"])
-                self.optics = SimStereoRig.field_side_view(width=sim["width"], height=sim["height"])
-            else:
-                self.scene = PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"])
-                self.optics = SimStereoRig.default(width=sim["width"], height=sim["height"])
+            setup = build(sim)
+            field = setup.travels
+            self.scene, self.optics = setup.scene, setup.optics
             self.renderer = StereoRenderer(self.scene, self.optics)
             self.world = SimWorld(self.renderer, self._angle_deg, record_truth=sim["record_pixel_truth"],
                                   noise_seed=sim["seed"], ambient_lux=sim["ambient_lux"],

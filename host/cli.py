@@ -23,6 +23,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("device.logtools:info_main", "summarise a log: topics, counts, rates, pairs, drops, faults, duration"),
     "recover": ("device.logtools:recover_main", "rescue what a crash left of a log into a new, complete one"),
     "logger": ("device.logger:main", "the headless rig logger: runs sessions on command from the console"),
+    "console": ("host.console:main", "the operator console: a web page that controls a rig's logger and shows its health"),
+    "view": ("host.view:main", "open a recorded log in the rerun viewer with the console's layout"),
+    "calibrate": ("analysis.calibrate:main", "stereo calibration from chessboard pairs (a log or image folders)"),
+    "import": ("analysis.importer:main", "turn existing image pairs into a log that everything downstream reads"),
+    "disparity": ("analysis.disparity:main", "disparity of a rectified pair: float32 pixels, NaN where invalid"),
+    "batch": ("analysis.batch:main", "reprocess many logs in parallel, resumable, into one results table"),
 }
 
 
@@ -52,6 +58,42 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("log", help="MCAP log")
         p.add_argument("--out", required=True, help="output folder")
         p.add_argument("--no-rrd", action="store_true", help="do not write analysis.rrd")
+        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling"),
+                       help="what the log shows (default: from the log; imported logs are analysed as canopy)")
+    elif name == "console":
+        p.add_argument("--rig", default="127.0.0.1:7400", help="the rig logger's endpoint HOST[:PORT] (default 127.0.0.1:7400)")
+        p.add_argument("--token", default=None, help="token for the rig's endpoint and for the page off loopback "
+                       "(or PHENORIG_TOKEN)")
+        p.add_argument("--bind", default="127.0.0.1:7480", help="where the page is served (default 127.0.0.1:7480)")
+        p.add_argument("--no-viewer", action="store_true", help="do not stream to a rerun viewer")
+    elif name == "view":
+        p.add_argument("log", help="MCAP log")
+        p.add_argument("--save", default=None, help="write the recording to this .rrd instead of opening a viewer")
+    elif name == "calibrate":
+        p.add_argument("log", nargs="?", help="MCAP log with chessboard pairs")
+        p.add_argument("--left", default=None, help="folder (or glob) of left chessboard images")
+        p.add_argument("--right", default=None, help="folder (or glob) of right chessboard images")
+        p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
+        p.add_argument("--square", type=float, default=0.0254, help="square side in metres (default 0.0254)")
+        p.add_argument("--out", required=True, help="calibration JSON to write")
+    elif name == "import":
+        p.add_argument("--left", required=True, nargs="+", help="left images (files, folders or globs)")
+        p.add_argument("--right", required=True, nargs="+", help="right images, in the same order")
+        p.add_argument("--calib", required=True, help="calibration JSON of the cameras that took them")
+        p.add_argument("--out", required=True, help="MCAP log to write")
+    elif name == "disparity":
+        p.add_argument("left", help="rectified left image")
+        p.add_argument("right", help="rectified right image")
+        p.add_argument("--out", required=True, help="disparity to write (.pfm or .npy)")
+        p.add_argument("--min-disparity", type=int, default=0, help="smallest disparity searched (px)")
+        p.add_argument("--num-disparities", type=int, default=None,
+                       help="disparities searched, a multiple of 16 (default: a quarter of the width, rounded up)")
+        p.add_argument("--no-fill", action="store_true", help="leave invalid pixels NaN instead of filling holes")
+    elif name == "batch":
+        p.add_argument("logs", nargs="+", help="MCAP logs (files, folders or globs)")
+        p.add_argument("--out", required=True, help="output folder: one subfolder per log and the combined table")
+        p.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per core)")
+        p.add_argument("--scheduler", default=None, help="a Dask distributed scheduler, tcp://HOST:PORT")
 
 
 def build_parser() -> argparse.ArgumentParser:
