@@ -1,4 +1,8 @@
-"""Rectification and disparity (OpenCV StereoSGBM) for calibrated stereo pairs."""
+"""Rectification and disparity (OpenCV StereoSGBM) for calibrated stereo pairs.
+
+``sgbm_disparity`` is the bare SGBM call; analysis/disparity.py builds the
+refined matcher (left-right check, hole filling, edge-aware clean-up) on top.
+"""
 
 from __future__ import annotations
 
@@ -69,6 +73,13 @@ class Rectifier:
         lo = max(0, int(math.floor(d_lo)))
         num = max(16, int(math.ceil((d_hi - lo) / 16.0)) * 16)
         return lo, num
+
+    def disparity_settings(self, depth_min_m: float, depth_max_m: float, **overrides):
+        """analysis.disparity.DisparitySettings searching the disparities of that depth range."""
+        from .disparity import DisparitySettings  # disparity.py imports this module
+
+        lo, num = self.disparity_range(depth_min_m, depth_max_m)
+        return DisparitySettings(min_disparity=lo, num_disparities=num, **overrides)
 
 
 @dataclass
