@@ -81,6 +81,8 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--right", required=True, nargs="+", help="right images, in the same order")
         p.add_argument("--calib", required=True, help="calibration JSON of the cameras that took them")
         p.add_argument("--out", required=True, help="MCAP log to write")
+        p.add_argument("--kind", default=None, choices=("auto", "turntable", "canopy", "row", "seedling"),
+                       help="what the images show, stored for `phenorig analyze` (default: unset, analysis decides)")
     elif name == "disparity":
         p.add_argument("left", help="rectified left image")
         p.add_argument("right", help="rectified right image")
@@ -89,6 +91,9 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--num-disparities", type=int, default=None,
                        help="disparities searched, a multiple of 16 (default: a quarter of the width, rounded up)")
         p.add_argument("--no-fill", action="store_true", help="leave invalid pixels NaN instead of filling holes")
+        p.add_argument("--edge-filter", default="median", choices=("median", "wmf", "none"),
+                       help="after filling: median of the filled pixels (default), or the slower, more accurate "
+                       "weighted median of the whole map guided by the left image (wmf)")
     elif name == "batch":
         p.add_argument("logs", nargs="+", help="MCAP logs (files, folders or globs)")
         p.add_argument("--out", required=True, help="output folder: one subfolder per log and the combined table")

@@ -54,7 +54,9 @@ FAULT = "/rig/fault"
 LIGHT = "/rig/light"
 RECORDER = "/rig/recorder"  # the recorder's own health: queue, drops, bytes, free disk (about once a second)
 SIM_TRUTH = "/sim/truth"
+SIM_PAIR_TRUTH = "/sim/pair_truth"  # the simulator's truth at one pair's instant (same sequence as the pair)
 MARK = "/rig/mark"  # an operator's note, with its time
+SESSION = "/rig/session"  # the session's state changes: paused / resumed (with the pairs done so far)
 
 CAMERA_FRAMES = {"left": "cam_left", "right": "cam_right"}
 
@@ -99,6 +101,8 @@ SCHEMAS: dict[str, dict] = {
             "right_residual_ns": _int,
             "missing": {"type": "array", "items": _str},
             "reason": _str,
+            "left_file": {**_str, "description": "the image file this pair's left image came from (imported logs)"},
+            "right_file": {**_str, "description": "the image file this pair's right image came from (imported logs)"},
         },
         "required": ["trigger_id", "dropped"],
     },
@@ -109,6 +113,7 @@ SCHEMAS: dict[str, dict] = {
             "strobe_delay_us": _int,
             "strobe_width_us": _int,
             "exposure_s": _num,
+            "gain": {"type": ["number", "null"], "description": "the cameras' gain as set (added in issue 6)"},
             "trigger_latency_us": _num,
             "dimming": {"type": "array", "items": _num},
             "dimming_raw": {"type": "array", "items": _int},
@@ -159,6 +164,18 @@ SCHEMAS: dict[str, dict] = {
         "properties": {"note": _str, "time_unix_s": _num},
         "required": ["note"],
     },
+    "phenorig.SessionState": {
+        "type": "object",
+        "description": "A change of the session's state: paused (triggering stops, the log stays open) or resumed.",
+        "properties": {"state": _str, "pairs_done": _int, "paused_s": _num, "note": _str, "time_unix_s": _num},
+        "required": ["state"],
+    },
+    "phenorig.SimPairTruth": {
+        "type": "object",
+        "description": "Simulator ground truth at one pair's trigger instant: time, the rig's true travel, the plants near the head.",
+        "properties": {"time_s": _num, "travel_m": _num, "plants": {"type": "array"}},
+        "required": ["time_s"],
+    },
     "phenorig.SimTruth": {
         "type": "object",
         "description": "Simulator ground truth: the scene's true traits and parameters.",
@@ -176,7 +193,9 @@ TOPIC_SCHEMAS = {
     LIGHT: "phenorig.LightState",
     RECORDER: "phenorig.RecorderState",
     SIM_TRUTH: "phenorig.SimTruth",
+    SIM_PAIR_TRUTH: "phenorig.SimPairTruth",
     MARK: "phenorig.Mark",
+    SESSION: "phenorig.SessionState",
     **{exposure_topic(c): "phenorig.ExposureDecision" for c in ("left", "right")},
 }
 
