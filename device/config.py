@@ -152,6 +152,12 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "scene": _choice("turntable", "field", "canopy", "seedling"),
         "wind_m_s": Field(_NUM, 0.0, lambda v: 0 <= v <= 20, "metres per second in 0 .. 20 (field scene)"),
         "n_plants": Field(int, 12, lambda v: 1 <= v <= 200, "an integer in 1 .. 200 (field scene)"),
+        "canopy_lai": Field(_NUM, 0.0, lambda v: v == 0 or 0.05 <= v <= 8, "0 (drawn from the seed) or 0.05 .. 8 (canopy scene)"),
+        "canopy_spikes": Field(bool, False, None, "true or false (canopy scene: ears on the tillers)"),
+        "sun_elevation_deg": Field(_NUM, 50.0, lambda v: 5 <= v <= 90, "degrees in 5 .. 90 (canopy scene)"),
+        "sun_azimuth_deg": Field(_NUM, 30.0, lambda v: -360 <= v <= 360, "degrees in -360 .. 360 (canopy scene)"),
+        "sun_lux": Field(_NUM, 85_000.0, lambda v: 0 <= v <= 150_000, "lux of direct sun in 0 .. 150000, 0: overcast (canopy scene)"),
+        "leaf_shape": _choice("any", "mosaic", "semi_mosaic", "round"),  # seedling scene: paper 003's classes
     },
 }
 

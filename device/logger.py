@@ -32,6 +32,7 @@ from .rig import Rig
 
 log = logging.getLogger(__name__)
 
+SATURATED_DN = 254  # as device/autoexposure.py counts a saturated pixel
 PREVIEW_WIDTH = 320  # the live stream is downsampled and JPEG-compressed; the log keeps full frames
 LUX_PERIOD_S = 5.0
 
@@ -71,6 +72,10 @@ class LoggerService:
         self._lux_busy = threading.Event()
         self._stop = threading.Event()
         self.started = time.monotonic()
+        self.last_faults: dict[str, dict] = {}  # device -> its last fault (the console shows it by the device)
+        self.camera_stats: dict[str, dict] = {}  # per camera: saturated share of the newest pair
+        self._rate_sample: tuple[float, int] | None = None  # (monotonic, bytes written): the disk rate
+        self._bytes_per_s = 0.0
 
     # -- rig ----------------------------------------------------------------
     def open_rig(self, retry_s: float = 2.0) -> None:
@@ -81,7 +86,7 @@ class LoggerService:
             self._event("rig", state="open")
         except Exception as e:  # any device missing: report and retry, never exit
             self.rig_error = str(e).splitlines()[0] if str(e) else type(e).__name__
-            self._event("fault", device="rig", reason=self.rig_error)
+            self._fault("rig", self.rig_error, False)
             if not self._stop.is_set():
                 threading.Timer(retry_s, self.open_rig, kwargs={"retry_s": min(retry_s * 2, 30.0)}).start()
 
@@ -126,16 +131,21 @@ class LoggerService:
         if self.session is not None:
             raise CommandRefused(f"a session is already running ({self.session['log']})")
         cfg = self.config.with_values(plan=plan)
-        path = self.log_dir / f"{name or cfg['rig']['name']}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-        if path.exists():
-            raise CommandRefused(f"{path} exists already")
+        stem = f"{name or cfg['rig']['name']}-{time.strftime('%Y%m%d-%H%M%S')}"
+        path = self.log_dir / f"{stem}.mcap"
+        n = 1
+        while path.exists() or list(self.log_dir.glob(f"{path.stem}-0*.mcap")):  # two sessions in one second
+            n += 1
+            path = self.log_dir / f"{stem}-{n}.mcap"
         stop = threading.Event()
         ready = threading.Event()
         self.session = {"log": str(path), "mode": cfg["plan"]["mode"], "started": time.time(),
                         "plan": cfg["plan"], "state": "starting"}
 
         def on_engine(engine):
+            engine.fault_listeners.append(self._fault)
             self.engine = engine
+            self._rate_sample, self._bytes_per_s = None, 0.0
             ready.set()
 
         def run():
@@ -186,6 +196,42 @@ class LoggerService:
             raise CommandRefused("no session is running")
         return self._stop_session()
 
+    def _cmd_pause_session(self, note: str | None = None):
+        engine = self._need_session()
+        if engine.pause_requested.is_set():
+            raise CommandRefused("the session is paused already")
+        self._lock.release()  # the runner reaches its safe point (end of a view, a shot) meanwhile
+        try:
+            held = engine.pause(note)
+        finally:
+            self._lock.acquire()
+        self._event("session", state="paused" if held else "pausing", log=self.session and self.session["log"])
+        return {"paused": held, "pairs": engine.pairer.counters["pairs"]}
+
+    def _cmd_resume_session(self):
+        engine = self._need_session()
+        if not engine.pause_requested.is_set():
+            raise CommandRefused("the session is not paused")
+        engine.resume()
+        self._event("session", state="resumed", log=self.session and self.session["log"])
+        return {"paused": False}
+
+    def _cmd_set_gain(self, gain: float):
+        engine = self._need_session()
+        if engine.exposure_loop is not None:
+            raise CommandRefused("the auto-exposure loop sets the gain: turn it off first")
+        engine.set_gain(gain)
+        return engine.status()["light"]
+
+    def _cmd_set_auto_exposure(self, on: bool):
+        engine = self._need_session()
+        engine.set_auto_exposure(on)
+        return engine.status()["light"]
+
+    def _cmd_calibration(self):
+        calib = self._need_rig().calibration
+        return {"calibration": calib.to_dict() if calib is not None else None}
+
     def _cmd_shoot_once(self):
         from .acquisition.pairing import Drop
 
@@ -193,6 +239,8 @@ class LoggerService:
         return {"trigger_id": outcome.trigger_id, "dropped": isinstance(outcome, Drop)}
 
     def _cmd_set_exposure(self, seconds: float):
+        if self._need_session().exposure_loop is not None:
+            raise CommandRefused("the auto-exposure loop sets the exposure: turn it off first")
         return self._in_session("set_exposure", seconds)
 
     def _cmd_set_strobe(self, delay_us: int, width_us: int):
@@ -214,6 +262,13 @@ class LoggerService:
         pos = tt.wait_settled(angle_deg, self.config["turntable"]["settle_tolerance_deg"],
                               self.config["turntable"]["move_timeout_s"])
         return {"angle_deg": pos}
+
+    def _cmd_turntable_step(self, delta_deg: float):
+        """Move by delta_deg from where the turntable is (the console's step buttons)."""
+        tt = self._need_rig().turntable
+        if tt is None:
+            raise CommandRefused("this rig has no turntable")
+        return self._cmd_turntable_move(tt.status()[1] + delta_deg)
 
     def _cmd_turntable_home(self):
         tt = self._need_rig().turntable
@@ -245,15 +300,47 @@ class LoggerService:
             "disk_free_bytes": disk.free, "disk_total_bytes": disk.total,
             "temperatures_c": read_temperatures(), "session": self.session,
         }
-        if self.engine is not None:
-            st = self.engine.status()
+        engine = self.engine
+        if engine is not None:
+            st = engine.status()
             h["acquisition"] = st
-            rate = st.get("bytes_per_s") or 0
-            h["disk_time_left_s"] = disk.free / rate if rate else None
+            h["recorder"] = rec = engine.rec.state()
+            rate = self._disk_rate(rec["bytes_written"])
+            h["bytes_per_s"] = rate
+            h["disk_time_left_s"] = disk.free / rate if rate > 0 else None
+            h["cameras"] = {name: {**self.camera_stats.get(name, {}), "exposure_s": st["light"]["exposure_s"],
+                                   "gain": st["light"]["gain"]} for name in ("left", "right")}
+            if self.session is not None:
+                h["session"] = {**self.session, **self._progress(st, rec, engine)}
         if self.rig is not None:
             h["devices"] = self._device_states()
             h["light_lux"] = self._light_lux()
+        h["faults"] = sorted(self.last_faults.values(), key=lambda f: f["time"])[-20:]
         return h
+
+    def _disk_rate(self, bytes_written: int) -> float:
+        """Bytes per second written, over the last few seconds (for the time left on the disk)."""
+        now = time.monotonic()
+        if self._rate_sample is None:
+            self._rate_sample = (now, bytes_written)
+        t0, b0 = self._rate_sample
+        if now - t0 >= 2.0:
+            self._bytes_per_s = max(0.0, (bytes_written - b0) / (now - t0))
+            self._rate_sample = (now, bytes_written)
+        return round(self._bytes_per_s, 1)
+
+    def _progress(self, st: dict, rec: dict, engine) -> dict:
+        plan = self.session["plan"]
+        if plan["mode"] == "turntable":
+            per_view = 2 if plan.get("projection") == "both" and engine.light.projector_relays else 1
+            planned = plan["views"] * per_view
+        else:
+            planned = plan.get("pairs") or None
+        return {"state": "paused" if st["paused"] else ("pausing" if st["pause_requested"] else "running"),
+                "pairs_done": st["pairs"], "drops": st["drops"], "pairs_planned": planned,
+                "duration_s": plan.get("duration_s") or None,
+                "elapsed_s": round(time.time() - self.session["started"], 1), "paused_s": st["paused_total_s"],
+                "log_bytes": rec["bytes_written"], "log_file": str(engine.rec.path)}
 
     def _light_lux(self) -> float | None:
         """The ambient light, read at most every LUX_PERIOD_S (an auto-ranged read takes up to ~1.6 s)."""
@@ -270,7 +357,7 @@ class LoggerService:
                     self._lux = round(sensor.read_lux(auto=True), 1)
                 except Exception as e:  # a sensor fault is a device state, not a crash
                     self._lux = None
-                    self._event("fault", device="light sensor", reason=str(e).splitlines()[0])
+                    self._fault("light sensor", str(e).splitlines()[0], False)
                 finally:
                     self._lux_busy.clear()
 
@@ -278,11 +365,22 @@ class LoggerService:
         return self._lux
 
     def _device_states(self) -> dict:
+        """Each part: connected, and its last fault; a camera is down while the engine has lost it."""
+        lost = self.engine.device_states if self.engine is not None else {}
         states = {}
         for part, dev in self.rig.parts.items():
-            connected = getattr(dev, "connected", True)
-            states[part] = {"connected": bool(connected)}
+            connected = bool(getattr(dev, "connected", True))
+            if part.startswith("camera_") and lost.get(part.split("_", 1)[1]) == "lost":
+                connected = False
+            states[part] = {"connected": connected, "last_fault": self.last_faults.get(_part_of(part))}
         return states
+
+    def _fault(self, device: str, reason: str, recovered: bool) -> None:
+        """A fault anywhere on the rig (the engine's listener, rig opening, sensors): kept by device, pushed."""
+        for name in _devices_named(device):
+            self.last_faults[name] = {"device": name, "reason": reason, "recovered": bool(recovered),
+                                      "time": time.time()}
+        self._event("fault", device=device, reason=reason, recovered=bool(recovered))
 
     def _on_pair(self, pair, record: dict | None = None) -> None:
         """Keep the newest pair's previews (downsampled, JPEG): the live stream never touches the log."""
@@ -290,6 +388,10 @@ class LoggerService:
         sequence = self._preview_seq
         for camera, frame in pair.frames.items():
             image = images.rggb_half_rgb(frame.image) if frame.encoding == "bayer_rggb8" else frame.image
+            sub = image[::4, ::4]
+            brightest = sub.max(axis=2) if sub.ndim == 3 else sub
+            self.camera_stats[camera] = {"saturated_share": round(float(np.mean(brightest >= SATURATED_DN)), 5),
+                                         "mean_dn": round(float(brightest.mean()), 1), "sequence": sequence}
             h, w = image.shape[:2]
             small = cv2.resize(image, (PREVIEW_WIDTH, max(1, h * PREVIEW_WIDTH // w)), interpolation=cv2.INTER_AREA)
             bgr = small[:, :, ::-1] if small.ndim == 3 else small
@@ -311,6 +413,19 @@ class LoggerService:
         if new:
             subscription["last_event"] = new[-1]["seq"]
         return new if subscription.get("health") else []
+
+
+def _devices_named(device: str) -> list[str]:
+    """The fault's device text ("camera left, right", "trigger controller") as device names."""
+    if device.startswith("camera "):
+        return [f"camera {side.strip()}" for side in device[len("camera "):].split(",")]
+    return [device]
+
+
+def _part_of(part: str) -> str:
+    """A rig part's key (camera_left, trigger, relay) as the faults name the device."""
+    return {"trigger": "trigger controller", "relay": "relay board", "light_sensor": "light sensor"}.get(
+        part, part.replace("_", " "))
 
 
 def main(args) -> int:

@@ -182,6 +182,9 @@ class SimWorld:
             heads, counters, host_ns, angle_deg, strobe, level, travel_m, t_s = job
             field = {} if self.field_scene is None else {
                 "rig_offset_m": (travel_m, 0.0, 0.0), "surfaces": self.field_scene.at_time(t_s)}
+            # The scene's truth at this trigger's instant (leaves sway), recorded with the pair (/sim/pair_truth).
+            pair_truth = (self.field_scene.pair_truth(t_s, travel_m) if self.record_truth
+                          and hasattr(self.field_scene, "pair_truth") else None)
             # One render per distinct camera setting (normally one for the pair).
             by_setting: dict[tuple, list] = {}
             for h, n in zip(heads, counters):
@@ -197,5 +200,7 @@ class SimWorld:
                     view = out.left if h.side == "left" else out.right
                     truth = {"depth": view.depth, "labels": view.labels, "angle_deg": angle_deg,
                              "travel_m": travel_m, "time_s": t_s} if self.record_truth else {}
+                    if pair_truth is not None:
+                        truth["pair_truth"] = pair_truth
                     h.deliver({"image": view.image, "frame_id": n, "timestamp_ns": h.device_time_ns(host_ns),
                                "exposure_s": exposure_s, "gain": gain, "truth": truth})

@@ -11,6 +11,13 @@ same `id`; telemetry is pushed to connections that subscribed.
               {"type": "preview", "camera": "left", "sequence": 12, "jpeg": "<base64>", "width": .., "height": ..}
               {"type": "event", "event": "fault" | "session" | ..., ...}
 
+Sessions: start_session, pause_session (the log stays open, triggering stops, the
+pause goes into the log on /rig/session), resume_session (the plan goes on where it
+was), stop_session. Settings of a running session: set_exposure (refused while the
+auto-exposure loop has it), set_gain, set_auto_exposure, set_strobe, set_dimming,
+set_projectors. `calibration` returns the rig's stereo calibration (the file format of
+protocol/calibration.py), or null: the console rectifies its previews with it.
+
 Authentication: a logger bound to a non-loopback address requires a token,
 given as `Authorization: Bearer TOKEN` or `?token=TOKEN` in the URL. A
 request that fails validation is refused with a reason and changes nothing.
@@ -50,16 +57,22 @@ COMMANDS: dict[str, dict[str, tuple]] = {
                       "views": (*_int(1, 360), False), "step_deg": (*_num(0.01, 360), False),
                       "name": (str, lambda v: 0 < len(v) <= 80 and "/" not in v, "a file name without '/'", False)},
     "stop_session": {},
+    "pause_session": {"note": (*_TEXT, False)},
+    "resume_session": {},
     "shoot_once": {},
     "set_exposure": {"seconds": (*_num(1e-6, 1.0), True)},
+    "set_gain": {"gain": (*_num(1.0, 16.0), True)},
+    "set_auto_exposure": {"on": (*_BOOL, True)},
     "set_strobe": {"delay_us": (*_int(0, 100_000), True), "width_us": (*_int(1, 100_000), True)},
     "set_dimming": {"levels": (list, lambda v: 1 <= len(v) <= 8 and all(
         isinstance(x, _NUMBER) and not isinstance(x, bool) and 0 <= x <= 1 for x in v),
         "a list of 1 .. 8 levels in 0 .. 1", True)},
     "set_projectors": {"on": (*_BOOL, True)},
     "turntable_move": {"angle_deg": (*_num(-3600, 3600), True)},
+    "turntable_step": {"delta_deg": (*_num(-360, 360), True)},
     "turntable_home": {},
     "mark_event": {"note": (*_TEXT, True)},
+    "calibration": {},
 }
 
 

@@ -62,3 +62,22 @@ def test_a_refusal_echoes_the_request_id():
     with pytest.raises(ProtocolError) as e:
         parse_request('{"id": 9, "cmd": "set_exposure", "args": {"seconds": -1}}')
     assert e.value.request_id == 9
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"cmd": "set_gain", "args": {"gain": 0.5}}', "set_gain: gain must be a number in 1 .. 16, got 0.5"),
+    ('{"cmd": "set_gain"}', "set_gain: missing argument 'gain'"),
+    ('{"cmd": "set_auto_exposure", "args": {"on": "yes"}}', "set_auto_exposure: on must be true or false"),
+    ('{"cmd": "pause_session", "args": {"note": ""}}', "pause_session: note must be a text"),
+    ('{"cmd": "resume_session", "args": {"now": true}}', "resume_session: unknown argument 'now'"),
+])
+def test_the_console_commands_are_checked_like_the_others(text, message):
+    with pytest.raises(ProtocolError, match=message.replace(".", r"\.")):
+        parse_request(text)
+
+
+def test_the_console_commands_parse():
+    for cmd, args in (("pause_session", {}), ("pause_session", {"note": "rain"}), ("resume_session", {}),
+                      ("set_gain", {"gain": 2.5}), ("set_auto_exposure", {"on": True}), ("calibration", {}),
+                      ("turntable_step", {"delta_deg": -45.0})):
+        assert parse_request(json.dumps({"id": 1, "cmd": cmd, "args": args}))["args"] == args

@@ -78,6 +78,16 @@ class AcquisitionEngine:
         self._started_at: float | None = None
         self._rate_window: collections.deque[float] = collections.deque(maxlen=200)
         self.device_states: dict[str, str] = {}
+        self.gain = float(self.cfg["cameras"]["gain"])
+        self.exposure_loop: ExposureLoop | None = None
+        self.fault_listeners: list[Callable] = []  # listener(device, reason, recovered): the logger's health
+        # Pause: the operator asks (pause_requested), the mode's runner stops triggering at its next safe
+        # point and holds (paused) until resume; the log stays open, both changes go to /rig/session.
+        self.pause_requested = threading.Event()
+        self._resumed = threading.Event()
+        self.paused = threading.Event()
+        self.paused_total_s = 0.0
+        self._pause_note: str | None = None
 
     # ---- lifecycle -------------------------------------------------------
     def _trigger_latency_us(self) -> float:
@@ -94,9 +104,8 @@ class AcquisitionEngine:
                               f"(mode 'turntable' or 'single'), not '{self.mode}'")
         self._started_at = time.monotonic()
         self._configure_and_arm(first=True)
-        if self.cfg["light"]["auto_exposure"] and not any(isinstance(cb, ExposureLoop) for cb in self._callbacks):
-            self.exposure_loop = ExposureLoop(self)
-            self._callbacks.insert(0, self.exposure_loop)
+        if self.cfg["light"]["auto_exposure"]:
+            self.set_auto_exposure(True)
         for name, cam in self.cameras.items():
             self._spawn(self._read_loop, f"acq-reader-{name}", name, cam)
         self._spawn(self._event_loop, "acq-events")
@@ -117,7 +126,7 @@ class AcquisitionEngine:
         for cam in self.cameras.values():
             cam.stop()
             cam.set_exposure(self.light.exposure_s)
-            cam.set_gain(c["cameras"]["gain"])
+            cam.set_gain(c["cameras"]["gain"] if first else self.gain)
             cam.set_trigger("Line0")
             cam.start()
         trig.events()  # events of an earlier epoch must not meet this one's tickets
@@ -232,6 +241,7 @@ class AcquisitionEngine:
         self.stream_context = {"mode": "free_run", **(context or {})}
         self.budget_spent.clear()
         self._event_budget = max_pairs or None
+        self.pairer.unseal()  # a stream stopped for a pause sealed the pairer at its last trigger
         self.streaming = True
         self.trigger.start_rate(rate_hz)
 
@@ -255,6 +265,29 @@ class AcquisitionEngine:
         self.light.exposure_s = seconds
         self.light.log()
 
+    @property
+    def gain(self) -> float | None:
+        return self.light.gain
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self.light.gain = float(value)
+
+    def set_gain(self, gain: float) -> None:
+        for cam in self.cameras.values():
+            cam.set_gain(gain)
+        self.gain = gain
+        self.light.log()
+
+    def set_auto_exposure(self, on: bool) -> None:
+        """Hand exposure, gain and dimming to the loop (on), or keep them where the loop left them (off)."""
+        if on and self.exposure_loop is None:
+            self.exposure_loop = ExposureLoop(self)
+            self._callbacks.insert(0, self.exposure_loop)
+        elif not on and self.exposure_loop is not None:
+            self._callbacks.remove(self.exposure_loop)
+            self.exposure_loop = None
+
     def set_strobe(self, delay_us: int, width_us: int) -> None:
         self.light.set_strobe(delay_us, width_us)
 
@@ -265,6 +298,51 @@ class AcquisitionEngine:
         if self.relay is None:
             raise ConfigError(f"{self.cfg.source}: no relay board configured ([relay] backend is 'none')")
         self.light.set_projectors(on)
+
+    # ---- pause and resume -------------------------------------------------
+    def pause(self, note: str | None = None, timeout_s: float = 15.0) -> bool:
+        """Ask the runner to stop triggering at its next safe point (between views, shots or steps);
+        True once it holds (the log stays open), False if it did not within timeout_s (it will)."""
+        if self.pause_requested.is_set():
+            raise ValueError("the session is paused already")
+        self._pause_note = note
+        self._resumed.clear()
+        self.pause_requested.set()
+        return self.paused.wait(timeout_s)
+
+    def resume(self) -> None:
+        if not self.pause_requested.is_set():
+            raise ValueError("the session is not paused")
+        self.pause_requested.clear()
+        self._resumed.set()
+
+    def hold_if_paused(self, stop_event: threading.Event | None, pairs_done: int) -> float:
+        """The runners' safe point: while a pause is asked, hold (logging paused / resumed on
+        /rig/session) until resume or stop; returns the seconds held (0 when not paused)."""
+        if not self.pause_requested.is_set():
+            return 0.0
+        t0 = time.monotonic()
+        self._session_state("paused", pairs_done=pairs_done,
+                            **({"note": self._pause_note} if self._pause_note else {}))
+        self.paused.set()
+        try:
+            while not self._resumed.wait(0.05):
+                if stop_event is not None and stop_event.is_set():
+                    break
+        finally:
+            self.paused.clear()
+        held = time.monotonic() - t0
+        self.paused_total_s += held
+        stopped = stop_event is not None and stop_event.is_set() and self.pause_requested.is_set()
+        self._session_state("stopped while paused" if stopped else "resumed", pairs_done=pairs_done,
+                            paused_s=round(held, 3))
+        return held
+
+    def _session_state(self, state: str, **fields) -> None:
+        try:
+            self.rec.write_json(topics.SESSION, {"state": state, "time_unix_s": time.time(), **fields})
+        except Exception:
+            log.exception("acquisition: cannot log session state %s", state)
 
     def on_pair(self, callback: Callable) -> None:
         """callback(pair, record) after each complete pair is recorded (writer thread: keep it quick)."""
@@ -278,7 +356,8 @@ class AcquisitionEngine:
         states = {"trigger": "connected" if self.trigger.connected else "disconnected"}
         states.update({f"camera_{n}": self.device_states.get(n, "ok") for n in self.cameras})
         return {
-            "mode": self.mode, "streaming": self.streaming,
+            "mode": self.mode, "streaming": self.streaming, "paused": self.paused.is_set(),
+            "pause_requested": self.pause_requested.is_set(), "paused_total_s": round(self.paused_total_s, 2),
             "uptime_s": now - self._started_at if self._started_at else 0.0,
             "pair_rate_hz": rate, **self.pairer.counters,
             "pending": self.pairer.pending, "queue_depth": self.pairer.results.qsize(),
@@ -286,7 +365,9 @@ class AcquisitionEngine:
             "devices": states, "trigger_counters": dict(self.trigger.counters),
             "camera_counters": {n: dict(getattr(c, "counters", {})) for n, c in self.cameras.items()},
             "light": {"strobe_delay_us": self.light.delay_us, "strobe_width_us": self.light.width_us,
-                      "dimming": self.light.dimming, "projectors_on": self.light.projectors_on},
+                      "dimming": self.light.dimming, "projectors_on": self.light.projectors_on,
+                      "exposure_s": self.light.exposure_s, "gain": self.gain,
+                      "auto_exposure": self.exposure_loop is not None},
         }
 
     # ---- threads ----------------------------------------------------------
@@ -396,6 +477,8 @@ class AcquisitionEngine:
                                    images.raw_image(f.extras["depth"], frame_name, f.timestamp_ns), t, seq)
                 rec.write_protobuf(topics.sim_labels_topic(name),
                                    images.png_image(f.extras["labels"], frame_name, f.timestamp_ns), t, seq)
+            if "pair_truth" in f.extras and name == "left":  # the simulator's truth at this pair's instant
+                rec.write_json(topics.SIM_PAIR_TRUTH, f.extras["pair_truth"], t, seq)
         if isinstance(result, Pair):
             record["skew_ns"] = result.skew_ns
             record.update({f"{n}_residual_ns": v for n, v in result.residual_ns.items()})
@@ -421,6 +504,11 @@ class AcquisitionEngine:
             ticket.done.set()
 
     def _fault(self, device: str, reason: str, recovered: bool) -> None:
+        for listener in list(self.fault_listeners):
+            try:
+                listener(device, reason, recovered)
+            except Exception:
+                log.exception("acquisition: fault listener failed")
         try:
             self.rec.write_json(topics.FAULT, {"device": device, "reason": reason, "recovered": recovered})
         except Exception:

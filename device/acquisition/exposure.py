@@ -81,6 +81,7 @@ class ExposureLoop:
                 eng.set_exposure(d.exposure_s)
             for cam in eng.cameras.values():
                 cam.set_gain(d.gain)
+            eng.gain = d.gain
             levels = [d.dimming] * max(1, len(eng.light.dimming))
             if eng.light.dimming != levels:
                 eng.set_dimming(levels)

@@ -64,6 +64,7 @@ class Light:
         self.exposure_s = DEFAULT_SHUTTER_S
         self.dimming: list[float] = []
         self.projectors_on: bool | None = None
+        self.gain: float | None = None  # the cameras' gain as set (the engine keeps it here, for the record)
 
     def set_strobe(self, delay_us: int, width_us: int, exposure_s: float | None = None) -> None:
         exposure_s = self.exposure_s if exposure_s is None else exposure_s
@@ -96,7 +97,7 @@ class Light:
             except Exception as e:  # a board that is gone: say so in the record rather than fail the capture
                 relays = {"error": str(e)}
         return {"strobe_delay_us": self.delay_us, "strobe_width_us": self.width_us,
-                "exposure_s": self.exposure_s, "trigger_latency_us": self.latency_us,
+                "exposure_s": self.exposure_s, "gain": self.gain, "trigger_latency_us": self.latency_us,
                 "dimming": self.dimming, "dimming_raw": dimming_raw(self.dimming),
                 "relays": relays, "projectors_on": self.projectors_on}
 

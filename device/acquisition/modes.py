@@ -87,6 +87,7 @@ class TurntableRunner:
 
     def run(self, stop_event=None) -> ModeResult:
         for view, angle in enumerate(self.angles_deg):
+            self.engine.hold_if_paused(stop_event, self.result.pairs)  # a pause holds between views
             if stop_event is not None and stop_event.is_set():
                 break
             ok_all, pos = True, angle
@@ -157,6 +158,15 @@ class FreeRunRunner:
                         break
                     eng.start_streaming(plan["rate_hz"], remaining)
                     resumes += 1
+                if eng.pause_requested.is_set():  # stop the controller's clock, hold, go on with what is left
+                    eng.stop_streaming()
+                    eng.wait_idle(eng.pairer.timeout_s + 1.0)
+                    done = _counted(eng, before)
+                    t0 += eng.hold_if_paused(stop_event, done.pairs)  # paused time is not session time
+                    remaining = plan["pairs"] - done.pairs - done.drops if plan["pairs"] else 0
+                    if (plan["pairs"] and remaining <= 0) or (stop_event is not None and stop_event.is_set()):
+                        break
+                    eng.start_streaming(plan["rate_hz"], remaining)
                 time.sleep(0.02)
         finally:
             eng.stop_streaming()
@@ -205,6 +215,13 @@ class DistanceRunner:
         t0 = time.monotonic()
         fired, start, step, resumes = 0, None, 1, 0
         while not _limits_reached(plan, t0, fired, stop_event):
+            if eng.pause_requested.is_set():  # the steps count on from where the vehicle is at resume
+                at_pause = self.distance_now()
+                t0 += eng.hold_if_paused(stop_event, fired)
+                at_resume = self.distance_now()
+                if start is not None and at_pause is not None and at_resume is not None:
+                    start += at_resume[0] - at_pause[0]
+                continue
             if links_lost(eng):  # the steps passed meanwhile are missed, and logged as such
                 eng._fault("rig", "a device link was lost during the distance pass", False)
                 recover_links(eng, "distance pass resumed")
@@ -244,7 +261,10 @@ class SingleRunner:
     def run(self, stop_event=None) -> ModeResult:
         eng, plan = self.engine, {**self.plan, "pairs": self.plan["pairs"] or 1}
         result, t0, shots = ModeResult(), time.monotonic(), 0
-        while not _limits_reached(plan, t0, shots, stop_event):
+        while True:
+            t0 += eng.hold_if_paused(stop_event, result.pairs)
+            if _limits_reached(plan, t0, shots, stop_event):
+                break
             for projection in self.states:
                 context = {}
                 if projection is not None:

@@ -139,6 +139,11 @@ class Pairer:
                 del self._pending[tid]
                 self.counters["after_stop"] += 1
 
+    def unseal(self) -> None:
+        """Acquisition goes on after a seal (a paused session resumed): later ids count again."""
+        with self._lock:
+            self._last_id = None
+
     def trigger_id_of(self, frame_id: int) -> int:
         return self._base + frame_id - 1
 

@@ -1,0 +1,253 @@
+"""Live 3D in rerun: the pairs, their disparity, a point cloud and the exposure plots, with one layout.
+
+The console (host/console) feeds it the logger's previews; `phenorig view` feeds it a recorded
+log. Disparity is computed here, on the host, by SGBM on the *downsampled previews* (320 px wide,
+as the logger sends them), rectified with the rig's calibration scaled to that size: the rig
+never spends CPU on the live view and the stream stays a few tens of kB a pair. It is a live
+check of focus, overlap and exposure, not a measurement (`phenorig analyze` measures on the full
+frames of the log).
+
+Entities (all recordings, live or from a log):
+
+| entity | archetype | what |
+|---|---|---|
+| `live/left`, `live/right` | EncodedImage (JPEG) or Image | the pair as received |
+| `live/disparity` | Image (colour-mapped, turbo) | SGBM disparity of the rectified pair |
+| `live/depth` | DepthImage (m) | depth from that disparity |
+| `world/cloud` | Points3D (m, world frame, z up) | the pair's points with their colours |
+| `plots/exposure_us/<cam>`, `plots/gain/<cam>`, `plots/saturated_pct/<cam>` | Scalars | per camera |
+| `plots/strobe_us/delay`, `plots/strobe_us/width`, `plots/pair_rate_hz`, `plots/queue_depth` | Scalars | rig |
+| `log/events` | TextLog | marks, pauses, faults |
+
+Timelines: `pair` (the session's pair number) for the images and cloud, `session_time`
+(seconds since the session began) for everything.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from protocol.calibration import CameraIntrinsics, StereoCalibration
+
+log = logging.getLogger(__name__)
+
+APP_ID = "phenorig_live"
+LIVE_WIDTH = 320  # the logger's preview width; a recorded log is brought down to it too
+DEPTH_RANGE_M = (0.3, 2.5)  # depths searched and kept (the rigs work at 0.4 .. 1.5 m)
+
+
+def blueprint() -> rrb.Blueprint:
+    """Both images on top, disparity and the 3D cloud below, exposure plots on the right."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Horizontal(rrb.Spatial2DView(origin="live/left", name="left"),
+                               rrb.Spatial2DView(origin="live/right", name="right")),
+                rrb.Horizontal(rrb.Spatial2DView(origin="live/disparity", name="disparity"),
+                               rrb.Spatial3DView(origin="world", name="3D cloud")),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="plots/exposure_us", name="exposure (us)"),
+                rrb.TimeSeriesView(origin="plots/saturated_pct", name="saturated (%)"),
+                rrb.TimeSeriesView(origin="plots/gain", name="gain"),
+                rrb.TimeSeriesView(origin="plots/strobe_us", name="strobe (us)"),
+                rrb.TimeSeriesView(origin="plots", contents=["plots/pair_rate_hz", "plots/queue_depth"],
+                                   name="pair rate (Hz), queue"),
+                rrb.TextLogView(origin="log", name="events"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def scaled_calibration(calib: StereoCalibration, width: int, height: int) -> StereoCalibration:
+    """The calibration of the same cameras imaging at width x height (a downsampled stream)."""
+    sx, sy = width / calib.image_size[0], height / calib.image_size[1]
+    scale = np.diag([sx, sy, 1.0])
+
+    def cam(c: CameraIntrinsics) -> CameraIntrinsics:
+        return CameraIntrinsics(scale @ c.K, c.D.copy())
+
+    return StereoCalibration((width, height), cam(calib.left), cam(calib.right), calib.R, calib.T,
+                             calib.world_from_left, calib.camera_height_m)
+
+
+@dataclass
+class PairResult:
+    disparity: np.ndarray  # float32 px, NaN invalid
+    points: np.ndarray  # Nx3 world (m)
+    colors: np.ndarray  # Nx3 uint8
+
+
+class LiveStereo:
+    """Rectify and match small pairs; the maps are built once per image size."""
+
+    def __init__(self, calibration: StereoCalibration | None):
+        self.calibration = calibration
+        self._size = None
+        self._rect = None
+
+    def _rectifier(self, width: int, height: int):
+        from analysis.stereo import Rectifier
+
+        if self._size != (width, height):
+            self._rect = Rectifier.from_calibration(scaled_calibration(self.calibration, width, height))
+            self._size = (width, height)
+        return self._rect
+
+    def compute(self, left: np.ndarray, right: np.ndarray) -> PairResult | None:
+        if self.calibration is None or left.shape != right.shape:
+            return None
+        from analysis.stereo import SgbmParams, sgbm_disparity
+
+        h, w = left.shape[:2]
+        rect = self._rectifier(w, h)
+        rl, rr_ = rect.rectify(left, right)
+        lo, num = rect.disparity_range(*DEPTH_RANGE_M)
+        num = min(num, max(16, (w // 3) // 16 * 16))
+        gl, gr = cv2.cvtColor(rl, cv2.COLOR_RGB2GRAY), cv2.cvtColor(rr_, cv2.COLOR_RGB2GRAY)
+        # SGBM leaves its first min+num columns empty (a margin would fill them, but with matches into
+        # the margin that put more wrong points in the cloud than right ones: measured on the sim)
+        disp = sgbm_disparity(gl, gr, SgbmParams(min_disparity=lo, num_disparities=num, block_size=5))
+        valid = np.isfinite(disp) & (disp > 0)
+        pts = cv2.reprojectImageTo3D(np.where(valid, disp, 0).astype(np.float32), rect.Q)
+        z = pts[..., 2]
+        keep = valid & (z > DEPTH_RANGE_M[0]) & (z < DEPTH_RANGE_M[1])
+        cam_pts = pts[keep]
+        world = (rect.world_from_rectified() @ np.c_[cam_pts, np.ones(len(cam_pts))].T).T[:, :3]
+        return PairResult(disp, world.astype(np.float32), rl[keep])
+
+
+class LiveRecording:
+    """One rerun recording stream with the live layout; where it goes is chosen by the constructors."""
+
+    def __init__(self, recording: rr.RecordingStream, calibration: StereoCalibration | None = None):
+        self.rec = recording
+        self.stereo = LiveStereo(calibration)
+        self.pairs = 0
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    # -- sinks -------------------------------------------------------------------------------
+    @classmethod
+    def to_file(cls, path, calibration=None) -> "LiveRecording":
+        rec = rr.RecordingStream(APP_ID)
+        rec.save(str(path), default_blueprint=blueprint())
+        return cls(rec, calibration)
+
+    @classmethod
+    def spawn_viewer(cls, calibration=None) -> "LiveRecording":
+        """A native viewer on this machine (needs a display)."""
+        import shutil
+        import sys
+        from pathlib import Path
+
+        rec = rr.RecordingStream(APP_ID)
+        beside = Path(sys.executable).with_name("rerun")  # the venv's viewer, also when the venv is not on PATH
+        rr.spawn(recording=rec, default_blueprint=blueprint(),
+                 executable_path=str(beside) if beside.exists() else shutil.which("rerun"))
+        return cls(rec, calibration)
+
+    @classmethod
+    def web_viewer(cls, web_port: int, grpc_port: int, calibration=None) -> tuple["LiveRecording", str]:
+        """rerun's gRPC server and web viewer (both bind every interface: rerun has no bind option);
+        returns the recording and the viewer's URL."""
+        rec = rr.RecordingStream(APP_ID)
+        uri = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint(), server_memory_limit="256MiB")
+        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
+        return cls(rec, calibration), f"http://127.0.0.1:{web_port}/?url={uri}&renderer=webgl"
+
+    def set_calibration(self, calibration: StereoCalibration | None) -> None:
+        if calibration is not None:
+            self.stereo = LiveStereo(calibration)
+
+    # -- data ----------------------------------------------------------------------------------
+    def _time(self, session_time_s: float | None, sequence: int | None = None) -> None:
+        if session_time_s is not None:
+            self.rec.set_time("session_time", duration=float(session_time_s))
+        if sequence is not None:
+            self.rec.set_time("pair", sequence=int(sequence))
+
+    def log_pair(self, sequence: int, left: np.ndarray, right: np.ndarray, session_time_s: float | None = None,
+                 left_jpeg: bytes | None = None, right_jpeg: bytes | None = None) -> PairResult | None:
+        """One pair (RGB uint8 arrays; the JPEG bytes as received, when there are, are logged as they are)."""
+        self._time(session_time_s, sequence)
+        for name, img, jpeg in (("left", left, left_jpeg), ("right", right, right_jpeg)):
+            if jpeg is not None:
+                self.rec.log(f"live/{name}", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+            else:
+                self.rec.log(f"live/{name}", rr.Image(img).compress(jpeg_quality=85))
+        self.pairs += 1
+        try:
+            result = self.stereo.compute(left, right)
+        except Exception as e:  # a live view must not stop on one bad pair; the reason is kept
+            log.warning("live: disparity of pair %s failed: %s", sequence, e)
+            return None
+        if result is None:
+            return None
+        disp = result.disparity
+        valid = np.isfinite(disp)
+        if valid.any():
+            lo, hi = float(np.nanmin(disp)), float(np.nanmax(disp))
+            scaled = np.where(valid, (disp - lo) / max(hi - lo, 1e-6) * 255, 0).astype(np.uint8)
+            colour = cv2.applyColorMap(scaled, cv2.COLORMAP_TURBO)[:, :, ::-1].copy()
+            colour[~valid] = 0
+        else:
+            colour = np.zeros((*disp.shape, 3), np.uint8)
+        self.rec.log("live/disparity", rr.Image(colour))
+        rect = self.stereo._rect
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = np.where(valid & (disp > 0), rect.focal_px * rect.baseline_m / disp, 0).astype(np.float32)
+        self.rec.log("live/depth", rr.DepthImage(depth, meter=1.0))
+        self.rec.log("world/cloud", rr.Points3D(result.points, colors=result.colors, radii=0.002))
+        return result
+
+    def log_scalars(self, session_time_s: float, values: dict[str, float]) -> None:
+        """values: plot path under plots/ -> number (None values are skipped)."""
+        self._time(session_time_s)
+        for path, v in values.items():
+            if v is not None:
+                self.rec.log(f"plots/{path}", rr.Scalars(float(v)))
+
+    def log_health(self, session_time_s: float, health: dict) -> None:
+        """The plotted figures of one logger health message."""
+        self.log_scalars(session_time_s, health_scalars(health))
+
+    def log_event(self, session_time_s: float | None, text: str, level: str = "INFO") -> None:
+        self._time(session_time_s)
+        self.rec.log("log/events", rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def health_scalars(health: dict) -> dict[str, float | None]:
+    """What the plots show, from a logger health message (protocol/control.py)."""
+    out: dict[str, float | None] = {}
+    acq = health.get("acquisition") or {}
+    light = acq.get("light") or {}
+    for cam, st in (health.get("cameras") or {}).items():
+        out[f"exposure_us/{cam}"] = st["exposure_s"] * 1e6 if st.get("exposure_s") is not None else None
+        out[f"gain/{cam}"] = st.get("gain")
+        share = st.get("saturated_share")
+        out[f"saturated_pct/{cam}"] = share * 100 if share is not None else None
+    if light:
+        out["strobe_us/delay"] = light.get("strobe_delay_us")
+        out["strobe_us/width"] = light.get("strobe_width_us")
+    if acq:
+        out["pair_rate_hz"] = acq.get("pair_rate_hz")
+        out["queue_depth"] = acq.get("queue_depth")
+    return out
+
+
+def decode_jpeg(data: bytes) -> np.ndarray | None:
+    """RGB uint8 of a JPEG, or None when it is not one."""
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return None if arr is None else arr[:, :, ::-1].copy()

@@ -1,0 +1,150 @@
+"""The rerun logging of the live view and of `phenorig view`: which entities and timelines are written.
+
+Read back from the .rrd with rerun.chunk.RrdReader; the disparity and cloud come from the real sim
+rig's calibration and renders, and the cloud must land where the sim's plant is.
+"""
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+from scipy.spatial import cKDTree
+
+from host.live import LiveRecording, decode_jpeg, health_scalars, scaled_calibration
+
+
+def entities(path) -> dict[str, set[str]]:
+    """entity path -> timelines it is logged on."""
+    out: dict[str, set[str]] = {}
+    for chunk in RrdReader(str(path)).stream().collect().stream():
+        out.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    return out
+
+
+def truth_points(pair, calib):
+    """The sim's exact surface points seen by the left camera (world frame) and their labels."""
+    depth, labels = pair.truth["left_depth"], pair.truth["left_labels"]
+    K = calib.left.K
+    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+    z = depth[v, u]
+    cam = np.c_[(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z, np.ones_like(z)]
+    return (cam @ calib.world_from_left.T)[:, :3], labels[v, u]
+
+
+def column(path, entity: str, component: str) -> list:
+    values = []
+    for chunk in RrdReader(str(path)).stream().collect().stream():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name.endswith(component):
+                    values += batch.column(name).to_pylist()
+    return values
+
+
+@pytest.fixture(scope="module")
+def scan_log(tmp_path_factory):
+    """A 3-view turntable scan of the sim plant at 320x256, with a mark and a pause in the log."""
+    from device import config
+    from device.rig import Rig
+    from device.scan import ScanPlan, run_scan
+    from protocol import topics
+
+    out = tmp_path_factory.mktemp("scan") / "scan.mcap"
+    cfg = config.load(config.builtin("sim")).with_values(sim={"width": 320, "height": 256,
+                                                              "record_pixel_truth": True})
+
+    def on_engine(engine):
+        engine.rec.write_json(topics.MARK, {"note": "plot 7", "time_unix_s": 0.0})
+
+    with Rig(cfg) as rig:
+        run_scan(rig, out, ScanPlan([0.0, 120.0, 240.0]), on_engine=on_engine)
+        calib = rig.calibration
+    return out, calib
+
+
+def test_a_live_pair_and_health_become_images_disparity_cloud_and_plots(tmp_path, scan_log):
+    from analysis.logread import LogReader
+
+    log, calib = scan_log
+    pair = next(LogReader(log).pairs())
+    small = [cv2.resize(img, (320, 256), interpolation=cv2.INTER_AREA) for img in (pair.left, pair.right)]
+    jpegs = [cv2.imencode(".jpg", np.ascontiguousarray(im[:, :, ::-1]))[1].tobytes() for im in small]
+    decoded = [decode_jpeg(j) for j in jpegs]
+    live = LiveRecording.to_file(tmp_path / "live.rrd", calib)
+    result = live.log_pair(5, decoded[0], decoded[1], 1.5, jpegs[0], jpegs[1])
+    health = {"cameras": {"left": {"exposure_s": 0.0003, "gain": 1.0, "saturated_share": 0.01},
+                          "right": {"exposure_s": 0.0003, "gain": 1.0, "saturated_share": 0.02}},
+              "acquisition": {"pair_rate_hz": 9.5, "queue_depth": 0,
+                              "light": {"strobe_delay_us": 0, "strobe_width_us": 1500}}}
+    live.log_health(2.0, health)
+    live.log_event(2.5, "mark: plot 7")
+    live.close()
+    ents = entities(tmp_path / "live.rrd")
+    for e in ("/live/left", "/live/right", "/live/disparity", "/live/depth", "/world/cloud"):
+        assert {"pair", "session_time"} <= ents[e], (e, ents.get(e))
+    for e in ("/plots/exposure_us/left", "/plots/saturated_pct/right", "/plots/strobe_us/width",
+              "/plots/pair_rate_hz", "/log/events"):
+        assert "session_time" in ents[e], e
+    assert column(tmp_path / "live.rrd", "/plots/saturated_pct/right", "Scalars:scalars")[0] == [pytest.approx(2.0)]
+    assert column(tmp_path / "live.rrd", "/plots/exposure_us/left", "Scalars:scalars")[0] == [pytest.approx(300.0)]
+    # the cloud lies on the sim's true surfaces (world frame, z up): median within 2 cm around the plant,
+    # what one pixel of disparity is worth at 320 px and 0.6 m
+    assert result is not None and len(result.points) > 1000
+    truth = truth_points(pair, calib)
+    plant = truth[0][truth[1] >= 4]
+    near_plant = np.all((result.points > plant.min(0) - 0.02) & (result.points < plant.max(0) + 0.02), axis=1)
+    assert near_plant.sum() > 1000
+    dist, _ = cKDTree(truth[0]).query(result.points[near_plant])
+    assert np.median(dist) < 0.02
+    assert RrdReader(str(tmp_path / "live.rrd")).blueprints()  # the layout travels with the recording
+
+
+def test_health_scalars_skip_what_the_rig_did_not_say():
+    assert health_scalars({"rig": "x"}) == {}
+    out = health_scalars({"cameras": {"left": {"exposure_s": None, "gain": 2.0}}})
+    assert out == {"exposure_us/left": None, "gain/left": 2.0, "saturated_pct/left": None}
+
+
+def test_scaled_calibration_keeps_the_geometry():
+    from protocol.calibration import CameraIntrinsics, StereoCalibration
+
+    K = np.array([[1000.0, 0, 640], [0, 1000, 512], [0, 0, 1]])
+    c = StereoCalibration((1280, 1024), CameraIntrinsics(K, np.zeros(5)), CameraIntrinsics(K, np.zeros(5)),
+                          np.eye(3), np.array([-0.089, 0, 0]))
+    s = scaled_calibration(c, 320, 256)
+    assert s.image_size == (320, 256) and s.left.K[0, 0] == 250 and s.left.K[1, 2] == 128
+    assert s.baseline_m == pytest.approx(0.089)
+
+
+def test_phenorig_view_saves_the_log_with_the_live_layout(tmp_path, scan_log):
+    log, _ = scan_log
+    out = tmp_path / "view.rrd"
+    proc = subprocess.run([sys.executable, "-m", "host.cli", "view", str(log), "--save", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "3 pairs" in proc.stdout
+    ents = entities(out)
+    for e in ("/live/left", "/live/right", "/live/disparity", "/world/cloud", "/plots/exposure_us/left",
+              "/plots/saturated_pct/left", "/plots/strobe_us/width", "/log/events"):
+        assert e in ents, (e, sorted(ents))
+    assert ents["/live/left"] >= {"pair", "session_time"}
+    pairs = [c for c in RrdReader(str(out)).stream().collect().stream() if c.entity_path == "/world/cloud"]
+    assert sum(c.num_rows for c in pairs) == 3
+    texts = [t for row in column(out, "/log/events", "TextLog:text") for t in row]
+    assert "mark: plot 7" in texts
+    verify = subprocess.run([str(__import__("pathlib").Path(sys.executable).parent / "rerun"), "rrd", "verify",
+                             str(out)], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+
+
+def test_phenorig_view_of_a_bad_file_is_one_line(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not a log at all")
+    proc = subprocess.run([sys.executable, "-m", "host.cli", "view", str(bad), "--save", str(tmp_path / "o.rrd")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and str(bad) in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
