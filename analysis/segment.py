@@ -29,3 +29,262 @@ def plant_mask(rgb: np.ndarray) -> np.ndarray:
 def accuracy(mask: np.ndarray, truth: np.ndarray) -> float:
     """Share of pixels where the mask agrees with a boolean truth, nothing excluded."""
     return float(np.mean(mask == truth))
+
+
+# ---------------------------------------------------------------- paper 000's classifiers
+#
+# Soil / plant by a support vector machine on the six RGB + HSV components of a pixel (paper 000:
+# 98.5 %), then the 5x5 median filter. The kernel is not given in the paper: an RBF SVM is trained on
+# simulator-labelled pixels, then evaluated once on every colour of a 64-level-per-channel RGB grid,
+# so that at run time the classifier is a table look-up (HSV is a function of RGB, so the table is
+# the SVM up to the 4 DN quantisation): ~10 ms for a 1280x1024 image instead of minutes of kernel
+# sums. The excess-green index with Otsu's threshold is the baseline. The 3-class soil / leaf /
+# spike variant (paper 000 at flowering: 99.8 %) adds the height below the canopy's 95th
+# percentile and two 7x7 texture features, and combines three binary classifiers by
+# Error-Correcting Output Codes (one-vs-one code, as paper 000): RBF kernels approximated by a
+# Nystroem map so that every pixel of an image can be classified in about a second.
+
+import base64
+import json
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+MODEL_DIR = Path(__file__).with_name("models")
+SVM_MODEL = MODEL_DIR / "segment_svm.json"
+THREE_CLASS_MODEL = MODEL_DIR / "segment_3class.json"
+LUT_BITS = 6  # levels per channel = 2**LUT_BITS
+SOIL, LEAF, SPIKE_CLASS = 0, 1, 2  # 3-class output values
+MEDIAN_KSIZE = 5
+
+
+def rgb_hsv_features(rgb: np.ndarray) -> np.ndarray:
+    """(N, 6) float32 features of (..., 3) uint8 RGB pixels: R, G, B, H, S, V all scaled to [0, 1]."""
+    px = np.ascontiguousarray(np.asarray(rgb, np.uint8).reshape(-1, 1, 3))
+    hsv = cv2.cvtColor(px, cv2.COLOR_RGB2HSV).reshape(-1, 3).astype(np.float32)
+    hsv[:, 0] /= 180.0
+    hsv[:, 1:] /= 255.0
+    return np.concatenate([px.reshape(-1, 3).astype(np.float32) / 255.0, hsv], axis=1)
+
+
+def excess_green_mask(rgb: np.ndarray, median_ksize: int = MEDIAN_KSIZE) -> np.ndarray:
+    """Baseline: ExG = 2g - r - b on chromatic coordinates (r = R / (R + G + B), ...), Otsu threshold,
+    the same median filter."""
+    f = rgb.astype(np.float32)
+    total = f.sum(axis=2) + 1e-6
+    exg = (2 * f[..., 1] - f[..., 0] - f[..., 2]) / total  # in [-1, 2]
+    scaled = np.clip((exg + 1.0) * 85.0, 0, 255).astype(np.uint8)
+    _, m = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return cv2.medianBlur(m, median_ksize) > 0
+
+
+def _lut_colours() -> np.ndarray:
+    """(levels^3, 3) uint8 centre colour of every table cell, index r * L^2 + g * L + b."""
+    levels = 1 << LUT_BITS
+    step = 256 // levels
+    c = (np.arange(levels) * step + step // 2).astype(np.uint8)
+    r, g, b = np.meshgrid(c, c, c, indexing="ij")
+    return np.stack([r.ravel(), g.ravel(), b.ravel()], axis=1)
+
+
+@dataclass
+class SvmSegmenter:
+    """Soil / plant: the RBF SVM on RGB + HSV as a colour table, then a 5x5 median filter."""
+
+    table: np.ndarray  # (L, L, L) bool: plant
+    info: dict
+    median_ksize: int = MEDIAN_KSIZE
+
+    def plant_mask(self, rgb: np.ndarray) -> np.ndarray:
+        shift = 8 - LUT_BITS
+        q = (np.asarray(rgb, np.uint8) >> shift).astype(np.intp)
+        m = self.table[q[..., 0], q[..., 1], q[..., 2]]
+        return cv2.medianBlur(m.astype(np.uint8) * 255, self.median_ksize) > 0 if self.median_ksize > 1 else m
+
+    @classmethod
+    def train(cls, rgb_pixels: np.ndarray, is_plant: np.ndarray, n_pixels: int = 10_000, seed: int = 0,
+              C: float = 10.0, info: dict | None = None) -> "SvmSegmenter":
+        """Fit on n_pixels drawn from the labelled pixels (70 % training, 30 % validation, as paper 000)."""
+        from sklearn.svm import SVC
+
+        rng = np.random.default_rng(seed)
+        rgb_pixels = np.asarray(rgb_pixels, np.uint8).reshape(-1, 3)
+        y = np.asarray(is_plant, bool).ravel()
+        pick = rng.choice(len(y), min(n_pixels, len(y)), replace=False)
+        X, y = rgb_hsv_features(rgb_pixels[pick]), y[pick]
+        n_train = int(0.7 * len(y))
+        svm = SVC(kernel="rbf", C=C, gamma="scale").fit(X[:n_train], y[:n_train])
+        validation = float((svm.predict(X[n_train:]) == y[n_train:]).mean())
+        levels = 1 << LUT_BITS
+        table = svm.predict(rgb_hsv_features(_lut_colours())).astype(bool).reshape(levels, levels, levels)
+        meta = {"kind": "svm_rgb_hsv_lut", "lut_bits": LUT_BITS, "kernel": "rbf", "C": C, "gamma": "scale",
+                "features": ["R", "G", "B", "H", "S", "V"], "train_pixels": n_train,
+                "validation_pixels": len(y) - n_train, "validation_accuracy": validation,
+                "support_vectors": int(svm.support_vectors_.shape[0]), **(info or {})}
+        return cls(table, meta)
+
+    def save(self, path: str | Path = SVM_MODEL) -> None:
+        packed = base64.b64encode(zlib.compress(np.packbits(self.table.ravel()).tobytes(), 9)).decode()
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps({**self.info, "table": packed}, indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path = SVM_MODEL) -> "SvmSegmenter":
+        from protocol.errors import UserError
+
+        try:
+            data = json.loads(Path(path).read_text())
+            levels = 1 << int(data["lut_bits"])
+            bits = np.unpackbits(np.frombuffer(zlib.decompress(base64.b64decode(data.pop("table"))), np.uint8))
+            table = bits[: levels**3].astype(bool).reshape(levels, levels, levels)
+        except (OSError, ValueError, KeyError, zlib.error) as e:
+            raise UserError(f"{path}: not a segmentation model ({e})") from None
+        return cls(table, data)
+
+
+_DEFAULT: dict = {}
+
+
+def svm_plant_mask(rgb: np.ndarray) -> np.ndarray:
+    """Plant mask by the shipped SVM model (loaded once)."""
+    if "svm" not in _DEFAULT:
+        _DEFAULT["svm"] = SvmSegmenter.load()
+    return _DEFAULT["svm"].plant_mask(rgb)
+
+
+def texture_features(gray: np.ndarray, window: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """Paper 000's two texture features: the mean intensity over a window x window square, and the mean of
+    the squared differences between the pixels of the square and its centre pixel (gray in [0, 1])."""
+    g = gray.astype(np.float32)
+    mean = cv2.blur(g, (window, window), borderType=cv2.BORDER_REFLECT)
+    mean_sq = cv2.blur(g * g, (window, window), borderType=cv2.BORDER_REFLECT)
+    return mean, mean_sq - 2 * g * mean + g * g
+
+
+def three_class_features(rgb: np.ndarray, height_map: np.ndarray) -> np.ndarray:
+    """(H*W, 9): RGB, HSV, P95 of the heights minus the pixel's height (pixels without a height get the
+    median), and the two texture features."""
+    h = np.asarray(height_map, np.float32)
+    finite = np.isfinite(h)
+    p95 = float(np.percentile(h[finite], 95)) if finite.any() else 0.0
+    fill = float(np.median(h[finite])) if finite.any() else 0.0
+    offset = p95 - np.where(finite, h, fill)
+    gray = cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    t1, t2 = texture_features(gray)
+    return np.concatenate([rgb_hsv_features(rgb), offset.reshape(-1, 1), t1.reshape(-1, 1), t2.reshape(-1, 1) * 10],
+                          axis=1).astype(np.float32)
+
+
+@dataclass
+class ThreeClassSegmenter:
+    """Soil / leaf / spike: ECOC (one-vs-one) of three linear SVMs on a Nystroem RBF map of 9 features."""
+
+    mean: np.ndarray  # (9,) feature standardisation
+    scale: np.ndarray
+    components: np.ndarray  # (m, 9) Nystroem landmarks (standardised)
+    gamma: float
+    weights: np.ndarray  # (m, 3) decision weights in kernel space (Nystroem normalisation folded in)
+    bias: np.ndarray  # (3,)
+    pairs: tuple = ((SOIL, LEAF), (SOIL, SPIKE_CLASS), (LEAF, SPIKE_CLASS))
+    info: dict | None = None
+    median_ksize: int = MEDIAN_KSIZE
+
+    def decision(self, X: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+        out = np.empty((len(X), len(self.pairs)), np.float32)
+        C = self.components.astype(np.float32)
+        cn = (C * C).sum(axis=1)
+        for s in range(0, len(X), chunk):
+            Z = ((X[s:s + chunk] - self.mean) / self.scale).astype(np.float32)
+            d2 = (Z * Z).sum(axis=1)[:, None] + cn[None, :] - 2 * Z @ C.T
+            out[s:s + chunk] = np.exp(-self.gamma * np.maximum(d2, 0)) @ self.weights.astype(np.float32) + self.bias
+        return out
+
+    def predict_features(self, X: np.ndarray) -> np.ndarray:
+        dec = self.decision(X)
+        votes = np.zeros((len(X), 3), np.float32)
+        for k, (a, b) in enumerate(self.pairs):  # decision > 0: class b
+            votes[:, b] += dec[:, k] > 0
+            votes[:, a] += dec[:, k] <= 0
+            votes[:, b] += 1e-3 * np.tanh(dec[:, k])  # ties: the more confident side
+            votes[:, a] -= 1e-3 * np.tanh(dec[:, k])
+        return votes.argmax(axis=1).astype(np.uint8)
+
+    def labels(self, rgb: np.ndarray, height_map: np.ndarray, where: np.ndarray | None = None,
+               stride: int = 1) -> np.ndarray:
+        """HxW uint8 class map (SOIL, LEAF, SPIKE_CLASS), median filtered.
+
+        where: classify only these pixels (the rest is SOIL), e.g. the 2-class plant mask; stride: classify
+        every stride-th pixel of each row and column and give the others their nearest result (the kernel
+        sums cost ~3 us a pixel; spikes span thousands of pixels)."""
+        h, w = rgb.shape[:2]
+        feats = three_class_features(rgb, height_map).reshape(h, w, -1)
+        grid = np.ones((h, w), bool) if where is None else np.asarray(where, bool)
+        small = np.full(grid[::stride, ::stride].shape, SOIL, np.uint8)
+        pick = grid[::stride, ::stride]
+        small[pick] = self.predict_features(feats[::stride, ::stride][pick])
+        lab = small if stride == 1 else np.repeat(np.repeat(small, stride, axis=0), stride, axis=1)[:h, :w]
+        lab = np.ascontiguousarray(np.where(grid, lab, SOIL).astype(np.uint8))
+        return cv2.medianBlur(lab, self.median_ksize) if self.median_ksize > 1 else lab
+
+    @classmethod
+    def train(cls, X: np.ndarray, y: np.ndarray, n_pixels: int = 5000, n_components: int = 100, C: float = 10.0,
+              seed: int = 0, info: dict | None = None) -> "ThreeClassSegmenter":
+        """Fit on n_pixels of features (three_class_features) and classes (70 % / 30 % as paper 000)."""
+        from sklearn.kernel_approximation import Nystroem
+        from sklearn.svm import LinearSVC
+
+        rng = np.random.default_rng(seed)
+        pick = rng.choice(len(y), min(n_pixels, len(y)), replace=False)
+        X, y = np.asarray(X, np.float64)[pick], np.asarray(y)[pick]
+        n_train = int(0.7 * len(y))
+        mean, scale = X[:n_train].mean(axis=0), X[:n_train].std(axis=0) + 1e-9
+        Z = (X - mean) / scale
+        gamma = 1.0 / Z.shape[1]
+        ny = Nystroem(gamma=gamma, n_components=min(n_components, n_train), random_state=seed).fit(Z[:n_train])
+        F = ny.transform(Z)
+        weights, bias = [], []
+        pairs = ((SOIL, LEAF), (SOIL, SPIKE_CLASS), (LEAF, SPIKE_CLASS))
+        for a, b in pairs:
+            sel = np.flatnonzero(np.isin(y[:n_train], (a, b)))
+            svm = LinearSVC(C=C, max_iter=20000).fit(F[sel], (y[sel] == b).astype(int))
+            weights.append(ny.normalization_.T @ svm.coef_.ravel())
+            bias.append(float(svm.intercept_[0]))
+        model = cls(mean.astype(np.float32), scale.astype(np.float32), ny.components_.astype(np.float32), gamma,
+                    np.stack(weights, axis=1).astype(np.float32), np.array(bias, np.float32), pairs)
+        validation = float((model.predict_features(X[n_train:].astype(np.float32)) == y[n_train:]).mean())
+        model.info = {"kind": "ecoc_ovo_nystroem_linear_svm", "features": ["R", "G", "B", "H", "S", "V",
+                      "p95_minus_height_m", "mean7x7", "sqdiff7x7_x10"], "n_components": int(len(model.components)),
+                      "gamma": gamma, "C": C, "train_pixels": n_train, "validation_pixels": len(y) - n_train,
+                      "validation_accuracy": validation, **(info or {})}
+        return model
+
+    def save(self, path: str | Path = THREE_CLASS_MODEL) -> None:
+        data = {**(self.info or {}), "mean": self.mean.tolist(), "scale": self.scale.tolist(),
+                "components": np.round(self.components, 6).tolist(), "rbf_gamma": self.gamma,
+                "weights": np.round(self.weights, 7).tolist(), "bias": self.bias.tolist(),
+                "pairs": [list(p) for p in self.pairs]}
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path = THREE_CLASS_MODEL) -> "ThreeClassSegmenter":
+        from protocol.errors import UserError
+
+        try:
+            d = json.loads(Path(path).read_text())
+            arrays = {k: np.asarray(d.pop(k), np.float32) for k in ("mean", "scale", "components", "weights", "bias")}
+            gamma, pairs = float(d.pop("rbf_gamma")), tuple(tuple(p) for p in d.pop("pairs"))
+        except (OSError, ValueError, KeyError) as e:
+            raise UserError(f"{path}: not a 3-class segmentation model ({e})") from None
+        return cls(arrays["mean"], arrays["scale"], arrays["components"], gamma, arrays["weights"], arrays["bias"],
+                   pairs, d)
+
+
+def three_class_truth(labels: np.ndarray) -> np.ndarray:
+    """Simulator labels -> SOIL (soil, background), LEAF (leaves and stems), SPIKE_CLASS."""
+    from protocol import labels as L
+
+    out = np.full(labels.shape, SOIL, np.uint8)
+    out[L.is_plant(labels)] = LEAF
+    out[labels == L.SPIKE] = SPIKE_CLASS
+    return out

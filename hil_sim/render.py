@@ -34,6 +34,17 @@ Exposure model, per colour channel, in DN::
 
 No shadows and no inter-reflection: the strobe sits between the cameras, so
 its shadows are nearly hidden from them.
+
+Sunlight (optional, for outdoor scenes such as hil_sim/canopy.py): a scene with a
+``sun`` attribute (a ``Sun``) adds a parallel light with hard shadows, one
+shadow ray per lit pixel (Embree occlusion query), and a white specular
+highlight (Blinn-Phong) for waxy leaves that saturate in full sun::
+
+    DN += gain * exposure * SUN * (albedo * sun_shading + specular)
+    sun_shading = max(cos(normal, sun), 0) if the sun side faces the camera, else transmission * |cos|
+    specular = specular * max(cos(normal, half vector), 0)^shininess (lit side only); both 0 in shadow
+
+Scenes without ``sun`` render exactly as before.
 """
 
 from __future__ import annotations
@@ -57,6 +68,23 @@ STROBE_REFERENCE_M = 0.75
 AMBIENT_DN_PER_S = 4.0e4  # weak room/sun light, no falloff: 12 DN white at 0.3 ms
 ELECTRONS_PER_DN = 40.0  # shot noise: a 100 DN signal has std 1.6 DN at gain 1
 READ_NOISE_DN = 1.5
+
+
+@dataclass(frozen=True)
+class Sun:
+    """Direct sunlight: parallel rays from ``direction`` (unit vector from the scene towards the sun, world frame)."""
+
+    direction: tuple[float, float, float]
+    dn_per_s: float  # DN per second on a white Lambertian surface facing the sun, at gain 1
+    specular: float = 0.0  # white specular reflectance (waxy cuticle); 0: Lambertian only
+    shininess: float = 40.0
+    transmission: float = 0.0  # share seen through a surface lit from the side away from the camera (thin leaves)
+
+    @classmethod
+    def from_angles(cls, elevation_deg: float, azimuth_deg: float, dn_per_s: float, **kw) -> "Sun":
+        """Sun at elevation above the horizon and azimuth counter-clockwise from world +x."""
+        e, a = math.radians(elevation_deg), math.radians(azimuth_deg)
+        return cls((math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)), float(dn_per_s), **kw)
 
 
 @dataclass
@@ -88,6 +116,8 @@ class _Hits:
     depth: np.ndarray  # HxW float32
     labels: np.ndarray  # HxW uint8
     plant_ids: np.ndarray | None = None  # HxW uint8
+    sun: np.ndarray | None = None  # HxW float32 direct-sun shading (0 in shadow), scenes with a sun only
+    specular: np.ndarray | None = None  # HxW float32 white specular term
 
 
 class StereoRenderer:
@@ -96,6 +126,7 @@ class StereoRenderer:
     def __init__(self, scene: Scene, rig: SimStereoRig):
         self.scene = scene
         self.rig = rig
+        self.sun = getattr(scene, "sun", None)  # a Sun, or None (no direct sunlight)
         surfaces = scene.surfaces
         if not surfaces:
             raise ValueError("the scene has no surfaces")
@@ -167,6 +198,9 @@ class StereoRenderer:
         for h in hits:
             light = ambient * exposure_s + STROBE_DN_PER_S * overlap * h.shading
             signal = gain * h.albedo * light[..., None]
+            if h.sun is not None:
+                signal = signal + (gain * exposure_s * self.sun.dn_per_s) * (
+                    h.albedo * h.sun[..., None] + h.specular[..., None])
             sigma = np.sqrt(signal * (gain / ELECTRONS_PER_DN) + READ_NOISE_DN**2)
             noisy = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
             image = np.rint(np.clip(noisy, 0, 255)).astype(np.uint8)
@@ -238,8 +272,39 @@ class StereoRenderer:
         plants = None
         if self._face_plants is not None:
             plants = np.where(miss, 0, self._face_plants[prim]).astype(np.uint8).reshape(h, w)
+        sun = spec = None
+        if self.sun is not None:
+            sun, spec = self._sun_terms(embree, cam, t, n, miss)
+            sun, spec = sun.reshape(h, w), spec.reshape(h, w)
         return _Hits(albedo, shading.astype(np.float32).reshape(h, w), depth.reshape(h, w), labels.reshape(h, w),
-                     plants)
+                     plants, sun, spec)
+
+    def _sun_terms(self, embree, cam: int, t, ng, miss) -> tuple[np.ndarray, np.ndarray]:
+        """Direct-sun shading and specular term per pixel, with one shadow ray per pixel facing the sun."""
+        s = np.asarray(self.sun.direction, np.float64)
+        s = (s / np.linalg.norm(s)).astype(np.float32)
+        d = self._dirs[cam]
+        view = -d / np.linalg.norm(d, axis=1, keepdims=True)
+        n = ng / (np.linalg.norm(ng, axis=1, keepdims=True) + 1e-30)
+        n = n * np.where(np.einsum("ij,ij->i", n, view) < 0, -1.0, 1.0)[:, None]  # the side the camera sees
+        cos = n @ s
+        shading = np.where(cos > 0, cos, self.sun.transmission * -cos).astype(np.float32)
+        shading[miss] = 0.0
+        cast = np.flatnonzero(shading > 0)
+        if len(cast):
+            side = np.where(cos[cast] > 0, 1.0, -1.0)[:, None] * n[cast]  # leave the surface on the sun's side
+            origins = self._origins[cam][cast] + t[cast, None] * d[cast] + 2e-4 * side + 1e-4 * s
+            dirs = np.broadcast_to(s, origins.shape)
+            blocked = embree.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
+                                 query="OCCLUDED") != -1
+            shading[cast[blocked]] = 0.0
+        spec = np.zeros_like(shading)
+        if self.sun.specular > 0:
+            half = view + s
+            half /= np.linalg.norm(half, axis=1, keepdims=True) + 1e-30
+            lit = (cos > 0) & (shading > 0)
+            spec[lit] = self.sun.specular * np.clip(np.einsum("ij,ij->i", n[lit], half[lit]), 0, 1) ** self.sun.shininess
+        return shading, spec
 
 
 def render_time_s(scene: Scene, rig: SimStereoRig, angles=(0.0, 0.7, 1.4), exposure_s=3e-4) -> float:

@@ -1,0 +1,273 @@
+"""`phenorig analyze` for nadir canopy logs (paper 000): traits per stereo pair, samples pair_0000, ...
+
+Per pair, with nothing but the calibration known: rectify; find the disparity
+range (a quarter-size SGBM pass over 0.3 .. 4 m, then the range its
+disparities span, paper 000's "automatically adjusted" range); disparity at
+full size; soil / plant segmentation (SVM, analysis/segment.py); reprojection;
+ground plane by RANSAC on the soil points (normal within 20 deg of the optical
+axis, 3 cm inliers, 1 cm voxels); heights above it; soil / leaf / spike
+classes (ECOC, with the height feature); then the traits of analysis/canopy.py
+over the footprint: height percentiles over the plant pixels, plant height
+(highest point after outlier removal and clustering), spike-top height, a
+2.5D mesh of the leaf pixels (5x5 median filtered depth) for leaf area, LAI and
+the Delaunay mean tilt angle, and paper 000's local plane fits on edge-free
+ROIs for the second mean tilt angle and the leaf angle distribution.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from protocol import labels as L
+
+from . import canopy, cloud, segment, traits
+from .logread import LogError
+from .results import Result, truth_rows, write_truth_csv
+from .stereo import Rectifier, SgbmParams, sgbm_disparity
+
+
+@dataclass
+class CanopySettings:
+    depth_min_m: float = 0.3  # what the disparity search covers before the range is found
+    depth_max_m: float = 4.0
+    disparity: str = "refined"  # "refined" (analysis.disparity.compute_disparity) or "sgbm" (paper 000's SGBM)
+    block_size: int = 5
+    uniqueness: int = 5  # paper 000
+    median_ksize: int = 5  # paper 000's median filter on the depth map
+    mesh_step: int = 2  # px between mesh vertices
+    giant_factor: float = 6.0
+    roi_sizes_1280: tuple = (30, 20, 10)  # paper 000's ROI sizes, here for 1280 px wide images (scaled with the width)
+    min_rois: int = 40
+    min_soil_points: int = 500
+    plausible_below_camera_m: float = 0.3  # plant heights must end this far below the camera
+    three_class: bool = True
+    three_class_stride: int = 2
+    min_spike_pixels_1280: int = 60
+    canny: tuple = (80, 200)  # on the 5x5-Gaussian-blurred grey image
+    roi_depth: str = "filled"  # local fits on the "filled" map or only on left-right "checked" pixels
+    roi_overlap: bool = True  # ROIs every half size (4x as many on narrow leaves); False: paper 000's tiling
+
+
+class CanopyPairAnalyzer:
+    """Traits of one rectified nadir pair; built once per calibration."""
+
+    def __init__(self, rect: Rectifier, settings: CanopySettings | None = None, svm=None, three=None):
+        self.rect = rect
+        self.s = settings or CanopySettings()
+        calib = rect.calib
+        self.size = tuple(calib.image_size)
+        self.footprint = canopy.footprint_mask(calib.left.K, self.size, rect.P1, rect.R1)
+        rays_left = canopy.footprint_corner_rays(calib.left.K, self.size)
+        self.corner_rays = rays_left @ np.asarray(rect.R1).T  # rectified frame
+        self.svm = svm or segment.SvmSegmenter.load()
+        self.three = three
+        if self.three is None and self.s.three_class:
+            self.three = segment.ThreeClassSegmenter.load()
+
+    # -- stereo
+    def disparity_range(self, left: np.ndarray, right: np.ndarray) -> tuple[int, int]:
+        lo, num = self.rect.disparity_range(self.s.depth_min_m, self.s.depth_max_m)
+        small = [cv2.resize(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY), None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
+                 for im in (left, right)]
+        lo4, hi4 = lo // 4, int(np.ceil((lo + num) / 4))
+        d = sgbm_disparity(small[0], small[1], SgbmParams(lo4, max(16, int(np.ceil((hi4 - lo4) / 16)) * 16), 5, 10))
+        d = d[np.isfinite(d)]
+        if len(d) < 100:
+            return lo, num
+        d_lo, d_hi = np.percentile(d, [0.5, 99.5]) * 4
+        lo2 = max(0, int(d_lo) - 8)
+        return lo2, max(16, int(np.ceil((d_hi + 8 - lo2) / 16)) * 16)
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(filled, checked) disparity: the dense map for surfaces, and only the left-right consistent
+        pixels for heights and the ground (filling is "accessory" for height, paper 000)."""
+        lo, num = self.disparity_range(left, right)
+        if self.s.disparity == "refined":
+            from .disparity import DisparitySettings, compute_disparity_details
+
+            r = compute_disparity_details(left, right, DisparitySettings(min_disparity=lo, num_disparities=num))
+            return r.disparity, r.checked
+        gl, gr = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (left, right))
+        d = sgbm_disparity(gl, gr, SgbmParams(lo, num, self.s.block_size, self.s.uniqueness))
+        return d, d
+
+    def points_map(self, disp: np.ndarray) -> np.ndarray:
+        h, w = disp.shape
+        pts, (rows, cols) = cloud.reproject(disp, self.rect.Q)
+        out = np.full((h, w, 3), np.nan)
+        keep = cloud.depth_range_filter(pts, self.s.depth_min_m, self.s.depth_max_m)
+        out[rows[keep], cols[keep]] = pts[keep]
+        return out
+
+    # -- one pair
+    def analyze(self, left_raw: np.ndarray, right_raw: np.ndarray, timings: dict | None = None,
+                disparity: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+        """Traits (name -> (value, unit, method)) and diagnostics of one pair.
+
+        disparity: (filled, checked) rectified maps to use instead of matching (tests of the later steps)."""
+        timings = {} if timings is None else timings
+        t = time.perf_counter()
+        left, right = self.rect.rectify(left_raw, right_raw)
+        t = _tick(timings, "rectify", t)
+        disp, checked = self.disparity(left, right) if disparity is None else disparity
+        t = _tick(timings, "disparity", t)
+        plant = self.svm.plant_mask(left)
+        t = _tick(timings, "segment", t)
+        P = self.points_map(checked)
+        valid = np.isfinite(P[..., 2])
+        soil_pts = P[~plant & valid]
+        diag = {"soil_points": int(len(soil_pts)), "valid_share": float(valid.mean())}
+        if len(soil_pts) >= self.s.min_soil_points:
+            normal, d = canopy.lowest_ground_plane(soil_pts)
+            ground = "RANSAC plane of the soil pixels"
+        else:  # a closed canopy: the deepest points are the nearest thing to the soil there is
+            deep = P[valid]
+            deep = deep[deep[:, 2] >= np.percentile(deep[:, 2], 97)]
+            normal, d = canopy.lowest_ground_plane(deep)
+            ground = "RANSAC plane of the deepest 3 % of points (too little soil seen)"
+        diag["ground"] = ground
+        diag["camera_height_m"] = d
+        H = canopy.heights(P, normal, d)
+        plausible = valid & (H >= -0.03) & (H <= d - self.s.plausible_below_camera_m)
+        t = _tick(timings, "ground", t)
+        spike = np.zeros_like(plant)
+        classes = None
+        if self.three is not None:
+            classes = self.three.labels(left, np.where(plausible, H, np.nan), where=plant, stride=self.s.three_class_stride)
+            spike = plant & (classes == segment.SPIKE_CLASS)
+        leaf = plant & ~spike
+        diag["plant_share"], diag["spike_share"] = float(plant.mean()), float(spike.mean())
+        diag["plausible_height_share"] = float((plausible & plant).sum() / max(plant.sum(), 1))
+        t = _tick(timings, "segment_3class", t)
+        fp = self.footprint
+        out = {}
+        seg = "SVM (RGB+HSV) soil/plant, 5x5 median"
+        hp = canopy.height_percentiles(H[plant & plausible & fp])
+        for k, v in hp.items():
+            out[k] = (v, "m", f"percentile of plant-pixel heights above the {ground}; {seg}")
+        out["plant_height"] = (canopy.highest_point(P[plant & plausible & fp], normal, d), "m",
+                               "highest plant point above the ground (1 cm voxels, SOR 50/1, 5 cm clusters)")
+        w = self.size[0]
+        min_px = max(5, int(self.s.min_spike_pixels_1280 * (w / 1280) ** 2))
+        sth, n_spikes = canopy.spike_top_height(np.where(plausible & fp, H, np.nan), spike & fp, min_px)
+        diag["spike_objects"] = n_spikes
+        if n_spikes:
+            out["spike_top_height"] = (sth, "m", "mean of the spike objects' 95th height percentiles (3-class ECOC)")
+        # surfaces: 5x5 median filtered depth, leaf pixels only
+        dsm = canopy.smooth_disparity(disp, leaf & plausible, self.s.median_ksize)
+        Ps = self.points_map(dsm)
+        lv = leaf & plausible & np.isfinite(Ps[..., 2])
+        f = self.rect.focal_px
+        verts, faces, vpix = _mesh_with_pixels(Ps, lv, self.s.mesh_step, self.s.giant_factor, f)
+        cpix = vpix[faces].mean(axis=1).round().astype(int) if len(faces) else np.zeros((0, 2), int)
+        inside = fp[cpix[:, 0], cpix[:, 1]] if len(faces) else np.zeros(0, bool)
+        faces = faces[inside]
+        area, tilt, cent = canopy.triangle_areas_tilts(verts, faces, normal)
+        s1 = canopy.cross_section_s1(self.corner_rays, normal)
+        mesh = (f"2.5D Delaunay mesh of leaf pixels every {self.s.mesh_step} px, {self.s.median_ksize}x"
+                f"{self.s.median_ksize} median depth, giant triangles cut (visible leaf surface only)")
+        lai_delaunay = canopy.lai(area, cent, normal, s1)
+        out["leaf_area_delaunay"] = (float(area.sum()), "m2", mesh)
+        out["lai_delaunay"] = (lai_delaunay, "m2/m2", "Delaunay leaf area / footprint ground area (paper 000); " + mesh)
+        out["mean_tilt_angle_delaunay"] = (canopy.weighted_mean(tilt, area), "deg", "area-weighted triangle tilts; " + mesh)
+        t = _tick(timings, "mesh", t)
+        gray = cv2.GaussianBlur(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), (5, 5), 0)
+        scale = self.size[0] / 1280
+        sizes = tuple(sorted({max(4, int(round(r * scale))) for r in self.s.roi_sizes_1280}, reverse=True))
+        if self.s.roi_depth == "checked":
+            Pr = self.points_map(canopy.smooth_disparity(checked, leaf & plausible, self.s.median_ksize))
+            roi_valid = leaf & plausible & fp & np.isfinite(Pr[..., 2])
+        else:
+            Pr, roi_valid = Ps, lv & fp
+        rt, ra, used = canopy.local_plane_tilts(Pr, roi_valid, gray, normal, f, sizes, self.s.min_rois,
+                                                canny=self.s.canny, stride=None)
+        if self.s.roi_overlap:  # the size the tiling settled on, now every half size
+            rt, ra, used = canopy.local_plane_tilts(Pr, roi_valid, gray, normal, f, (used,), 1, canny=self.s.canny,
+                                                    stride=max(1, used // 2))
+        diag["rois"], diag["roi_size"] = int(len(rt)), int(used)
+        local = (f"least-squares planes on {len(rt)} Canny-edge-free {used}x{used} px leaf ROIs (paper 000's local "
+                 f"fitting{', overlapping by half' if self.s.roi_overlap else ''}), area-weighted")
+        out["mean_tilt_angle"] = (canopy.weighted_mean(rt, ra), "deg", local)
+        for k, v in canopy.leaf_angle_distribution(rt, ra).items():
+            out[k] = (v, "1", "share of leaf area per 5 deg tilt class; " + local)
+        # LAI of all leaves, hidden ones included: Beer-Lambert inversion of the gap fraction seen at nadir
+        # with the measured leaf angles (G = mean |cos tilt|, area-weighted); paper 000's Delaunay LAI only
+        # sees the top layer
+        gap = float((~plant & fp).sum() / fp.sum())
+        g = canopy.weighted_mean(np.cos(np.radians(rt)), ra) if len(rt) else float("nan")
+        lai_gap = canopy.lai_from_gap_fraction(gap, g, fp.sum())
+        out["lai"] = (lai_gap, "m2/m2", f"-ln(gap fraction {gap:.3f}) / G, G = {g:.3f} from the local-fit tilts")
+        h_mid = float(np.median(H[leaf & plausible & fp])) if (leaf & plausible & fp).any() else 0.0
+        out["leaf_area"] = (lai_gap * s1 * (d - h_mid) ** 2, "m2",
+                            "lai x the footprint's ground area at the median leaf height")
+        diag["gap_fraction"], diag["g_function"] = gap, g
+        _tick(timings, "local_fit", t)
+        return {"traits": out, "diagnostics": diag, "left": left, "disparity": disp, "mask": plant, "spike": spike,
+                "classes": classes}
+
+
+def _mesh_with_pixels(P, valid, step, giant, f):
+    """grid_mesh plus each vertex's (row, col) pixel."""
+    verts, faces = canopy.grid_mesh(P, valid, step, giant, f)
+    sub = valid[::step, ::step] & np.isfinite(P[::step, ::step]).all(axis=-1)
+    rr, cc = np.nonzero(sub)
+    return verts, faces, np.stack([rr * step, cc * step], axis=1)
+
+
+def _tick(timings: dict, name: str, t0: float) -> float:
+    t1 = time.perf_counter()
+    timings.setdefault(name, []).append(t1 - t0)
+    return t1
+
+
+def segmentation_accuracy(mask: np.ndarray, labels_raw: np.ndarray, rect: Rectifier) -> float:
+    """Rectified mask against the simulator's labels warped into the rectified frame, every pixel counted."""
+    (m1, m2), _ = rect.maps
+    truth = cv2.remap(labels_raw, m1, m2, cv2.INTER_NEAREST)
+    return segment.accuracy(mask, L.is_plant(truth))
+
+
+def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySettings | None = None) -> Result:
+    """Traits per pair of a canopy log into out/traits.csv (and truth.csv for simulated logs)."""
+    rect = Rectifier.from_calibration(info.calibration)
+    analyzer = CanopyPairAnalyzer(rect, settings)
+    timings: dict = {}
+    measured, diags = [], []
+    rec = None
+    if rrd:
+        from .rrd import AnalysisRecording
+
+        rec = AnalysisRecording(Path(out) / "analysis.rrd", rect)
+    n = 0
+    for pair in reader.pairs():
+        res = analyzer.analyze(pair.left, pair.right, timings)
+        sample = f"pair_{n:04d}"
+        for name, (value, unit, method) in res["traits"].items():
+            if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
+                measured.append(traits.Trait(sample, name, float(value), unit, method))
+        diag = dict(res["diagnostics"], sample=sample, sequence=pair.sequence)
+        if "left_labels" in pair.truth:
+            diag["segmentation_accuracy"] = segmentation_accuracy(res["mask"], pair.truth["left_labels"], rect)
+        diags.append(diag)
+        if rec:
+            P = analyzer.points_map(res["disparity"])[::4, ::4]
+            ok = np.isfinite(P[..., 2])
+            rec.log_view(n, pair, {"left": res["left"], "disparity": res["disparity"], "mask": res["mask"],
+                                   "points": P[ok], "colors": res["left"][::4, ::4][ok]})
+        n += 1
+    if n == 0:
+        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
+    traits.write_traits_csv(Path(out) / "traits.csv", measured)
+    result = Result(measured, timings=timings, pairs=n, diagnostics={"pairs": diags})
+    if info.sim_truth is not None:
+        truth = {k: v for k, v in info.sim_truth.get("traits", {}).items() if isinstance(v, (int, float))}
+        result.truth_rows = truth_rows(measured, {f"pair_{i:04d}": truth for i in range(n)})
+        write_truth_csv(Path(out) / "truth.csv", result.truth_rows)
+    if rec:
+        rec.close()
+    return result

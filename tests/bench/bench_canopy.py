@@ -1,0 +1,159 @@
+"""Paper 000's nadir wheat canopy: per-pair traits against the simulator's exact truth, over 10 plots.
+
+Each seed is a different plot (LAI 1..3, canopy top 0.30..0.55 m, camera ~1 m above it, spikes on
+the odd seeds) under a different sun (elevation 30..65 deg, any azimuth; seed 8 overcast) and
+exposure (white level 250..700 DN: from none to several % of saturated pixels), rendered at
+1280x1024 with paper 000's optics and analysed as an imported log would be (calibration only:
+ground by RANSAC). Seeds 0..9 are not among the segmentation models' training seeds (9000..).
+
+Errors are against the truth over the left camera's footprint (hil_sim/canopy.py): all leaves for
+leaf area, LAI and tilt (hidden ones included); `*_visible_*` figures compare the Delaunay method
+with the leaf surface the camera can see. Segmentation accuracy counts every pixel of the
+rectified left image against the simulator's labels. A last run sways one plot in a 5 m/s wind and
+measures it 5 times 15 s apart (paper 000's repeatability protocol): the CV of LAI and MTA.
+
+Paper 000's figures for comparison: MTA by local plane fits 3.5-4 deg MAE (lab, 1280x1024),
+Delaunay MTA 6.2-7.4 deg; lab leaf area +51..58 % systematic error (1280x1024); field LAI RMSE 0.37
+after an exponential calibration; spike-top height RMSE 0.016 m; segmentation 98.5 % (2-class) and
+99.8 % (3-class) on validation pixels; LAI CV in wind < 3 %; 0.8 s per disparity map.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+CMD = ".venv/bin/python -m tests.bench --only bench_canopy"
+SEEDS = range(10)
+SIZE = (1280, 1024)
+PAPER = {
+    "mean_tilt_angle": "3.5-4 deg (local plane fits, lab)", "mean_tilt_angle_delaunay": "6.2-7.4 deg (lab)",
+    "leaf_area_delaunay": "+51..58 % systematic (lab leaves)", "lai": "RMSE 0.37 (field, after calibration)",
+    "spike_top_height": "RMSE 0.016 m", "segmentation_svm": "98.5 % (validation pixels)",
+    "segmentation_3class": "99.8 %", "lai_wind_cv": "< 3 %",
+}
+
+
+def conditions(seed: int) -> dict:
+    rng = np.random.default_rng([seed, 555])
+    return {"spikes": bool(seed % 2), "sun_elevation_deg": float(rng.uniform(30, 65)),
+            "sun_azimuth_deg": float(rng.uniform(0, 360)), "sun_lux": 0.0 if seed == 8 else 85_000.0,
+            "white_dn": float(rng.uniform(250, 700))}
+
+
+def render_pair(scene, rig, white_dn, seed, sky_lux=None, t_s=None):
+    from hil_sim import canopy as C
+    from hil_sim.render import AMBIENT_DN_PER_S, StereoRenderer
+
+    sky = (C.SKY_LUX if scene.sun is not None else 40_000.0) if sky_lux is None else sky_lux
+    renderer = StereoRenderer(scene, rig)
+    kw = {} if t_s is None else {"surfaces": scene.at_time(t_s)}
+    return renderer.render(0.0, C.exposure_for_white_level(white_dn, scene, sky), strobe_overlap_s=0.0,
+                           ambient=AMBIENT_DN_PER_S * sky / C.REFERENCE_LUX, noise_seed=seed, **kw)
+
+
+def run() -> list[dict]:
+    import cv2
+
+    from analysis import segment
+    from analysis.canopy_analysis import CanopyPairAnalyzer, segmentation_accuracy
+    from analysis.stereo import Rectifier
+    from hil_sim import canopy as C
+    from protocol import labels as L
+
+    errs: dict[str, list] = {}
+    seg = {"svm": [], "exg": [], "3class": []}
+    t_render, t_analysis, saturated = [], [], []
+
+    def add(name, measured, truth):
+        errs.setdefault(name, []).append((measured, truth))
+
+    for seed in SEEDS:
+        c = conditions(seed)
+        scene = C.CanopyScene.generate(seed, spikes=c["spikes"], sun_elevation_deg=c["sun_elevation_deg"],
+                                       sun_azimuth_deg=c["sun_azimuth_deg"], sun_lux=c["sun_lux"])
+        rig = C.nadir_rig(*SIZE, scene.params["camera_height_m"])
+        scene.footprint_rig = rig
+        truth = scene.truth()
+        t0 = time.perf_counter()
+        out = render_pair(scene, rig, c["white_dn"], seed)
+        t_render.append(time.perf_counter() - t0)
+        saturated.append(float((out.left.image.max(axis=2) == 255).mean()))
+        rect = Rectifier.from_calibration(rig.calibration)
+        analyzer = CanopyPairAnalyzer(rect)
+        t0 = time.perf_counter()
+        res = analyzer.analyze(out.left.image, out.right.image)
+        t_analysis.append(time.perf_counter() - t0)
+        tr = res["traits"]
+        for name in ("leaf_area", "lai", "mean_tilt_angle", "mean_tilt_angle_delaunay", "leaf_area_delaunay",
+                     "lai_delaunay", "canopy_height_p50", "canopy_height_p75", "canopy_height_p95", "plant_height"):
+            add(name, tr[name][0], truth[name])
+        add("leaf_area_delaunay_visible", tr["leaf_area_delaunay"][0], truth["leaf_area_visible"])
+        add("lai_delaunay_visible", tr["lai_delaunay"][0], truth["lai_visible"])
+        add("mean_tilt_angle_visible", tr["mean_tilt_angle"][0], truth["mean_tilt_angle_visible"])
+        lad = np.array([tr[f"lad_{5 * i}_{5 * i + 5}"][0] for i in range(18)])
+        lad_t = np.array([truth[f"lad_{5 * i}_{5 * i + 5}"] for i in range(18)])
+        add("lad", float(np.abs(lad - lad_t).sum()), 0.0)
+        if "spike_top_height" in truth and "spike_top_height" in tr:
+            add("spike_top_height", tr["spike_top_height"][0], truth["spike_top_height"])
+        labels = out.left.labels
+        seg["svm"].append(segmentation_accuracy(res["mask"], labels, rect))
+        seg["exg"].append(segmentation_accuracy(segment.excess_green_mask(res["left"]), labels, rect))
+        if c["spikes"] and res["classes"] is not None:
+            (m1, m2), _ = rect.maps
+            t3 = segment.three_class_truth(cv2.remap(labels, m1, m2, cv2.INTER_NEAREST))
+            seg["3class"].append(float((res["classes"] == t3).mean()))
+        print(f"   seed {seed}: " + ", ".join(f"{k} {v[-1][0]:.3g}/{v[-1][1]:.3g}" for k, v in errs.items()
+                                               if k in ("lai", "mean_tilt_angle", "canopy_height_p50")),
+              f"seg {seg['svm'][-1]:.4f}, sat {saturated[-1]:.3f}, {t_analysis[-1]:.1f} s", flush=True)
+
+    figures = []
+
+    def fig(name, value, unit, paper=None):
+        figures.append({"name": name, "value": float(value), "unit": unit, "command": CMD,
+                        **({"paper": paper} if paper else {})})
+
+    for name, pairs in errs.items():
+        m, t = np.array(pairs).T
+        if name == "lad":
+            fig("canopy_lad_l1_error", m.mean(), "1 (sum over the 18 classes of |share - truth|)")
+            continue
+        deg = "tilt" in name
+        unit = "deg" if deg else ("m" if "height" in name else ("m2" if "area" in name else "m2/m2"))
+        fig(f"canopy_{name}_mae_{unit.replace('/', '_per_')}", np.abs(m - t).mean(), unit, PAPER.get(name))
+        if not deg:
+            fig(f"canopy_{name}_mape", 100 * np.mean(np.abs(m - t) / np.abs(t)), "%", PAPER.get(name))
+            fig(f"canopy_{name}_bias_pct", 100 * np.mean((m - t) / np.abs(t)), "%")
+        if name in ("lai", "spike_top_height", "lai_delaunay"):
+            fig(f"canopy_{name}_rmse", math.sqrt(np.mean((m - t) ** 2)), unit, PAPER.get(name))
+    for k, v in seg.items():
+        if v:
+            fig(f"canopy_segmentation_{k}_accuracy", 100 * np.mean(v), "% of all pixels", PAPER.get(f"segmentation_{k}"))
+    fig("canopy_saturated_pixels_max", 100 * max(saturated), "% of the left image")
+    fig("canopy_render_seconds_per_pair", np.mean(t_render), "s")
+    fig("canopy_analysis_seconds_per_pair", np.mean(t_analysis), "s", "0.8 s (disparity alone)")
+
+    # wind: one plot measured 5 times 15 s apart in a 5 m/s wind
+    scene = C.CanopyScene.generate(3, wind_m_s=5.0, lai=2.0)
+    rig = C.nadir_rig(*SIZE, scene.params["camera_height_m"])
+    scene.footprint_rig = rig
+    analyzer = CanopyPairAnalyzer(Rectifier.from_calibration(rig.calibration))
+    lai, mta, lai_t = [], [], []
+    for k in range(5):
+        t_s = 15.0 * k
+        out = render_pair(scene, rig, 350.0, 100 + k, t_s=t_s)
+        tr = analyzer.analyze(out.left.image, out.right.image)["traits"]
+        lai.append(tr["lai"][0])
+        mta.append(tr["mean_tilt_angle"][0])
+        lai_t.append(scene.truth(t_s)["lai"])
+    fig("canopy_lai_wind_cv", 100 * np.std(lai) / np.mean(lai), "%", PAPER["lai_wind_cv"])
+    fig("canopy_lai_wind_truth_cv", 100 * np.std(lai_t) / np.mean(lai_t), "%")
+    fig("canopy_mean_tilt_angle_wind_cv", 100 * np.std(mta) / np.mean(mta), "%", "< 1.5 % (Delaunay, field)")
+
+    print("   trait / our error / paper 000")
+    for f in figures:
+        if "paper" in f:
+            print(f"   {f['name']:<44} {f['value']:10.4g} {f['unit']:<18} {f['paper']}")
+    return figures
