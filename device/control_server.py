@@ -5,7 +5,7 @@ Each connection runs on its own thread (websockets' threading server): it
 reads requests, validates them against the protocol, hands them to the
 service, and replies; a subscriber also gets health once a second and live
 previews. A malformed or unauthenticated request gets a clear refusal and
-never reaches the rig.
+never reaches the rig; so does a browser (a request with an Origin header).
 """
 
 from __future__ import annotations
@@ -78,6 +78,12 @@ class ControlServer:
 
     # -- connection handling ------------------------------------------------
     def _authenticate(self, connection, request):
+        if request.headers.get("Origin") is not None:
+            # only browsers send an Origin, and no page may talk to the rig directly (WebSockets are not
+            # bound by the same-origin policy: any site open on the rig computer could drive it)
+            self.refused += 1
+            return connection.respond(HTTPStatus.FORBIDDEN, "phenorig logger: browsers go through "
+                                      "`phenorig console`, not to this endpoint\n")
         if self.token is None:
             return None
         given = parse_qs(urlsplit(request.path).query).get("token", [""])[0]

@@ -26,6 +26,7 @@ Timelines: `pair` (the session's pair number) for the images and cloud, `session
 from __future__ import annotations
 
 import logging
+import subprocess
 from dataclasses import dataclass
 
 import cv2
@@ -34,6 +35,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from protocol.calibration import CameraIntrinsics, StereoCalibration
+from protocol.errors import UserError
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +127,29 @@ class LiveStereo:
         return PairResult(disp, world.astype(np.float32), rl[keep])
 
 
+def _viewer_binary() -> str:
+    """rerun's viewer binary itself (.venv/bin/rerun is a Python wrapper that runs it as a child,
+    which a terminate would not reach)."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).with_name("rerun")
+        if binary.exists():
+            return str(binary)
+    except ImportError:
+        pass
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
+
+
+class ViewerError(UserError):
+    """rerun's viewer could not be started (its ports taken, no `rerun` executable)."""
+
+
 class LiveRecording:
     """One rerun recording stream with the live layout; where it goes is chosen by the constructors."""
 
@@ -132,6 +157,7 @@ class LiveRecording:
         self.rec = recording
         self.stereo = LiveStereo(calibration)
         self.pairs = 0
+        self._viewer_process = None  # the `rerun --serve-web` process web_viewer() started, if any
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     # -- sinks -------------------------------------------------------------------------------
@@ -155,13 +181,43 @@ class LiveRecording:
         return cls(rec, calibration)
 
     @classmethod
-    def web_viewer(cls, web_port: int, grpc_port: int, calibration=None) -> tuple["LiveRecording", str]:
-        """rerun's gRPC server and web viewer (both bind every interface: rerun has no bind option);
-        returns the recording and the viewer's URL."""
+    def web_viewer(cls, web_port: int, grpc_port: int, calibration=None,
+                   bind: str = "127.0.0.1") -> tuple["LiveRecording", str]:
+        """rerun's web viewer and gRPC proxy as a `rerun --serve-web` process bound to `bind` only
+        (the SDK's own serve_grpc/serve_web_viewer listen on every interface and take no address);
+        returns the recording and the viewer's URL. ViewerError when it does not come up."""
+        import socket
+        import time
+
+        try:
+            proc = subprocess.Popen([_viewer_binary(), "--serve-web", "--bind", bind,
+                                     "--web-viewer-port", str(web_port), "--port", str(grpc_port),
+                                     "--server-memory-limit", "256MiB"],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        except OSError as e:
+            raise ViewerError(f"cannot run rerun's viewer ({e})") from None
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        deadline = time.monotonic() + 30.0
+        while True:  # ready when both ports accept
+            if proc.poll() is not None:
+                raise ViewerError(f"rerun's web viewer did not start on {bind} (ports {web_port}, {grpc_port} "
+                                  "in use?)")
+            try:
+                for port in (grpc_port, web_port):
+                    socket.create_connection((host, port), timeout=0.5).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    proc.kill()
+                    proc.wait(5)
+                    raise ViewerError(f"rerun's web viewer did not listen on {bind}:{web_port} within 30 s")
+                time.sleep(0.1)
+        uri = f"rerun+http://{host}:{grpc_port}/proxy"
         rec = rr.RecordingStream(APP_ID)
-        uri = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint(), server_memory_limit="256MiB")
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
-        return cls(rec, calibration), f"http://127.0.0.1:{web_port}/?url={uri}&renderer=webgl"
+        rec.connect_grpc(uri, default_blueprint=blueprint())
+        live = cls(rec, calibration)
+        live._viewer_process = proc
+        return live, f"http://{host}:{web_port}/?url={uri}&renderer=webgl"
 
     def set_calibration(self, calibration: StereoCalibration | None) -> None:
         if calibration is not None:
@@ -226,6 +282,14 @@ class LiveRecording:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+        proc = self._viewer_process
+        if proc is not None:  # the web viewer this recording started goes with it
+            proc.terminate()
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
 
 
 def health_scalars(health: dict) -> dict[str, float | None]:

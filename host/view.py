@@ -132,14 +132,14 @@ def main(args) -> int:
         live = LiveRecording.to_file(args.save)
     elif os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
         live = LiveRecording.spawn_viewer()
-    else:  # no display (a rig computer, a container): rerun's web viewer, until Ctrl-C
+    else:  # no display (a rig computer, a container): rerun's web viewer on loopback, until Ctrl-C
         live, url = LiveRecording.web_viewer(9090, 9876)
     try:
         counts = log_to_recording(path, live)
         print(f"{path}: {counts['pairs']} pairs, {counts['events']} events" +
               (f" -> {args.save}" if args.save else f" in the rerun viewer{' at ' + url if url else ''}"), flush=True)
         if url:
-            print("(rerun's web viewer listens on every interface; Ctrl-C to stop)", flush=True)
+            print("(rerun's web viewer, on this machine only; Ctrl-C to stop)", flush=True)
             while True:
                 time.sleep(3600)
     finally:

@@ -20,7 +20,9 @@ protocol/calibration.py), or null: the console rectifies its previews with it.
 
 Authentication: a logger bound to a non-loopback address requires a token,
 given as `Authorization: Bearer TOKEN` or `?token=TOKEN` in the URL. A
-request that fails validation is refused with a reason and changes nothing.
+handshake with an `Origin` header (a browser: any page could open a WebSocket
+to 127.0.0.1) is refused; pages go through the console. A request that fails
+validation is refused with a reason and changes nothing.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ def _int(lo: int, hi: int):
 _BOOL = (bool, None, "true or false")
 _TEXT = (str, lambda v: 0 < len(v) <= 2000, "a text of 1 .. 2000 characters")
 _MODES = ("turntable", "free_run", "distance", "single")
+_PROJECTION = ("off", "on", "both")  # random-dot projectors per view or shot: off, on, or one pair of each
 
 # cmd -> {arg: (types, check, what, required)}
 COMMANDS: dict[str, dict[str, tuple]] = {
@@ -55,6 +58,8 @@ COMMANDS: dict[str, dict[str, tuple]] = {
                       "pairs": (*_int(0, 10_000_000), False), "duration_s": (*_num(0, 7 * 86400), False),
                       "rate_hz": (*_num(0.01, 200), False), "spacing_m": (*_num(0.001, 100), False),
                       "views": (*_int(1, 360), False), "step_deg": (*_num(0.01, 360), False),
+                      "start_deg": (*_num(-3600, 3600), False),
+                      "projection": (str, lambda v: v in _PROJECTION, " or ".join(_PROJECTION), False),
                       "name": (str, lambda v: 0 < len(v) <= 80 and "/" not in v, "a file name without '/'", False)},
     "stop_session": {},
     "pause_session": {"note": (*_TEXT, False)},

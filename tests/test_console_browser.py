@@ -30,7 +30,7 @@ if not Path(CHROMIUM).exists():
 sync_api = pytest.importorskip("playwright.sync_api", reason="browser tests need playwright for Python")
 
 from device.control_server import ControlServer  # noqa: E402
-from device.logger import LoggerService  # noqa: E402
+from device.logger import LoggerService, read_temperatures  # noqa: E402
 from tests.test_logger import sim_config  # noqa: E402
 
 pytestmark = pytest.mark.slow  # a browser, a rig and a console: about 35 s together
@@ -94,7 +94,11 @@ def console(rig, tmp_path_factory):
         yield url
     finally:
         proc.terminate()
-        proc.wait(15)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:  # never leave a console behind on its port
+            proc.kill()
+            proc.wait(5)
 
 
 def _up(port: int) -> bool:
@@ -148,6 +152,13 @@ def test_a_session_from_the_page_previews_exposure_fault_pause_and_a_complete_lo
     first = int(page.get_attribute("#preview-left", "data-sequence"))
     page.wait_for_function(f"Number(document.getElementById('preview-left').dataset.sequence) > {first + 2}")
     assert page.evaluate("document.getElementById('preview-left').naturalWidth") == 320
+    # the session's log file and size, the disk's time left at the write rate, what the rig says of heat
+    expect(page.locator("#session-log")).to_have_text(rig.service.session["log"])
+    expect(page.locator("#session-size")).to_have_text(re.compile(r"^\d+(\.\d)? (kB|MB|GB)$"))
+    expect(page.locator("#disk-left")).to_have_text(re.compile(r"\d+ (s|min|h).* at [\d.]+ (B|kB|MB)/s$"))
+    temps = read_temperatures()  # none in a container: the page says so rather than showing a made-up figure
+    expect(page.locator("#temperatures")).to_have_text(re.compile(r"°C") if temps else re.compile("^none reported$"))
+    expect(page.locator("#light-lux")).to_have_text(re.compile(r"^[\d.]+ lx$"))
     # change the exposure and see the rig apply it (the cameras, then the page from the rig's health)
     page.fill("#exposure-us", "250")
     assert "set_exposure: done (250 µs)" in feedback_after(page, "set-exposure")
@@ -159,6 +170,24 @@ def test_a_session_from_the_page_previews_exposure_fault_pause_and_a_complete_lo
     page.fill("#strobe-width", "100")
     text = feedback_after(page, "set-strobe")
     assert text.startswith("refused: set_strobe:") and "does not enclose the exposure" in text
+    # exposure handed to the auto-exposure loop: the manual fields lock, the rig refuses a manual value
+    assert "set_auto_exposure: done" in feedback_after(page, "auto-exposure")
+    assert rig.service.engine.exposure_loop is not None
+    expect(page.locator("#set-exposure")).to_be_disabled()
+    refused = page.evaluate("send('set_exposure', {seconds: 0.0002})")
+    assert not refused["ok"] and "the auto-exposure loop sets the exposure" in refused["error"]
+    assert "set_auto_exposure: done" in feedback_after(page, "auto-exposure")
+    assert rig.service.engine.exposure_loop is None
+    expect(page.locator("#set-exposure")).to_be_enabled()
+    text = feedback_after(page, "shoot")  # a single shot cannot cut into a free run: the rig says why
+    assert text.startswith("refused: shoot_once:") and "while free-running" in text
+    # projectors and LED dimming, applied by the rig's relay board and LED driver
+    assert "set_projectors: done" in feedback_after(page, "projectors")
+    assert rig.service.engine.light.projectors_on is True
+    page.evaluate("el => { el.value = 40; el.dispatchEvent(new Event('input')); }", page.query_selector("#dimming"))
+    expect(page.locator("#dimming-out")).to_have_text("40 %")
+    assert "set_dimming: done" in feedback_after(page, "set-dimming")
+    assert rig.service.engine.light.dimming == [pytest.approx(0.4)] * 2  # the sim rig has two LED channels
     # a device fault in the twin shows by its device, and its recovery
     rig.service.rig.sim.world.unplug_camera("right")
     row = page.locator('#devices tr[data-device="camera_right"]')
@@ -172,6 +201,8 @@ def test_a_session_from_the_page_previews_exposure_fault_pause_and_a_complete_lo
     assert "pause_session: done" in feedback_after(page, "pause")
     expect(page.locator("#session-state")).to_have_text("session paused")
     assert rig.service.engine.paused.is_set()
+    shot = re.search(r"shoot_once: done \(trigger (\d+)\)", feedback_after(page, "shoot"))  # a shot while paused
+    assert shot, page.locator("#feedback").inner_text()
     assert "resume_session: done" in feedback_after(page, "resume")
     expect(page.locator("#session-state")).to_have_text("session running")
     page.fill("#mark-note", "plot 12, after the gust")
@@ -198,18 +229,25 @@ def test_a_session_from_the_page_previews_exposure_fault_pause_and_a_complete_lo
 
 def test_the_page_says_when_the_rig_drops_off_and_catches_up_when_it_returns(page, rig):
     expect(page.locator("#link")).to_have_text("rig connected")
+    page.select_option("#mode", "free_run")
+    assert "start_session: done" in feedback_after(page, "start")
+    engine = rig.service.engine
     rig.drop()
     try:
         expect(page.locator("#link")).to_contain_text("rig unreachable", timeout=30_000)
         expect(page.locator("#link")).to_contain_text("retrying")
         reply = page.evaluate("send('status')")
         assert not reply["ok"] and "not sent: the rig is not connected" in reply["error"]
+        at_drop = engine.pairer.counters["pairs"]  # the rig records on, with nobody watching
+        wait_for(lambda: engine.pairer.counters["pairs"] > at_drop + 5, 30, "pairs while the console is away")
+        seen = page.evaluate("state.health.session.pairs_done")
     finally:
         rig.back()
     expect(page.locator("#link")).to_have_text("rig connected", timeout=30_000)
-    page.wait_for_function("state.health && state.health.uptime_s > 0")
-    before = page.evaluate("state.health.uptime_s")
-    page.wait_for_function(f"state.health.uptime_s > {before}")  # health flows again
+    page.wait_for_function(f"state.health.session && state.health.session.pairs_done > {max(seen, at_drop + 5)}")
+    text = feedback_after(page, "stop")  # caught up: the page drives the same session again
+    pairs = int(re.search(r"stop_session: done \(finished, (\d+) pairs", text).group(1))
+    assert pairs > at_drop + 5
 
 
 def test_the_layout_fits_a_tablet_and_a_phone(browser, console):
@@ -227,10 +265,22 @@ def test_the_layout_fits_a_tablet_and_a_phone(browser, console):
         context.close()
 
 
-def test_a_second_operator_sees_the_first_ones_commands(browser, console, page):
+def test_a_second_operator_sees_the_first_ones_commands(browser, console, page, rig):
     other = browser.new_context(viewport={"width": 1024, "height": 768}).new_page()
     other.goto(console)
     expect(other.locator("#link")).to_have_text("rig connected", timeout=TIMEOUT_MS)
+    # a turntable plan from the page's fields: two views of 90 deg from 10 deg, projectors on
+    page.select_option("#mode", "turntable")
+    page.fill("#views", "2")
+    page.fill("#step_deg", "90")
+    page.fill("#start_deg", "10")
+    page.select_option("#projection", "on")
+    assert "start_session: done" in feedback_after(page, "start")
+    expect(other.locator("#session-plan")).to_have_text("turntable, 2 views of 90 deg from 10 deg, projection on")
+    expect(page.locator("#session-state")).to_have_text("no session", timeout=60_000)  # the plan ran to its end
+    finished = rig.service.last_session
+    assert finished["state"] == "finished" and finished["pairs"] == 2, finished
+    assert finished["plan"]["start_deg"] == 10 and finished["plan"]["projection"] == "on"
     page.fill("#turntable-angle", "30")
     assert "turntable_move: done (30.00 deg)" in feedback_after(page, "turntable-move")
     expect(other.locator("#command-log")).to_contain_text("turntable_move angle_deg=30")
@@ -240,4 +290,13 @@ def test_a_second_operator_sees_the_first_ones_commands(browser, console, page):
     # the sim's GRBL has homing off, as a GRBL out of the box: the rig's refusal reaches both operators
     assert "refused: turntable_home:" in feedback_after(page, "turntable-home")
     expect(other.locator("#command-log li.refused").first).to_contain_text("turntable_home — turntable_home:")
+    # with homing switches ($22=1 on the twin's GRBL, as a rig that has them) the turntable homes to 0
+    turntable = rig.service.rig.turntable
+    turntable.command("$22=1")
+    try:
+        homed = re.search(r"turntable_home: done \(([-\d.]+) deg\)", feedback_after(page, "turntable-home"))
+        assert homed and float(homed.group(1)) == pytest.approx(0.0, abs=0.06)
+        assert turntable.status()[1] == pytest.approx(0.0, abs=0.06)
+    finally:
+        turntable.command("$22=0")
     other.context.close()

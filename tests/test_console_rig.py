@@ -4,6 +4,7 @@ A real sim rig behind the real endpoint, driven by a real WebSocket client; the 
 """
 
 import json
+import math
 import time
 
 import pytest
@@ -42,7 +43,8 @@ def messages(path, topic):
 
 
 @pytest.mark.parametrize("mode, plan", [("free_run", {"rate_hz": 10.0}),
-                                        ("turntable", {"views": 6, "step_deg": 60.0}),
+                                        ("turntable", {"views": 6, "step_deg": 60.0, "start_deg": 30.0,
+                                                       "projection": "on"}),
                                         ("distance", {"spacing_m": 0.15}),
                                         ("single", {"pairs": 100000})])
 def test_a_paused_session_stops_triggering_keeps_its_log_and_resumes_its_plan(logger, mode, plan):
@@ -74,8 +76,11 @@ def test_a_paused_session_stops_triggering_keeps_its_log_and_resumes_its_plan(lo
     pairs = [(t, p) for t, p in messages(log, topics.PAIR) if not p["dropped"]]
     t_pause, t_resume = states[0][0], states[1][0]
     assert not [p for t, p in pairs if t_pause < t < t_resume]  # nothing triggered while paused
-    if mode == "turntable":  # every view once, in order: the plan went on where it was
+    if mode == "turntable":  # every view once, in order, at its angle: the plan went on where it was
         assert [p["view"] for _, p in pairs] == list(range(6))
+        assert [math.degrees(p["turntable_angle_rad"]) for _, p in pairs] == pytest.approx(
+            [30.0 + 60.0 * i for i in range(6)], abs=0.06)
+        assert all(p["projection"] is True for _, p in pairs)
 
 
 def test_gain_and_auto_exposure_are_set_live_and_exposure_is_refused_while_the_loop_has_it(logger):

@@ -229,6 +229,62 @@ def test_another_site_cannot_drive_the_rig_through_the_page():
     asyncio.run(scenario())
 
 
+def test_a_name_that_resolves_to_loopback_cannot_reach_the_page():
+    """DNS rebinding: a site whose name points at 127.0.0.1 sends its own name as Host (and Origin)."""
+    async def scenario():
+        console = Console("ws://127.0.0.1:9/", None)
+        runner, url = await serving(console)
+        port = url.rsplit(":", 1)[1]
+        try:
+            async with aiohttp.ClientSession() as http:
+                for path in ("/", "/state.json"):
+                    async with http.get(url + path, headers={"Host": f"evil.example:{port}"}) as r:
+                        assert r.status == 403 and "open it as http://127.0.0.1" in await r.text()
+                with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                    async with http.ws_connect(url + "/ws", headers={"Host": f"evil.example:{port}"},
+                                               origin=f"http://evil.example:{port}"):
+                        pass
+                assert e.value.status == 403
+                async with http.get(url + "/state.json", headers={"Host": f"localhost:{port}"}) as r:
+                    assert r.status == 200
+        finally:
+            await runner.cleanup()
+
+    asyncio.run(scenario())
+
+
+def test_the_logger_endpoint_refuses_browsers(tmp_path):
+    """A page on any site could open ws://127.0.0.1:7400 (WebSockets ignore the same-origin policy)."""
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    service = LoggerService(sim_config(), tmp_path)
+    server = ControlServer(service, "127.0.0.1", 0).start()
+    try:
+        with pytest.raises(InvalidStatus) as e:
+            connect(server.url, origin="http://evil.example", open_timeout=10)
+        assert e.value.response.status_code == 403
+        with connect(server.url, open_timeout=10) as ws:  # the console's link sends no Origin
+            ws.send(json.dumps({"id": 1, "cmd": "hello"}))
+            assert json.loads(ws.recv(timeout=10))["ok"]
+    finally:
+        server.stop()
+        service.close()
+
+
+def test_a_console_port_in_use_is_one_line():
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "host.cli", "console", "--no-viewer", "--rig", "127.0.0.1:9",
+                               "--bind", f"127.0.0.1:{port}"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and f"cannot serve the console on 127.0.0.1:{port}" in proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--bind", "0.0.0.0:7480"], "serving the console on 0.0.0.0 needs a token"),
     (["--rig", "rig.local:port"], "--rig must be HOST[:PORT]"),

@@ -45,6 +45,25 @@ def column(path, entity: str, component: str) -> list:
     return values
 
 
+def blueprint_views(path) -> set[tuple[str, str]]:
+    """(view class, origin) of every view in the blueprint the .rrd carries."""
+    reader = RrdReader(str(path))
+    views = set()
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store).collect().stream():
+            batch = chunk.to_record_batch()
+            cols = {n.split(":")[-1]: batch.column(n).to_pylist() for n in batch.schema.names
+                    if n.startswith("ViewBlueprint:")}
+            if "class_identifier" in cols and "space_origin" in cols:
+                views |= {(k[0], o[0]) for k, o in zip(cols["class_identifier"], cols["space_origin"]) if k and o}
+    return views
+
+
+JOB_LAYOUT = {("2D", "live/left"), ("2D", "live/right"), ("2D", "live/disparity"), ("3D", "world"),
+              ("TimeSeries", "plots/exposure_us"), ("TimeSeries", "plots/saturated_pct"), ("TimeSeries", "plots/gain"),
+              ("TimeSeries", "plots/strobe_us"), ("TextLog", "log")}
+
+
 @pytest.fixture(scope="module")
 def scan_log(tmp_path_factory):
     """A 3-view turntable scan of the sim plant at 320x256, with a mark and a pause in the log."""
@@ -100,7 +119,7 @@ def test_a_live_pair_and_health_become_images_disparity_cloud_and_plots(tmp_path
     assert near_plant.sum() > 1000
     dist, _ = cKDTree(truth[0]).query(result.points[near_plant])
     assert np.median(dist) < 0.02
-    assert RrdReader(str(tmp_path / "live.rrd")).blueprints()  # the layout travels with the recording
+    assert blueprint_views(tmp_path / "live.rrd") >= JOB_LAYOUT  # the layout travels with the recording
 
 
 def test_health_scalars_skip_what_the_rig_did_not_say():
@@ -134,6 +153,7 @@ def test_phenorig_view_saves_the_log_with_the_live_layout(tmp_path, scan_log):
     assert ents["/live/left"] >= {"pair", "session_time"}
     pairs = [c for c in RrdReader(str(out)).stream().collect().stream() if c.entity_path == "/world/cloud"]
     assert sum(c.num_rows for c in pairs) == 3
+    assert blueprint_views(out) >= JOB_LAYOUT
     texts = [t for row in column(out, "/log/events", "TextLog:text") for t in row]
     assert "mark: plot 7" in texts
     verify = subprocess.run([str(__import__("pathlib").Path(sys.executable).parent / "rerun"), "rrd", "verify",
@@ -148,3 +168,49 @@ def test_phenorig_view_of_a_bad_file_is_one_line(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and str(bad) in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_phenorig_view_of_a_missing_file_is_one_line(tmp_path):
+    missing = tmp_path / "nowhere.mcap"
+    proc = subprocess.run([sys.executable, "-m", "host.cli", "view", str(missing), "--save", str(tmp_path / "o.rrd")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and f"{missing}: no such log file" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "o.rrd").exists()
+
+
+def _listening_on(port: int) -> set[str]:
+    """The IPv4/IPv6 addresses (hex, as /proc/net shows them) listening on a TCP port."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            addr, hexport = local.split(":")
+            if state == "0A" and int(hexport, 16) == port:  # 0A: LISTEN
+                found.add(addr)
+    return found
+
+
+def test_the_web_viewer_listens_on_loopback_only_and_goes_with_its_recording():
+    import socket
+
+    def free_port():
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    web, grpc = free_port(), free_port()
+    live, url = LiveRecording.web_viewer(web, grpc)
+    try:
+        assert url.startswith(f"http://127.0.0.1:{web}/?url=rerun+http://127.0.0.1:{grpc}/proxy")
+        for port in (web, grpc):
+            assert _listening_on(port) == {"0100007F"}, port  # 127.0.0.1, not 0.0.0.0
+        live.log_event(0.0, "hello")
+    finally:
+        live.close()
+    assert live._viewer_process.poll() is not None
+    for port in (web, grpc):  # nor its viewer binary (a child of the wrapper)
+        assert not _listening_on(port), port

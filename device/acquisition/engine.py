@@ -197,6 +197,7 @@ class AcquisitionEngine:
         LinkClosed / DeviceTimeout when the controller is gone or never answered the fire."""
         if self.streaming:
             raise DeviceError("acquisition: a single capture cannot be fired while free-running; stop it first")
+        self.pairer.unseal()  # a stream stopped for a pause sealed the pairer; this trigger is a new one
         ticket = self.queue_capture(context or {})
         try:
             self.trigger.fire()

@@ -56,17 +56,20 @@ def rig_url(host: str, port: int) -> str:
     return f"ws://[{host}]:{port}/" if ":" in host else f"ws://{host}:{port}/"
 
 
-def start_live(calibration=None):
+def start_live(bind_host: str = "127.0.0.1"):
     """The live rerun sink: a native viewer where there is a display, else rerun's web viewer
-    (which binds every interface: rerun offers no bind address). (LiveFeed, viewer URL or None)."""
+    bound where the page is (it has no token: off loopback, anyone who reaches it sees the
+    stream; it cannot drive the rig). (LiveFeed, viewer URL or None)."""
     from ..live import LiveRecording
     from .livefeed import LiveFeed
 
     log = logging.getLogger(__name__)
     if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-        return LiveFeed(LiveRecording.spawn_viewer(calibration)), None
-    live, url = LiveRecording.web_viewer(WEB_VIEWER_PORT, GRPC_PORT, calibration)
-    log.warning("console: no display; rerun's web viewer is at %s (it listens on every interface)", url)
+        return LiveFeed(LiveRecording.spawn_viewer()), None
+    live, url = LiveRecording.web_viewer(WEB_VIEWER_PORT, GRPC_PORT, bind=bind_host)
+    log.info("console: rerun's web viewer is at %s", url)
+    if not _is_loopback(bind_host):
+        log.warning("console: rerun's web viewer on %s has no token: anyone there can watch the stream", bind_host)
     return LiveFeed(live), url
 
 
@@ -83,15 +86,7 @@ def main(args) -> int:
     if not _is_loopback(host) and not token:
         raise ConsoleConfigError(f"serving the console on {host} needs a token (--token or PHENORIG_TOKEN): "
                                  "anyone on that network could drive the rig")
-    live, viewer_url = None, None
-    if not args.no_viewer:
-        try:
-            live, viewer_url = start_live()
-        except Exception as e:  # the page matters more than the 3D view: go on without it, saying why
-            logging.getLogger(__name__).warning("console: no live 3D view (%s: %s); the page works without it",
-                                                type(e).__name__, e)
-    console = Console(rig_url(rig_host, rig_port), token, page_token=None if _is_loopback(host) else token,
-                      live=live, viewer_url=viewer_url)
+    console = Console(rig_url(rig_host, rig_port), token, page_token=None if _is_loopback(host) else token)
 
     async def serve():
         runner = web.AppRunner(console.app(), access_log=None)
@@ -102,6 +97,12 @@ def main(args) -> int:
         except OSError as e:
             await runner.cleanup()
             raise ConsoleConfigError(f"cannot serve the console on {host}:{port} ({e.strerror or e})") from None
+        if not args.no_viewer:  # after the page has its port: a console that cannot start leaves no viewer
+            try:
+                console.attach_live(*await asyncio.to_thread(start_live, host))
+            except Exception as e:  # the page matters more than the 3D view: go on without it, saying why
+                logging.getLogger(__name__).warning("console: no live 3D view (%s); the page works without it",
+                                                    str(e) or type(e).__name__)
         shown = f"http://{host}:{port}/" + ("?token=..." if console.page_token else "")
         print(f"phenorig console: {shown} (rig {console.link.url})", flush=True)
         stop = asyncio.Event()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import hmac
+import ipaddress
 import json
 import logging
 import time
@@ -31,6 +32,17 @@ log = logging.getLogger(__name__)
 STATIC = Path(__file__).parent / "static"
 COOKIE = "phenorig_console"
 BROWSER_QUEUE = 64  # messages waiting for one browser before its previews are dropped
+
+
+def _loopback_host(host_header: str) -> bool:
+    """A Host header (name[:port], [v6]:port) that names this machine's loopback."""
+    name = host_header.rsplit("]", 1)[0].lstrip("[") if host_header.startswith("[") else host_header.split(":")[0]
+    if name.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False
 
 
 class Browser:
@@ -159,14 +171,28 @@ class Console:
                 "result": entry["result"], "error": entry["error"]}
 
     # -- aiohttp -------------------------------------------------------------------------------
-    def authorised(self, request: web.Request) -> bool:
+    def refusal(self, request: web.Request, hint: str = "a valid token is required") -> web.Response | None:
+        """Why this request may not see the page or drive the rig (a response to send), or None."""
         if self.page_token is None:
-            return True
+            # no token on loopback: only a loopback Host, so a site whose name is made to resolve to
+            # 127.0.0.1 (DNS rebinding) can neither read the state nor pass the origin check
+            if _loopback_host(request.host):
+                return None
+            return web.Response(status=403, text=f"phenorig console: open it as http://127.0.0.1:PORT/, "
+                                f"not as {request.host}\n")
         given = request.cookies.get(COOKIE, "")
         auth = request.headers.get("Authorization", "")
         if auth.startswith("Bearer "):
             given = auth[len("Bearer "):]
-        return hmac.compare_digest(given.encode(), self.page_token.encode())
+        if hmac.compare_digest(given.encode(), self.page_token.encode()):
+            return None
+        return web.Response(status=401, text=f"phenorig console: {hint}\n")
+
+    def attach_live(self, live, viewer_url: str | None = None) -> None:
+        """The live rerun feed, started once the page is served (it may come after the calibration)."""
+        self.live, self.viewer_url = live, viewer_url
+        if self.calibration is not None:
+            live.set_calibration(self.calibration)
 
     async def page(self, request: web.Request) -> web.StreamResponse:
         token = request.query.get("token")
@@ -176,14 +202,15 @@ class Console:
             resp = web.Response(status=302, headers={"Location": "/"})  # the token leaves the address bar
             resp.set_cookie(COOKIE, token, httponly=True, samesite="Strict", max_age=30 * 86400)
             return resp
-        if not self.authorised(request):
-            return web.Response(status=401, text="phenorig console: open this page once as "
-                                "http://HOST:PORT/?token=TOKEN (the console's --token)\n")
+        refused = self.refusal(request, "open this page once as http://HOST:PORT/?token=TOKEN (the --token)")
+        if refused is not None:
+            return refused
         return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
 
     async def websocket(self, request: web.Request) -> web.StreamResponse:
-        if not self.authorised(request):
-            return web.Response(status=401, text="phenorig console: a valid token is required\n")
+        refused = self.refusal(request)
+        if refused is not None:
+            return refused
         origin = request.headers.get("Origin")
         if origin is not None and urlsplit(origin).netloc != request.host:
             # another site open in the operator's browser must not drive the rig through this page
@@ -210,8 +237,9 @@ class Console:
 
     async def state(self, request: web.Request) -> web.StreamResponse:
         """The snapshot as JSON (scripts, tests)."""
-        if not self.authorised(request):
-            return web.Response(status=401, text="phenorig console: a valid token is required\n")
+        refused = self.refusal(request)
+        if refused is not None:
+            return refused
         return web.json_response(self.snapshot())
 
     def app(self) -> web.Application:

@@ -143,9 +143,11 @@ function showHealth(h) {
   $("session-state").dataset.state = st || "none";
   if (s) {
     const p = s.plan || {};
-    const plan = p.mode === "turntable" ? `turntable, ${p.views} views of ${p.step_deg} deg`
+    const proj = p.projection && p.projection !== "off" && ["turntable", "single"].includes(p.mode)
+      ? `, projection ${p.projection}` : "";
+    const plan = p.mode === "turntable" ? `turntable, ${p.views} views of ${p.step_deg} deg from ${p.start_deg ?? 0} deg${proj}`
       : p.mode === "free_run" ? `free run at ${p.rate_hz} Hz` : p.mode === "distance" ? `every ${p.spacing_m} m`
-      : p.mode;
+      : `single shots${proj}`;
     const limits = [p.pairs ? `${p.pairs} pairs` : null, p.duration_s ? `${fmt.dur(p.duration_s)}` : null]
       .filter(Boolean).join(", ");
     $("session-plan").textContent = plan + (limits && p.mode !== "turntable" ? ` (${limits})` : "");
@@ -257,10 +259,11 @@ const CHARTS = [
   ["chart-queue", [["queue_depth", "#d29922"], ["drops", "#f85149"]]],
   ["chart-disk", [["disk_free_gb", "#58a6ff"]]],
   ["chart-light", [["light_lux", "#e3b341"]]],
-  ["chart-temperature", [["temperature_max_c", "#f85149"]]],
+  ["chart-temperature", [["temperature_max_c", "#f85149"]],
+   () => (state.health && !Object.keys(state.health.temperatures_c || {}).length ? "none reported by the rig" : null)],
 ];
 
-function drawChart(canvas, series) {
+function drawChart(canvas, series, emptyText = null) {
   const dpr = window.devicePixelRatio || 1;
   const w = canvas.clientWidth, h = canvas.clientHeight;
   if (!w || !h) return;
@@ -276,7 +279,7 @@ function drawChart(canvas, series) {
   let lo = Infinity, hi = -Infinity;
   for (const [name] of series) for (const [t, v] of state.history[name] || []) if (v != null && t >= t0) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
   g.font = "11px system-ui, sans-serif"; g.fillStyle = "#9aa5b1";
-  if (!isFinite(lo)) { g.fillText("no data yet", 8, h / 2); return; }
+  if (!isFinite(lo)) { g.fillText((emptyText && emptyText()) || "no data yet", 8, h / 2); return; }
   if (hi - lo < 1e-9) { hi += Math.max(1, Math.abs(hi) * 0.1); lo -= Math.max(1, Math.abs(lo) * 0.1); if (lo < 0 && hi > 0) lo = 0; }
   const pad = 4, left = 50, x = (t) => left + (t - t0) / span * (w - left - pad),
     y = (v) => h - pad - (v - lo) / (hi - lo) * (h - 2 * pad - 12);
@@ -303,7 +306,7 @@ function drawChart(canvas, series) {
 }
 
 function redraw() {
-  if (state.dirty) { for (const [id, series] of CHARTS) drawChart($(id), series); state.dirty = false; }
+  if (state.dirty) { for (const [id, series, empty] of CHARTS) drawChart($(id), series, empty); state.dirty = false; }
   requestAnimationFrame(redraw);
 }
 setInterval(() => { state.dirty = true; if (state.link && !state.link.connected) showLink(state.link); }, 1000);
@@ -321,9 +324,10 @@ showModeFields();
 
 $("start").addEventListener("click", () => {
   const mode = $("mode").value, args = { mode };
-  const fields = { free_run: ["rate_hz", "pairs", "duration_s"], turntable: ["views", "step_deg"],
-                   single: ["pairs"], distance: ["spacing_m", "pairs", "duration_s"] }[mode];
+  const fields = { free_run: ["rate_hz", "pairs", "duration_s"], turntable: ["views", "step_deg", "start_deg", "projection"],
+                   single: ["pairs", "duration_s", "projection"], distance: ["spacing_m", "pairs", "duration_s"] }[mode];
   for (const f of fields) {
+    if (f === "projection") { args[f] = $(f).value; continue; }
     const v = num(f);
     if (["pairs", "views"].includes(f)) args[f] = Math.round(v); else args[f] = v;
   }
