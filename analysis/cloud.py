@@ -215,3 +215,134 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
     with open(path, "wb") as f:
         f.write(("\n".join(header) + "\n").encode("ascii"))
         f.write(vertex.tobytes())
+
+
+def voxel_labels(points: np.ndarray, voxel_size: float, labels: np.ndarray) -> np.ndarray:
+    """Majority label per occupied voxel, in the voxel order of ``voxel_downsample`` (same points, same size)."""
+    points = np.asarray(points, dtype=np.float64)
+    labels = np.asarray(labels).astype(np.int64).ravel()
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
+    keys = np.floor(points / voxel_size).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if np.prod(dims.astype(np.float64)) < 2**62:
+        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
+    else:
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    n_labels = int(labels.max()) + 1
+    combo, counts = np.unique(inverse * n_labels + labels, return_counts=True)
+    voxel, label = combo // n_labels, combo % n_labels
+    order = np.lexsort((-counts, voxel))  # per voxel, the most frequent label first
+    first = np.ones(len(order), bool)
+    first[1:] = voxel[order][1:] != voxel[order][:-1]
+    out = np.empty(int(inverse.max()) + 1, np.int64)
+    out[voxel[order][first]] = label[order][first]
+    return out
+
+
+def target_normals_of(points: np.ndarray, k: int = 12) -> np.ndarray:
+    """Unit normals from the smallest-eigenvalue direction of each point's k neighbours."""
+    _, idx = cKDTree(points).query(points, k=min(k, len(points)), workers=2)
+    nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    return np.linalg.eigh(cov)[1][:, :, 0]
+
+
+def _rigid_step(src: np.ndarray, dst: np.ndarray, normals: np.ndarray | None, turntable: bool = False) -> np.ndarray:
+    """4x4 rigid transform that best moves src onto dst (point-to-plane when normals are given, else Kabsch).
+
+    ``turntable``: only a rotation about z and a horizontal shift (point-to-plane only).
+    """
+    T = np.eye(4)
+    if turntable:
+        A = np.column_stack([np.cross(src, normals)[:, 2], normals[:, 0], normals[:, 1]])
+        b = np.einsum("ij,ij->i", dst - src, normals)
+        x = np.linalg.solve(A.T @ A + 1e-12 * np.eye(3), A.T @ b)
+        c, s = np.cos(x[0]), np.sin(x[0])
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[:2, 3] = x[1:]
+        return T
+    if normals is None:
+        cs, cd = src.mean(axis=0), dst.mean(axis=0)
+        U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+        S = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        R = Vt.T @ S @ U.T
+        T[:3, :3], T[:3, 3] = R, cd - R @ cs
+        return T
+    # linearised point-to-plane: minimise sum ((R src + t - dst) . n)^2 with R ~ I + [w]x
+    A = np.hstack([np.cross(src, normals), normals])
+    b = np.einsum("ij,ij->i", dst - src, normals)
+    x, *_ = np.linalg.lstsq(A.T @ A + 1e-12 * np.eye(6), A.T @ b, rcond=None)
+    w, t = x[:3], x[3:]
+    angle = np.linalg.norm(w)
+    if angle > 0:
+        k = w / angle
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        T[:3, :3] = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    T[:3, 3] = t
+    return T
+
+
+def icp(source: np.ndarray, target: np.ndarray, max_distance: float = 0.025, iterations: int = 1000,
+        point_to_plane: bool = True, trim_sigma: float = 2.5, tolerance: float = 1e-6,
+        initial: np.ndarray | None = None, turntable: bool = False, target_tree: cKDTree | None = None,
+        target_normals: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Rigid transform (4x4) that moves ``source`` onto ``target``, by iterative closest points.
+
+    Paper 004's settings are the defaults: correspondences farther than
+    ``max_distance`` (25 mm) are ignored, at most ``iterations`` (1000)
+    rounds, and outlier rejection: of the pairs left, those beyond
+    ``trim_sigma`` robust sigmas of the residual median are dropped each
+    round (a partial overlap, as between two turntable views, leaves many
+    points with no true partner; they must not pull). Point-to-plane (the
+    target's local normals) converges in far fewer rounds on surfaces than
+    point-to-point. Stops when a round moves the source by less than
+    ``tolerance`` (m, rms). Returns ``(T, info)`` with ``info`` holding
+    ``iterations``, ``pairs`` (correspondences in the last round) and
+    ``rms`` (their residual, m). ``turntable``: solve only for what a
+    turntable gets wrong, a rotation about its (z) axis and a shift of that
+    axis (3 degrees of freedom, point-to-plane): fewer unknowns, less drift
+    on partially overlapping views. ``target_tree`` and ``target_normals``
+    (from ``target_normals_of``) may be passed in when one target serves
+    several calls.
+    """
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if len(source) < 6 or len(target) < 6:
+        raise ValueError(f"icp needs at least 6 points on each side, got {len(source)} and {len(target)}")
+    tree = target_tree if target_tree is not None else cKDTree(target)
+    normals = None
+    if point_to_plane or turntable:
+        normals = target_normals if target_normals is not None else target_normals_of(target)
+    T = np.eye(4) if initial is None else np.asarray(initial, dtype=np.float64).copy()
+    info = {"iterations": 0, "pairs": 0, "rms": float("nan")}
+    for it in range(1, iterations + 1):
+        moved = transform(source, T)
+        dist, idx = tree.query(moved, distance_upper_bound=max_distance, workers=2)
+        ok = np.isfinite(dist)
+        if ok.sum() < 6:
+            break
+        d = dist[ok]
+        med = np.median(d)
+        ok[ok] = d <= med + trim_sigma * 1.4826 * np.median(np.abs(d - med)) + 1e-9
+        src, dst = moved[ok], target[idx[ok]]
+        step = _rigid_step(src, dst, None if normals is None else normals[idx[ok]], turntable)
+        T = step @ T
+        shift = np.sqrt(np.mean(np.sum((transform(src, step) - src) ** 2, axis=1)))
+        info = {"iterations": it, "pairs": int(ok.sum()), "rms": float(np.sqrt(np.mean(np.sum((src - dst) ** 2, axis=1))))}
+        if shift < tolerance:
+            break
+    return T, info
+
+
+def alignment_error(source: np.ndarray, target: np.ndarray | cKDTree, cap: float) -> float:
+    """Mean distance (m) from each source point to its nearest target point, capped at ``cap``.
+
+    A registration score that counts both how close the overlapping parts are
+    and how much overlaps (a point with no partner costs ``cap``).
+    """
+    tree = target if isinstance(target, cKDTree) else cKDTree(np.asarray(target, dtype=np.float64))
+    dist, _ = tree.query(np.asarray(source, dtype=np.float64), distance_upper_bound=cap, workers=2)
+    return float(np.mean(np.minimum(dist, cap)))

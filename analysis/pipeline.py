@@ -1,10 +1,15 @@
 """`phenorig analyze`: one log in, traits out.
 
-Per pair: rectify, SGBM disparity, colour segmentation, reprojection to 3D,
-then into the plant's (turntable) frame using the pair's recorded turntable
-angle. The merged cloud is filtered (voxel grid, statistical outliers), the
-stem is separated from the leaves, leaves are clustered and triangulated, and
-the traits are computed from that surface and cloud.
+Turntable logs (paper 004's path): per pair, rectify, SGBM disparity, colour
+segmentation, reprojection to 3D, then into the plant's (turntable) frame by
+the pair's recorded turntable angle. Each view's pose is refined by ICP
+against the others (register_views). The merged cloud is filtered (voxel
+grid, statistical outliers, small islands), the stem is separated from the
+leaves, non-stem points are clustered, clusters passing paper 004's leaf tests
+are triangulated, and the traits are computed from those surfaces and the
+cloud. With simulator truth in the log, measured leaves are matched to the
+true ones (match_leaves) and truth.csv compares plant, leaf and internode
+traits. Other kinds of log go to their own module through KINDS.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from protocol import labels as L
 
@@ -32,9 +38,31 @@ class AnalysisSettings:
     merge_voxel_m: float = 0.0015
     sor_neighbours: int = 50  # paper 001's statistical outlier removal
     sor_std_ratio: float = 1.0
-    stem_radius_m: float = 0.012  # points this close to the stem axis are stem, not leaf
+    # Points this close to the stem axis are stem, not leaf; None: measured (the stem's radius below the
+    # first leaf plus 3 robust sigmas of its points' scatter).
+    stem_radius_m: float | None = None
     leaf_cluster_tolerance_m: float = 0.005
     min_leaf_points: int = 300
+    leaf_test: traits.LeafTest = traits.LeafTest()
+    # Leaf outline at half the interior point density (see traits.LeafSurface): stereo scatter spreads
+    # points beyond the true edge; the half-density contour of a blurred edge is the edge itself.
+    leaf_edge_density: float = 0.5
+    # Multi-view merge (paper 004): each view's turntable pose refined by ICP against the views before it,
+    # then against all the others. 25 mm / 1000 iterations are the paper's.
+    icp: bool = True
+    icp_voxel_m: float = 0.003
+    # correspondence distance per stage (m): paper 004's 25 mm first, then tighter towards the stereo noise
+    icp_schedule_m: tuple = (0.025, 0.008, 0.003)
+    icp_iterations: int = 1000
+    icp_tolerance_m: float = 1e-5  # a round that moves the view by less (rms) ends the stage
+    icp_passes: int = 2  # 1: each view against the ones before it; each further pass: against all the others
+    icp_turntable_only: bool = True  # solve for the turntable's errors only: angle about z and axis shift
+    # A correction must cut the view's alignment error (cloud.alignment_error, capped at the last stage's
+    # distance) by this share, else the recorded pose stands: on exact poses ICP finds a slightly
+    # better-fitting wrong pose (each view's stereo errors differ), a real pose error gives a large gain.
+    icp_min_gain: float = 0.1
+    icp_max_correction_deg: float = 10.0  # a larger correction is a failed registration: the pose is kept
+    icp_max_correction_m: float = 0.03
 
 
 def rz(angle_rad: float) -> np.ndarray:
@@ -73,11 +101,19 @@ class ViewProcessor:
         keep = cloud.depth_range_filter(pts, *self.depth_range)
         pts, rows, cols = pts[keep], rows[keep], cols[keep]
         to_plant = rz(-pair.turntable_angle_rad) @ self.world_from_rect
-        pts = cloud.transform(pts, to_plant)
+        pts_plant = cloud.transform(pts, to_plant)
         colors = left[rows, cols]
-        pts, colors = cloud.voxel_downsample(pts, self.settings.view_voxel_m, colors)
+        view_pts, colors = cloud.voxel_downsample(pts_plant, self.settings.view_voxel_m, colors)
+        labels = None
+        if "left_labels" in pair.truth:  # simulator truth: the true label of each point, for scoring only
+            import cv2
+
+            (m1, m2), _ = self.rect.maps
+            truth = cv2.remap(pair.truth["left_labels"], m1, m2, cv2.INTER_NEAREST)
+            labels = cloud.voxel_labels(pts_plant, self.settings.view_voxel_m, truth[rows, cols])
         _tick(timings, "reproject", t)
-        return {"points": pts, "colors": colors, "left": left, "disparity": disp, "mask": mask}
+        return {"points": view_pts, "colors": colors, "labels": labels, "left": left, "disparity": disp,
+                "mask": mask, "origin": to_plant[:3, 3].copy()}
 
 
 def _tick(timings: dict, name: str, t0: float) -> float:
@@ -86,43 +122,201 @@ def _tick(timings: dict, name: str, t0: float) -> float:
     return t1
 
 
-def split_stem(points: np.ndarray, settings: AnalysisSettings) -> np.ndarray:
-    """Boolean mask of stem points: within stem_radius_m of the vertical axis through the plant's base."""
+def register_views(views: list[np.ndarray], settings: AnalysisSettings, diagnostics: dict | None = None) -> list[np.ndarray]:
+    """Corrections (4x4, turntable frame) to each view's turntable pose, by ICP (paper 004's multi-view merge).
+
+    The recorded angle places each view; a turntable that missed steps or an
+    axis calibrated a few mm off leaves the views misaligned. View 0 is the
+    reference. Pass 1 registers each view against the views before it
+    (already corrected), each further pass each against all the others, which
+    removes the order dependence of pass 1. Registration runs on a coarse voxel copy
+    (``icp_voxel_m``), coarse to fine (``icp_schedule_m``). A correction larger
+    than ``icp_max_correction_*``, found on fewer than 100 correspondences, or
+    that cuts the alignment error by less than ``icp_min_gain`` is not taken:
+    that view keeps its previous pose.
+    """
+    n = len(views)
+    coarse = [cloud.voxel_downsample(v, settings.icp_voxel_m)[0] for v in views]
+    T = [np.eye(4) for _ in range(n)]
+    report = []
+
+    def refine(k: int, others: list[int]) -> None:
+        target = np.concatenate([cloud.transform(coarse[j], T[j]) for j in others])
+        if len(target) < 100 or len(coarse[k]) < 100:
+            return
+        source = cloud.transform(coarse[k], T[k])
+        tree, normals = cKDTree(target), cloud.target_normals_of(target)
+        step = np.eye(4)
+        for max_distance in settings.icp_schedule_m:  # coarse to fine: far partners only while far off
+            step, info = cloud.icp(source, target, max_distance, settings.icp_iterations, initial=step,
+                                   turntable=settings.icp_turntable_only, target_tree=tree,
+                                   target_normals=normals, tolerance=settings.icp_tolerance_m)
+        angle = math.degrees(math.acos(np.clip((np.trace(step[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        cap = settings.icp_schedule_m[-1]
+        before = cloud.alignment_error(source, tree, cap)
+        after = cloud.alignment_error(cloud.transform(source, step), tree, cap)
+        ok = (info["pairs"] >= 100 and angle <= settings.icp_max_correction_deg
+              and np.linalg.norm(step[:3, 3]) <= settings.icp_max_correction_m
+              and after < (1 - settings.icp_min_gain) * before)
+        if ok:
+            T[k] = step @ T[k]
+        report.append({"view": k, "accepted": bool(ok), "error_before_m": before, "error_after_m": after,
+                       "angle_deg": angle, "shift_m": float(np.linalg.norm(step[:3, 3])),
+                       "rms_m": info["rms"], "pairs": info["pairs"], "iterations": info["iterations"]})
+
+    for k in range(1, n):
+        refine(k, list(range(k)))
+    for _ in range(settings.icp_passes - 1):
+        for k in range(1, n):
+            refine(k, [j for j in range(n) if j != k])
+    if diagnostics is not None:
+        diagnostics["icp"] = report
+        diagnostics["icp_corrections"] = [t.tolist() for t in T]
+    return T
+
+
+def split_stem(points: np.ndarray, settings: AnalysisSettings) -> tuple[np.ndarray, float, float]:
+    """Stem points: a mask (within a cut radius of the vertical axis through the plant's base), the cut radius,
+    and the stem's own radius (median distance of its points from the axis; NaN if not measurable).
+
+    The axis and, unless ``stem_radius_m`` is set, the radius come from the
+    2 cm of stem above the base, below any leaf of an upright potted plant
+    (paper 004's plants; seedlings with leaves at the soil need a shape-based split).
+    """
     z = points[:, 2]
-    base = points[z <= np.quantile(z, 0.002) + 0.02]
+    z0 = np.quantile(z, 0.002)
+    base = points[z <= z0 + 0.02]
     axis_xy = np.median(base[:, :2], axis=0)
     r = np.linalg.norm(points[:, :2] - axis_xy, axis=1)
-    return r < settings.stem_radius_m
+    low = r[(z > z0 + 0.004) & (z < z0 + 0.024) & (r < 0.03)]
+    stem_r = float(np.median(low)) if len(low) >= 20 else float("nan")
+    radius = settings.stem_radius_m
+    if radius is None:
+        radius = 0.012 if len(low) < 20 else stem_r + 3 * 1.4826 * float(np.median(np.abs(low - stem_r)))
+    return r < radius, float(radius), stem_r
 
 
-def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: dict | None = None) -> list:
-    """Traits of the merged, filtered plant cloud (turntable frame, z up)."""
-    T = traits.Trait
-    out = [
-        T("plant", "plant_height", traits.plant_height(points), "m", "z extent of the merged cloud (5 extreme points cut at each end)"),
-        T("plant", "convex_hull_volume", traits.convex_hull_volume(points), "m3", "convex hull of the merged cloud"),
-    ]
-    stem = split_stem(points, settings)
-    leaf_pts = points[~stem]
+def _stem_cut_length(vertices: np.ndarray, direction: np.ndarray, axis_xy, stem_radius: float,
+                     cut_radius: float) -> float:
+    """Length of leaf the stem split removed: from the stem's surface out to the cut, along the leaf's axis.
+
+    Only for a leaf that reaches the cut (it joins the stem there); the piece
+    runs horizontally (cut - stem radius), so along the leaf's main axis it is
+    that over the axis' horizontal share (at least 0.5: a steep leaf's piece is
+    not extrapolated beyond twice its horizontal run).
+    """
+    if not (np.isfinite(stem_radius) and np.isfinite(cut_radius)):
+        return 0.0
+    r_min = float(np.linalg.norm(vertices[:, :2] - axis_xy, axis=1).min())
+    if r_min > cut_radius + 0.002:
+        return 0.0
+    return max(0.0, r_min - stem_radius) / max(float(np.linalg.norm(direction[:2])), 0.5)
+
+
+def details_axis_xy(points: np.ndarray, settings: AnalysisSettings) -> np.ndarray:
+    """(x, y) of the vertical stem axis through the plant's base (as split_stem finds it)."""
+    z = points[:, 2]
+    return np.median(points[z <= np.quantile(z, 0.002) + 0.02][:, :2], axis=0)
+
+
+def leaf_clusters(points: np.ndarray, settings: AnalysisSettings, diagnostics: dict | None = None):
+    """Leaves of the merged cloud: (leaf surfaces, their point indices), stem mask and stem radius.
+
+    Non-stem points are split into Euclidean clusters; a cluster is a leaf if it
+    passes paper 004's size, direction and position tests.
+    """
+    stem, cut_radius, stem_radius = split_stem(points, settings)
+    idx = np.flatnonzero(~stem)
+    leaf_pts = points[idx]
     labels = cloud.euclidean_clusters(leaf_pts, settings.leaf_cluster_tolerance_m, min_size=settings.min_leaf_points)
-    leaves = []
+    base_z = float(np.quantile(points[:, 2], 0.002))
+    height = traits.plant_height(points)
+    leaves, members, rejected = [], [], []
     for k in range(int(labels.max()) + 1 if labels.size else 0):
+        pts = leaf_pts[labels == k]
+        test = traits.leaf_test(pts, base_z, height, settings.leaf_test)
+        if not test["is_leaf"]:
+            rejected.append(test)
+            continue
         try:
-            leaves.append(traits.LeafSurface(leaf_pts[labels == k]))
+            leaves.append(traits.LeafSurface(pts, edge_density=settings.leaf_edge_density))
         except ValueError:
             continue  # too few or degenerate points: not a leaf
+        members.append(idx[labels == k])
     if diagnostics is not None:
         diagnostics["leaf_clusters"] = len(leaves)
+        diagnostics["rejected_clusters"] = rejected
         diagnostics["stem_points"] = int(stem.sum())
-    method = "Delaunay surface of each leaf cluster (PCA plane, cubic fit)"
-    out += [
-        T("plant", "leaf_area", traits.leaf_area(leaves), "m2", method),
-        T("plant", "mean_tilt_angle", traits.mean_tilt_angle(leaves), "deg", "area-weighted normals of " + method),
-        T("plant", "leaf_count", float(len(leaves)), "1", "Euclidean clusters of non-stem points"),
+        diagnostics["stem_radius_m"] = stem_radius
+        diagnostics["stem_cut_radius_m"] = cut_radius
+    return leaves, members, stem, stem_radius
+
+
+def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: dict | None = None,
+                   details: dict | None = None) -> list:
+    """Traits of the merged, filtered plant cloud (turntable frame, z up).
+
+    ``details``, if given, receives the leaves, their point indices and the
+    sample name of each (for scoring against truth).
+    """
+    T = traits.Trait
+    height = traits.plant_height(points)
+    out = [
+        T("plant", "plant_height", height, "m", "z extent of the merged cloud (5 extreme points cut at each end)"),
+        T("plant", "plant_width", traits.plant_width(points), "m", "largest horizontal extent of the merged cloud"),
+        T("plant", "convex_hull_volume", traits.convex_hull_volume(points), "m3", "convex hull of the merged cloud"),
     ]
-    for i, leaf in enumerate(sorted(leaves, key=lambda s: -s.area)):
-        out.append(T(f"plant/leaf_{i:02d}", "leaf_area", leaf.area, "m2", method))
-        out.append(T(f"plant/leaf_{i:02d}", "mean_tilt_angle", leaf.tilt_deg, "deg", "area-weighted normals of " + method))
+    leaves, members, stem, stem_radius = leaf_clusters(points, settings, diagnostics)
+    method = "Delaunay surface of each leaf cluster (PCA plane, cubic fit, half-density outline)"
+    stem_z = points[stem, 2]
+    stem_area = 2 * math.pi * stem_radius * float(np.ptp(stem_z)) if len(stem_z) and np.isfinite(stem_radius) else 0.0
+    area = traits.leaf_area(leaves)
+    out += [
+        T("plant", "leaf_area", area, "m2", method),
+        T("plant", "surface_area", area + stem_area, "m2",
+          "leaf area plus the stem's skin (cylinder of the measured stem radius over the stem points' z extent)"),
+        T("plant", "mean_tilt_angle", traits.mean_tilt_angle(leaves), "deg", "area-weighted normals of " + method),
+        T("plant", "leaf_count", float(len(leaves)), "1",
+          "Euclidean clusters of non-stem points passing paper 004's size, direction and position tests"),
+    ]
+    by_area = sorted(range(len(leaves)), key=lambda i: -leaves[i].area)
+    names = {}
+    obb = ("paper 004: extents along the leaf's first two eigenvectors (surface vertices); length plus the "
+           "piece the stem split cut off between the stem surface and the cut")
+    axis_xy = details_axis_xy(points, settings)
+    cut_radius = diagnostics.get("stem_cut_radius_m", float("nan")) if diagnostics is not None else float("nan")
+    for rank, i in enumerate(by_area):
+        leaf, name = leaves[i], f"plant/leaf_{rank:02d}"
+        names[i] = name
+        length, width, axes = traits.obb_length_width(leaf.vertices, return_axes=True)
+        length += _stem_cut_length(leaf.vertices, axes[:, 0], axis_xy, stem_radius, cut_radius)
+        out.append(T(name, "leaf_area", leaf.area, "m2", method))
+        out.append(T(name, "mean_tilt_angle", leaf.tilt_deg, "deg", "area-weighted normals of " + method))
+        out.append(T(name, "leaf_length", length, "m", obb))
+        out.append(T(name, "leaf_width", width, "m", obb))
+    internodes = []
+    if len(leaves) >= 2:
+        axis = traits.principal_axis(points)
+        centres = np.array([leaf.vertices.mean(axis=0) for leaf in leaves])
+        dist, order = traits.internode_distances(centres, axis)
+        for j, d in enumerate(dist):
+            internodes.append((f"plant/centre_internode_{j:02d}", names[order[j]], names[order[j + 1]]))
+            out.append(T(f"plant/centre_internode_{j:02d}", "internode_distance", float(d), "m",
+                         f"paper 004 as published: leaf centres projected on the plant's principal axis, "
+                         f"{names[order[j]]} to {names[order[j + 1]]}"))
+        # The paper projects leaf centres, which ride up and down with each leaf's inclination and length;
+        # the node is where the leaf meets the stem, so each leaf's base (its points nearest the stem axis)
+        # is projected instead.
+        bases = np.array([traits.leaf_base(leaf.vertices, details_axis_xy(points, settings)) for leaf in leaves])
+        dist, order = traits.internode_distances(bases, axis)
+        for j, d in enumerate(dist):
+            internodes.append((f"plant/internode_{j:02d}", names[order[j]], names[order[j + 1]]))
+            out.append(T(f"plant/internode_{j:02d}", "internode_distance", float(d), "m",
+                         f"leaf bases (points nearest the stem axis) projected on the plant's principal axis (paper 004 "
+                         f"projects leaf centres), {names[order[j]]} "
+                         f"to {names[order[j + 1]]}"))
+    if details is not None:
+        details.update(leaves=leaves, members=members, names=names, internodes=internodes)
     return out
 
 
@@ -174,7 +368,10 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
 
 def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
                       settings: AnalysisSettings | None = None) -> Result:
+    """Paper 004's path: every view into the turntable frame by its angle, ICP-refined, merged, filtered, traits."""
     settings = settings or AnalysisSettings()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     rect = Rectifier.from_calibration(info.calibration)
     proc = ViewProcessor(rect, settings)
     timings: dict = {}
@@ -183,12 +380,11 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
         from .rrd import AnalysisRecording
 
         rec = AnalysisRecording(out / "analysis.rrd", rect)
-    parts, colors, diag = [], [], {"segmentation_accuracy": []}
+    views, diag = [], {"segmentation_accuracy": []}
     n = 0
     for pair in reader.pairs():
         view = proc.process(pair, timings)
-        parts.append(view["points"])
-        colors.append(view["colors"])
+        views.append({k: view[k] for k in ("points", "colors", "labels")})
         if "left_labels" in pair.truth:
             diag["segmentation_accuracy"].append(_segmentation_accuracy(view["mask"], pair, rect))
         if rec:
@@ -196,31 +392,127 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
         n += 1
     if n == 0:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
+    settings = dense_or_sparse(settings, rect, proc, diag)
     t = time.perf_counter()
-    pts = np.concatenate(parts)
-    cols = np.concatenate(colors)
-    pts, cols = cloud.voxel_downsample(pts, settings.merge_voxel_m, cols)
-    keep = cloud.statistical_outlier_mask(pts, settings.sor_neighbours, settings.sor_std_ratio)
-    pts, cols = pts[keep], cols[keep]
-    # Stereo mismatches survive the outlier filter as small islands; the plant is one connected
-    # structure, so points outside the large clusters are dropped before any trait is computed.
-    keep = cloud.euclidean_clusters(pts, settings.leaf_cluster_tolerance_m, min_size=settings.min_leaf_points) >= 0
-    pts, cols = pts[keep], cols[keep]
+    if settings.icp and n > 1:
+        corrections = register_views([v["points"] for v in views], settings, diag)
+        for v, T in zip(views, corrections):
+            v["points"] = cloud.transform(v["points"], T)
+        t = _tick(timings, "register", t)
+    pts, cols, labels = merge_views(views, settings)
     t = _tick(timings, "merge_filter", t)
     if len(pts) < settings.min_leaf_points:
         raise LogError(f"{reader.path}: no plant found in its {n} stereo pairs ({len(pts)} plant points after filtering)")
-    measured = compute_traits(pts, settings, diag)
+    details: dict = {}
+    measured = compute_traits(pts, settings, diag, details)
     _tick(timings, "traits", t)
     traits.write_traits_csv(out / "traits.csv", measured)
     cloud.write_ply(out / "cloud.ply", pts, cols)
     result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
     if info.sim_truth is not None:
-        result.truth_rows = truth_rows(measured, {"plant": info.sim_truth["traits"]})
+        truth = truth_by_sample(info.sim_truth["traits"], labels, details, diag)
+        result.truth_rows = truth_rows(measured, truth)
         write_truth_csv(out / "truth.csv", result.truth_rows)
     if rec:
         rec.log_cloud(pts, cols)
         rec.close()
     return result
+
+
+def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, proc: ViewProcessor, diag: dict) -> AnalysisSettings:
+    """The settings for this rig's sampling density.
+
+    The half-density outline assumes the merged cloud's density is even over
+    a leaf. That holds when every view fills every merge voxel it sees: a pixel
+    footprint at the turntable axis of at most half the merge voxel (the
+    demo's 1280x1024 head: 0.63 mm for 1.5 mm voxels). With coarser pixels
+    (640x512: 1.25 mm) a region seen by three views holds about three times
+    the points of one seen once, and the rule would cut whole single-view
+    regions; it is then off, and the stem split keeps the fixed 12 mm cut,
+    because the sparser, noisier points near the stem bridge neighbouring
+    leaves across the measured (narrower) cut.
+    """
+    import dataclasses
+
+    footprint = float(np.linalg.norm(proc.world_from_rect[:2, 3])) / rect.focal_px
+    dense = footprint <= settings.merge_voxel_m / 2
+    diag["pixel_footprint_m"], diag["dense_sampling"] = footprint, dense
+    if dense:
+        return settings
+    return dataclasses.replace(settings, leaf_edge_density=0.0,
+                               stem_radius_m=settings.stem_radius_m if settings.stem_radius_m is not None else 0.012)
+
+
+def merge_views(views: list[dict], settings: AnalysisSettings):
+    """One cloud of all views: voxel grid, statistical outlier removal, then only the large connected parts.
+
+    Returns ``(points, colors, labels)``; ``labels`` (simulator truth per
+    point, majority per voxel) is None when the views have none.
+    """
+    pts = np.concatenate([v["points"] for v in views])
+    cols = np.concatenate([v["colors"] for v in views])
+    labels = None
+    if all(v["labels"] is not None for v in views):
+        labels = cloud.voxel_labels(pts, settings.merge_voxel_m, np.concatenate([v["labels"] for v in views]))
+    pts, cols = cloud.voxel_downsample(pts, settings.merge_voxel_m, cols)
+    keep = cloud.statistical_outlier_mask(pts, settings.sor_neighbours, settings.sor_std_ratio)
+    # Stereo mismatches survive the outlier filter as small islands; the plant is one connected
+    # structure, so points outside the large clusters are dropped before any trait is computed.
+    keep[keep] = cloud.euclidean_clusters(pts[keep], settings.leaf_cluster_tolerance_m,
+                                          min_size=settings.min_leaf_points) >= 0
+    return pts[keep], cols[keep], (None if labels is None else labels[keep])
+
+
+def match_leaves(point_labels: np.ndarray, members: list[np.ndarray], truth_labels: list[int]) -> dict[int, int]:
+    """Measured leaf index -> true leaf label.
+
+    Rule: a measured leaf's label is the majority simulator label of its
+    points (leaf labels only); it matches that true leaf if at least half of
+    its points carry it. A true leaf claimed by several measured leaves goes to
+    the one with the most of its points; the others (fragments) are
+    unmatched, i.e. false detections.
+    """
+    best: dict[int, tuple[int, int]] = {}
+    for i, idx in enumerate(members):
+        lab = point_labels[idx]
+        lab = lab[L.is_leaf(lab)]
+        if len(lab) == 0:
+            continue
+        values, counts = np.unique(lab, return_counts=True)
+        j = int(np.argmax(counts))
+        if counts[j] * 2 < len(idx) or int(values[j]) not in truth_labels:
+            continue
+        label = int(values[j])
+        if label not in best or counts[j] > best[label][1]:
+            best[label] = (i, int(counts[j]))
+    return {i: label for label, (i, _) in best.items()}
+
+
+def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict, diagnostics: dict) -> dict:
+    """Simulator truth keyed like the measurement (sample -> trait -> value), leaves matched by label."""
+    plant = {k: v for k, v in truth.items() if np.isscalar(v)}
+    out = {"plant": plant}
+    true_leaves = {int(leaf["label"]): leaf for leaf in truth.get("leaves", [])}
+    if point_labels is None or not true_leaves or "members" not in details:
+        return out
+    matches = match_leaves(point_labels, details["members"], list(true_leaves))
+    measured = len(details["members"])
+    diagnostics["leaf_detection"] = {
+        "true_leaves": len(true_leaves), "measured_leaves": measured, "matched": len(matches),
+        "recall": len(matches) / len(true_leaves), "precision": len(matches) / measured if measured else float("nan"),
+        "matches": {details["names"][i]: lab for i, lab in matches.items()},
+    }
+    sample_label = {details["names"][i]: lab for i, lab in matches.items()}
+    for name, lab in sample_label.items():
+        leaf = true_leaves[lab]
+        out[name] = {"leaf_area": leaf["area"], "mean_tilt_angle": leaf["tilt"]}
+        if "obb_length" in leaf:
+            out[name].update(leaf_length=leaf["obb_length"], leaf_width=leaf["obb_width"])
+    for sample, a, b in details["internodes"]:
+        if a in sample_label and b in sample_label:  # distance along the stem between the two matched leaves' nodes
+            ha, hb = true_leaves[sample_label[a]]["attach_height"], true_leaves[sample_label[b]]["attach_height"]
+            out[sample] = {"internode_distance": abs(hb - ha)}
+    return out
 
 
 def _segmentation_accuracy(mask: np.ndarray, pair: StereoPair, rect: Rectifier) -> float:

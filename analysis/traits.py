@@ -82,6 +82,20 @@ class LeafSurface:
        loses < 0.01 % of the interior of a Poisson sample.)
     4. the vertices are lifted onto the fitted surface in 3D.
 
+    Half-density outline (``edge_density``, off by default, 0.5 in the turntable
+    analysis): stereo depth noise moves points along their viewing rays, and
+    where a ray meets the leaf obliquely that moves them *across* the leaf too;
+    the fit in step 2 removes only the part along the normal, so the outermost
+    points spread beyond the true edge and the mesh grows (on the demo scans
+    leaf area read 1.5-4 % high). A sharp edge blurred by symmetric scatter has
+    half the interior point density exactly at the edge, so before the
+    triangulation the (u, v) points whose neighbour count within
+    ``density_radius`` is below ``edge_density`` x the leaf's median count are
+    dropped. Without scatter the rule keeps every point of a straight edge
+    (about 0.6 of the interior count there) and loses only corner points.
+    The radius grows for sparse clouds so that the interior count is
+    at least 40 (see ``_inside_half_density``).
+
     Outline correction: the mesh stops at the outermost points, about half a
     point spacing inside the true leaf edge (2 % of a 5 x 10 cm leaf at 1 mm
     spacing). Each point stands for an equal share of the leaf; a
@@ -110,6 +124,8 @@ class LeafSurface:
         min_trim: float = 1e-3,
         max_points: int = 100_000,
         rng=0,
+        edge_density: float = 0.0,
+        density_radius: float = 0.003,
     ):
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3 or len(points) < 10:
@@ -136,6 +152,8 @@ class LeafSurface:
         self.outlier_count = int((~keep).sum())
 
         uv = uv[keep]
+        if edge_density:
+            uv = uv[_inside_half_density(uv * scale, density_radius, edge_density)]
         if len(uv) > max_points:
             uv = uv[np.random.default_rng(rng).choice(len(uv), max_points, replace=False)]
         triangles = Delaunay(uv).simplices
@@ -173,6 +191,26 @@ class LeafSurface:
         if self.mesh_area == 0:
             return float("nan")
         return float(np.average(self.triangle_tilts_deg, weights=self.triangle_areas))
+
+
+def _inside_half_density(uv: np.ndarray, radius: float, level: float, min_count: int = 40) -> np.ndarray:
+    """Mask of (u, v) points whose neighbour count within a radius is at least ``level`` x the leaf's median count.
+
+    The radius starts at ``radius`` and grows until the median count is at
+    least ``min_count``: a count of n points scatters by about sqrt(n), and at
+    10-15 points (a sparse cloud, 3 mm) a third of the interior would fall
+    below half by chance and leave holes.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(uv)
+    for _ in range(4):
+        counts = tree.query_ball_point(uv, radius, return_length=True)
+        median = float(np.median(counts))
+        if median >= min_count:
+            break
+        radius *= np.sqrt(min_count / max(median, 1.0))
+    return counts >= level * median
 
 
 def _tilts_and_weights(leaves: Iterable[LeafSurface]):
@@ -216,3 +254,96 @@ def leaf_angle_distribution(leaves: Iterable[LeafSurface], bin_deg: int = 5) -> 
     classes = np.minimum(np.floor((tilts + 1e-9) / bin_deg).astype(np.int64), n_bins - 1)
     shares = np.bincount(classes, weights=weights, minlength=n_bins) / total
     return dict(zip(names, shares.tolist()))
+
+
+# ---------------------------------------------------------------- paper 004: leaf tests, leaf size, internodes
+
+class LeafTest(NamedTuple):
+    """Paper 004's three tests on a cluster's covariance eigenvalues (all must hold for a leaf).
+
+    ``size``: largest eigenvalue above this (m2). The paper's 0.005 has no
+    stated unit; here it comes from its applicability limit instead
+    (leaves > 38 mm are detected): the variance along a 38 mm lanceolate
+    leaf is about (0.038 m)^2 / 16 = 9e-5 m2. ``direction``: largest
+    eigenvalue over their sum below this: rejects stems and petioles, whose
+    points spread along one direction. The paper's 0.7 suits its round
+    cabbage and cucumber leaves and it says to retune it per species; a
+    leaf up to 4 times as long as wide has at most 16/17 = 0.94, a stem
+    piece 5 times as long as thick already 0.97, hence 0.95. ``position``:
+    centroid above this fraction of the plant height over the plant's base:
+    rejects soil and pot debris. Paper 004 uses 0.25 for its plants; here the
+    lowest leaf's centroid sits at 0.2-0.25 of the height (measured: 0.22 on
+    seed 0), so 0.25 would reject a real leaf; 0.1 still rejects anything
+    lying on the soil.
+    """
+
+    size: float = 9e-5
+    direction: float = 0.95
+    position: float = 0.1
+
+
+def leaf_test(points: np.ndarray, base_z: float, plant_height_m: float, test: LeafTest = LeafTest()) -> dict:
+    """Paper 004's size, direction and position tests of one cluster: each result and the values tested."""
+    points = np.asarray(points, dtype=np.float64)
+    evals = np.linalg.eigvalsh(np.cov((points - points.mean(axis=0)).T))
+    centroid_height = float(points[:, 2].mean() - base_z)
+    out = {"eval_max": float(evals[-1]), "direction_ratio": float(evals[-1] / evals.sum()),
+           "centroid_height": centroid_height}
+    out["size_ok"] = out["eval_max"] > test.size
+    out["direction_ok"] = out["direction_ratio"] < test.direction
+    out["position_ok"] = centroid_height > test.position * plant_height_m
+    out["is_leaf"] = bool(out["size_ok"] and out["direction_ok"] and out["position_ok"])
+    return out
+
+
+def obb_length_width(points: np.ndarray, weights: np.ndarray | None = None, return_axes: bool = False):
+    """Paper 004's leaf size box: extents of the points along the first two eigenvectors of their covariance.
+
+    Returns ``(length, width)`` (m): the box from the leaf's eigenvectors and
+    centroid, its longest and second side. ``weights`` (e.g. areas) weight the
+    covariance, not the extents.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    centroid = np.average(points, axis=0, weights=weights)
+    c = points - centroid
+    cov = np.cov(c.T, aweights=weights)
+    axes = np.linalg.eigh(cov)[1][:, ::-1]
+    extents = np.ptp(c @ axes[:, :2], axis=0)
+    if return_axes:
+        return float(extents[0]), float(extents[1]), axes
+    return float(extents[0]), float(extents[1])
+
+
+def principal_axis(points: np.ndarray) -> np.ndarray:
+    """The plant's most dominant eigenvector (unit, pointing up)."""
+    points = np.asarray(points, dtype=np.float64)
+    axis = np.linalg.eigh(np.cov((points - points.mean(axis=0)).T))[1][:, -1]
+    return axis if axis[2] >= 0 else -axis
+
+
+def internode_distances(leaf_centres: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Paper 004: leaf centres projected onto the plant's principal axis; distances between consecutive ones.
+
+    Returns ``(distances, order)``: ``order`` sorts the leaves along the axis
+    (bottom first) and ``distances[i]`` is between leaves ``order[i]`` and
+    ``order[i + 1]``.
+    """
+    t = np.asarray(leaf_centres, dtype=np.float64) @ np.asarray(axis, dtype=np.float64)
+    order = np.argsort(t, kind="stable")
+    return np.diff(t[order]), order
+
+
+def leaf_base(points: np.ndarray, axis_xy, band: float = 0.005) -> np.ndarray:
+    """Where a leaf meets the stem: the mean of its points within ``band`` of its nearest approach to the axis."""
+    points = np.asarray(points, dtype=np.float64)
+    r = np.linalg.norm(points[:, :2] - np.asarray(axis_xy, dtype=np.float64), axis=1)
+    return points[r <= r.min() + band].mean(axis=0)
+
+
+def plant_width(points: np.ndarray) -> float:
+    """Largest horizontal extent (m): the diameter of the plant's footprint seen from above."""
+    from scipy.spatial.distance import pdist
+
+    xy = np.asarray(points, dtype=np.float64)[:, :2]
+    hull = ConvexHull(xy)
+    return float(pdist(xy[hull.vertices]).max())

@@ -248,16 +248,23 @@ class Scene:
             area = float(areas.sum())
             leaf_tilt = float((areas * tilt).sum() / area) if area > 0 else 0.0
             length, width, attach_z = _leaf_extent(parts)
+            obb_length, obb_width, centre = _leaf_obb(parts)
             leaves.append({"label": int(lab), "area": area, "tilt": leaf_tilt, "length": length,
-                           "width": width, "attach_height": attach_z - base_z})
+                           "width": width, "attach_height": attach_z - base_z,
+                           "obb_length": obb_length, "obb_width": obb_width, "centre": centre})
             tilt_sum += leaf_tilt * area
             area_sum += area
         try:
             volume = float(ConvexHull(pts).volume)
         except QhullError:  # flat or degenerate plant: no volume
             volume = 0.0
+        attach = sorted(leaf["attach_height"] for leaf in leaves)
+        surface = float(sum(s.triangle_areas_normals()[0].sum() for s in plant))
         return {
             "plant_height": float(pts[:, 2].max() - base_z),
+            "plant_width": _footprint_diameter(pts),
+            "surface_area": surface,  # one side of every leaf plus the stem's skin
+            "internode_distances": np.diff(attach).tolist(),  # between consecutive attachments, along the stem
             "leaf_area": area_sum,
             "mean_tilt_angle": tilt_sum / area_sum if area_sum > 0 else 0.0,
             "convex_hull_volume": volume,
@@ -265,6 +272,35 @@ class Scene:
             "leaves": leaves,
             "params": self.params,
         }
+
+
+def _leaf_obb(parts: list[Surface]) -> tuple[float, float, list[float]]:
+    """Paper 004's leaf box on the true mesh: extents along the first two eigenvectors of the
+    area-weighted covariance, and the area-weighted centre."""
+    v = np.concatenate([p.vertices for p in parts])
+    tri = np.concatenate([p.vertices[p.faces] for p in parts])
+    areas = np.concatenate([p.triangle_areas_normals()[0] for p in parts])
+    cen = tri.mean(axis=1)
+    centre = np.average(cen, axis=0, weights=areas)
+    d = cen - centre
+    # covariance of the area measure: face centroids plus each triangle's own spread
+    e = tri - cen[:, None, :]
+    cov = (np.einsum("f,fi,fj->ij", areas, d, d) + np.einsum("f,fki,fkj->ij", areas, e, e) / 12) / areas.sum()
+    axes = np.linalg.eigh(cov)[1][:, ::-1]
+    ext = np.ptp((v - centre) @ axes[:, :2], axis=0)
+    return float(ext[0]), float(ext[1]), centre.tolist()
+
+
+def _footprint_diameter(points: np.ndarray) -> float:
+    """Largest horizontal distance between two points (the plant's width seen from above)."""
+    from scipy.spatial.distance import pdist
+
+    xy = points[:, :2]
+    try:
+        xy = xy[ConvexHull(xy).vertices]
+    except QhullError:
+        pass
+    return float(pdist(xy).max()) if len(xy) > 1 else 0.0
 
 
 def _leaf_extent(parts: list[Surface]) -> tuple[float, float, float]:

@@ -50,10 +50,17 @@ def run_demo(out: str | Path, seed: int = 0, views: int | None = None, size: tup
     echo("")
     echo(f"{'trait':<22}{'measured':>12}{'truth':>12}{'error':>10}")
     for r in result.truth_rows:
-        unit = next(t.unit for t in result.traits if t.trait == r["trait"] and t.sample == "plant")
+        if r.get("sample", "plant") != "plant":
+            continue  # per-leaf and per-internode rows are in truth.csv
+        unit = next(t.unit for t in result.traits if t.trait == r["trait"] and t.sample == r.get("sample", "plant"))
         err = (f"{r['measured'] - r['truth']:+.1f} deg" if unit == "deg" else
                f"{100 * (r['measured'] - r['truth']) / r['truth']:+.1f} %")
         echo(f"{r['trait'] + ' (' + unit + ')':<22}{r['measured']:>12.4g}{r['truth']:>12.4g}{err:>10}")
+    det = result.diagnostics.get("leaf_detection")
+    if det:
+        echo(f"leaves matched to the true leaves: {det['matched']} of {det['true_leaves']} true, "
+             f"{det['measured_leaves']} measured (recall {det['recall']:.2f}, precision {det['precision']:.2f}); "
+             f"per leaf and internode in truth.csv")
     echo("")
     written = [log, out / "traits.csv", out / "truth.csv", out / "cloud.ply"] + ([out / "analysis.rrd"] if rrd else [])
     echo("wrote " + ", ".join(str(p) for p in written))

@@ -191,3 +191,87 @@ def test_write_ply_binary_little_endian(tmp_path, with_colors):
     np.testing.assert_array_equal(np.column_stack([vertex["x"], vertex["y"], vertex["z"]]), points.astype(np.float32))
     if with_colors:
         np.testing.assert_array_equal(np.column_stack([vertex["red"], vertex["green"], vertex["blue"]]), colors)
+
+
+# ICP and voxel labels
+
+
+def _wavy_surface(rng, n=6000):
+    """A curved patch with structure in every direction (ICP needs more than a plane)."""
+    xy = rng.uniform(-0.1, 0.1, (n, 2))
+    z = 0.02 * np.sin(30 * xy[:, 0]) + 0.015 * np.cos(25 * xy[:, 1]) + 0.2
+    return np.column_stack([xy, z])
+
+
+def _rigid(deg_axis, deg, shift):
+    T = np.eye(4)
+    T[:3, :3] = rot(deg_axis, deg)
+    T[:3, 3] = shift
+    return T
+
+
+@pytest.mark.parametrize("point_to_plane", [True, False])
+def test_icp_recovers_a_known_rigid_motion(point_to_plane):
+    from analysis.cloud import icp
+
+    rng = np.random.default_rng(10)
+    target = _wavy_surface(rng)
+    truth = _rigid([0.3, -0.2, 1.0], 4.0, [0.006, -0.004, 0.003])
+    source = transform(target[rng.permutation(len(target))[:4000]], np.linalg.inv(truth))
+    T, info = icp(source, target, point_to_plane=point_to_plane, tolerance=1e-9)
+    np.testing.assert_allclose(T, truth, atol=2e-4)
+    assert info["rms"] < 1e-4 and info["iterations"] < 1000
+
+
+def test_icp_with_partial_overlap_and_noise():
+    """Half the source has no partner in the target: the trimming keeps it from pulling."""
+    from analysis.cloud import icp
+
+    rng = np.random.default_rng(11)
+    surface = _wavy_surface(rng, 12000)
+    target = surface[surface[:, 0] < 0.03]
+    source = surface[surface[:, 0] > -0.03] + rng.normal(0, 0.0005, (int((surface[:, 0] > -0.03).sum()), 3))
+    truth = _rigid([0, 0, 1], 3.0, [0.004, 0.002, 0.0])
+    T, _ = icp(transform(source, np.linalg.inv(truth)), target, tolerance=1e-9)
+    probe = np.array([[0.1, 0.1, 0.2], [-0.1, 0.1, 0.2], [0.1, -0.1, 0.2]])
+    assert np.abs(transform(probe, T) - transform(probe, truth)).max() < 0.0015
+
+
+def test_icp_turntable_mode_solves_angle_and_axis_shift_only():
+    from analysis.cloud import icp
+
+    rng = np.random.default_rng(12)
+    target = _wavy_surface(rng)
+    truth = _rigid([0, 0, 1], -2.5, [0.005, -0.003, 0.0])
+    T, _ = icp(transform(target, np.linalg.inv(truth)), target, turntable=True, tolerance=1e-9)
+    np.testing.assert_allclose(T, truth, atol=2e-4)
+    assert T[2, 3] == 0.0 and np.allclose(T[2, :3], [0, 0, 1]) and np.allclose(T[:3, 2], [0, 0, 1])
+
+
+def test_icp_needs_points():
+    from analysis.cloud import icp
+
+    with pytest.raises(ValueError, match="at least 6"):
+        icp(np.zeros((3, 3)), np.zeros((100, 3)))
+
+
+def test_alignment_error_caps_missing_partners():
+    from analysis.cloud import alignment_error
+
+    target = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    source = np.array([[0.0, 0, 0.001], [5.0, 0, 0]])
+    assert alignment_error(source, target, cap=0.01) == pytest.approx((0.001 + 0.01) / 2)
+
+
+def test_voxel_labels_are_the_majority_in_voxel_order():
+    from analysis.cloud import voxel_labels
+
+    size = 0.01
+    points = np.array([[0.001, 0, 0], [0.002, 0, 0], [0.003, 0, 0], [0.015, 0, 0], [0.016, 0, 0], [0.031, 0, 0]])
+    labels = np.array([10, 11, 11, 4, 4, 12])
+    out = voxel_labels(points, size, labels)
+    centres, _ = voxel_downsample(points, size)
+    assert len(out) == len(centres)
+    expected = {0: 11, 1: 4, 3: 12}  # voxel index along x -> majority label
+    for c, lab in zip(centres, out):
+        assert lab == expected[int(c[0] // size)]

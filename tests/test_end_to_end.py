@@ -36,7 +36,7 @@ def test_small_scan_writes_every_output(small_scan):
 def test_small_scan_traits_against_truth(small_scan):
     """Two opposite views see most but not all of the leaves: height and tilt are tight, area partial."""
     out, _, result = small_scan
-    truth = {r["trait"]: r for r in rows(out / "truth.csv")}
+    truth = {r["trait"]: r for r in rows(out / "truth.csv") if r["sample"] == "plant"}
     assert float(truth["plant_height"]["rel_error"]) < 0.04
     assert float(truth["mean_tilt_angle"]["abs_error"]) < 5.0
     ratio = float(truth["leaf_area"]["measured"]) / float(truth["leaf_area"]["truth"])
@@ -45,14 +45,20 @@ def test_small_scan_traits_against_truth(small_scan):
 
 
 def test_full_turn_meets_the_quality_bar(tmp_path):
-    """8 views at half resolution: the issue's bar (height 3 %, leaf area 10 %, tilt 5 deg)."""
+    """8 views at half resolution: height 2 %, leaf area 10 %, tilt 3 deg, every leaf found and matched.
+
+    (Measured on seed 4: height -0.8 %, leaf area -8.6 %, tilt +1.5 deg; at half resolution the
+    half-density outline is off, see analysis.pipeline.dense_or_sparse. The demo's full resolution is
+    benchmarked over 10 seeds by tests/bench/bench_turntable.py.)"""
     _, result = run_demo(tmp_path, seed=4, views=8, size=(640, 512), rrd=False, echo=lambda *a: None)
-    truth = {r["trait"]: r for r in result.truth_rows}
-    assert truth["plant_height"]["rel_error"] < 0.03
+    truth = {r["trait"]: r for r in result.truth_rows if r["sample"] == "plant"}
+    assert truth["plant_height"]["rel_error"] < 0.02
     assert truth["leaf_area"]["rel_error"] < 0.10
-    assert truth["mean_tilt_angle"]["abs_error"] < 5.0
+    assert truth["mean_tilt_angle"]["abs_error"] < 3.0
     counts = [t.value for t in result.traits if t.trait == "leaf_count"]
     assert counts and counts[0] == 8
+    detection = result.diagnostics["leaf_detection"]
+    assert detection["recall"] == 1.0 and detection["precision"] == 1.0
 
 
 def test_log_opens_in_an_independent_reader(small_scan):
@@ -129,7 +135,7 @@ def test_a_raw_bayer_scan_records_a_third_of_the_bytes_and_analyses_the_same(tmp
     errors = {}
     for fmt in sizes:
         result = analyze(tmp_path / f"{fmt}.mcap", tmp_path / f"out-{fmt}", rrd=False)
-        errors[fmt] = {r["trait"]: r for r in result.truth_rows}
+        errors[fmt] = {r["trait"]: r for r in result.truth_rows if r["sample"] == "plant"}
     bayer, rgb = errors["BayerRG8"], errors["RGB8"]
     assert bayer["plant_height"]["rel_error"] < 0.03
     assert bayer["mean_tilt_angle"]["abs_error"] < 5.0

@@ -212,3 +212,68 @@ def test_write_traits_csv(tmp_path):
     assert rows[0] == ["sample", "trait", "value", "unit", "method"]
     assert rows[1][:2] == ["plant", "plant_height"] and float(rows[1][2]) == 0.2512345678901
     assert rows[2] == ["plant/leaf_02", "leaf_area", "0.0015", "m2", "delaunay, cubic smoothing"]
+
+
+# paper 004: half-density outline, leaf tests, leaf box, internodes, width
+
+
+def test_half_density_outline_removes_in_plane_scatter():
+    """Points of a 10 x 5 cm leaf scattered 1 mm within its plane: the outline spreads, the area reads high;
+    the half-density contour of the blurred edge is the true edge."""
+    rng = np.random.default_rng(20)
+    uv = rng.uniform([-0.05, -0.025], [0.05, 0.025], (12000, 2)) + rng.normal(0, 0.001, (12000, 2))
+    points = place(uv, 25, noise=0.0005, rng=rng)
+    plain = LeafSurface(points)
+    half = LeafSurface(points, edge_density=0.5)
+    assert plain.area > 0.005 * 1.03
+    assert half.area == pytest.approx(0.005, rel=0.015)
+
+
+def test_leaf_test_accepts_a_leaf_and_rejects_stem_small_and_low_clusters():
+    from analysis.traits import LeafTest, leaf_test
+
+    rng = np.random.default_rng(21)
+    leaf = place(rng.uniform([-0.06, -0.02], [0.06, 0.02], (3000, 2)), 30, offset=(0.1, 0, 0.25))
+    angle, z = rng.uniform(0, 2 * np.pi, 3000), rng.uniform(0.15, 0.30, 3000)
+    stem = np.column_stack([0.004 * np.cos(angle), 0.004 * np.sin(angle), z])
+    small = place(rng.uniform(-0.01, 0.01, (500, 2)), 30, offset=(0.1, 0, 0.25))
+    low = place(rng.uniform([-0.06, -0.02], [0.06, 0.02], (3000, 2)), 30, offset=(0.1, 0, 0.02))
+    test = LeafTest()
+    assert leaf_test(leaf, 0.0, 0.3, test)["is_leaf"]
+    assert not leaf_test(stem, 0.0, 0.3, test)["direction_ok"]
+    assert not leaf_test(small, 0.0, 0.3, test)["size_ok"]
+    assert not leaf_test(low, 0.0, 0.3, test)["position_ok"]
+    assert leaf_test(low, 0.0, 0.3, LeafTest(position=0.05))["is_leaf"]
+
+
+def test_obb_of_a_rotated_rectangle_is_exact():
+    from analysis.traits import obb_length_width
+
+    leaf = place(grid(121, 41, 0.001), 35)  # 0.12 x 0.04 m, tilted and turned
+    length, width = obb_length_width(leaf)
+    assert length == pytest.approx(0.12, abs=1e-9) and width == pytest.approx(0.04, abs=1e-9)
+
+
+def test_internodes_along_the_principal_axis():
+    from analysis.traits import internode_distances, principal_axis
+
+    rng = np.random.default_rng(22)
+    axis = rot_x(10) @ [0, 0, 1]
+    body = np.outer(rng.uniform(0, 0.3, 5000), axis) + rng.normal(0, 0.01, (5000, 3))
+    a = principal_axis(body)
+    assert np.degrees(np.arccos(a @ axis)) < 1.0
+    centres = np.outer([0.2, 0.05, 0.12], axis) + [0.03, -0.02, 0.0]  # unsorted, off the axis
+    dist, order = internode_distances(centres, axis)
+    np.testing.assert_allclose(dist, [0.07, 0.08], atol=1e-12)
+    assert order.tolist() == [1, 2, 0]
+
+
+def test_plant_width_and_leaf_base():
+    from analysis.traits import leaf_base, plant_width
+
+    ring = np.column_stack([0.1 * np.cos(np.linspace(0, 2 * np.pi, 721)), 0.1 * np.sin(np.linspace(0, 2 * np.pi, 721)),
+                            np.linspace(0, 0.3, 721)])
+    assert plant_width(ring) == pytest.approx(0.2, abs=1e-6)
+    strip = np.column_stack([np.linspace(0.01, 0.1, 91), np.zeros(91), np.linspace(0.2, 0.25, 91)])
+    base = leaf_base(strip, (0.0, 0.0), band=0.002)
+    assert base[0] == pytest.approx(0.011, abs=1e-9)

@@ -25,6 +25,8 @@ def run() -> list[dict]:
         if seed == 0:
             figs.append(fig("demo_seconds", elapsed, "s", "phenorig demo --out demo-out (scan + analysis)"))
         for r in result.truth_rows:
+            if r.get("sample", "plant") != "plant":
+                continue  # per-leaf rows: bench_turntable
             diff = r["measured"] - r["truth"]
             err = diff if r["trait"] == "mean_tilt_angle" else 100 * diff / r["truth"]  # signed
             errors.setdefault(r["trait"], []).append(err)
