@@ -27,6 +27,17 @@ oscillate with amplitudes proportional to wind_m_s and a phase and frequency
 drawn from the seed. Stems stay rigid (young maize stems are stiff; collars,
 hence node heights, do not move). Truth is computed from the meshes at the
 instant asked for.
+
+Per-plant truth of paper 001's traits, from the meshes at that instant:
+plant_height (top vertex, the ground is z = 0), plant_width (extent across the
+row, along y: paper 001's PPW = Z_max - Z_min, its Z pointing from the camera to
+the row), convex_hull_volume (hull of all the plant's vertices), surface_area
+(the stem's lateral mesh area plus one side of every leaf: paper 001's manual
+reference, leaf area plus stem cylinders) and stem_diameter (the mean diameter
+over STEM_DIAMETER_BAND_M above the ground; the stem tapers linearly, so it is
+the diameter at the band's middle). ``pair_truth(t, travel)`` is the truth a
+simulated camera records with each pair: the instant, the rig's true travel and
+the front-row plants near the head.
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from hil_sim import textures as tex
 from hil_sim.scene import Scene, Surface, grid_faces, revolve
@@ -58,6 +70,8 @@ MAIZE_LEAF_GRID = (40, 4)  # cells along the midrib, across
 MIDRIB_POINT_ROW = round(STRAIGHT_FRACTION * MAIZE_LEAF_GRID[0])  # grid row of M
 assert MIDRIB_POINT_ROW == STRAIGHT_FRACTION * MAIZE_LEAF_GRID[0], "M must fall on a grid row"
 STEM_SEGMENTS = 24
+STEM_DIAMETER_BAND_M = (0.05, 0.15)  # heights above the ground over which stem_diameter is the mean diameter
+PAIR_TRUTH_HALF_WIDTH_M = 1.6  # pair_truth lists the front-row plants this close to the head along x
 
 LEAF_TEXTURE_SHAPE = (64, 512)  # rows across, columns along the blade
 STEM_TEXTURE_SHAPE = (512, 64)  # rows along the stem, columns around it
@@ -296,6 +310,7 @@ class FieldScene(Scene):
         static = _ground(rng, x0, x1) + [_sky(rng, x0, x1)]
         static += [_stem(p, stem_textures[p.stem_texture_index % N_STEM_TEXTURES]) for p in self.plants]
         self._static = static
+        self._stems = {q.plant_id: q for q in static if isinstance(q, PlantSurface)}
         self._leaf_faces = grid_faces(MAIZE_LEAF_GRID[0] + 1, MAIZE_LEAF_GRID[1] + 1)
         nu, nv = MAIZE_LEAF_GRID
         uu, vv = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
@@ -354,29 +369,46 @@ class FieldScene(Scene):
         return out
 
     def truth(self, t_s: float = 0.0) -> dict:
-        """Per plant at t_s: position, height, leaf count and area; per leaf its instantaneous leaf angle, node
-        height, area and the C-M-S triplet (3D points, paper 002's annotation). JSON-serialisable."""
-        plants = []
-        stems = {s.plant_id: s for s in self._static if isinstance(s, PlantSurface)}
-        for p in self.plants:
-            leaves, top = [], float(stems[p.plant_id].vertices[:, 2].max())
-            for lf in p.leaves:
-                angle, az, bend = leaf_state(lf, t_s, self.wind_m_s)
-                g = leaf_geometry(p, lf, angle, az, bend)
-                top = max(top, float(g["vertices"][:, 2].max()))
-                leaves.append({
-                    "label": L.leaf(lf.index), "index": lf.index, "leaf_angle_deg": math.degrees(angle),
-                    "node_height": float(g["collar"][2]), "area": _mesh_area(g["vertices"], self._leaf_faces),
-                    "length": lf.length, "width": lf.width, "azimuth_deg": math.degrees(az),
-                    "bend_deg": math.degrees(bend),
-                    "collar": g["collar"].tolist(), "midrib": g["midrib"].tolist(), "stem": g["stem"].tolist()})
-            plants.append({
-                "plant_id": p.plant_id, "row": "front" if p.row == 0 else "background", "position": [p.x, p.y],
-                "plant_height": top, "leaf_count": len(leaves), "leaf_area": sum(lf["area"] for lf in leaves),
-                "leaves": leaves})
+        """Per plant at t_s: position, height, width, hull volume, surface area, stem diameter, leaf count and
+        area; per leaf its instantaneous leaf angle, node height, area and the C-M-S triplet (3D points, paper
+        002's annotation). JSON-serialisable."""
+        plants = [self._plant_truth(p, t_s) for p in self.plants]
         return {"scene": "field", "time_s": float(t_s), "wind_m_s": self.wind_m_s, "row_offset_m": self.row_offset_m,
                 "labels": "soil 3, stem 4, leaf 10 + index from the bottom; plant_ids image: 0 none, plant_id",
-                "plants": plants, "params": self.params}
+                "stem_diameter_band_m": list(STEM_DIAMETER_BAND_M), "plants": plants, "params": self.params}
+
+    def pair_truth(self, t_s: float, travel_m: float, half_width_m: float = PAIR_TRUTH_HALF_WIDTH_M) -> dict:
+        """What the simulator records with one stereo pair: the instant, the rig's true travel (the head is
+        ``world_from_left`` moved by (travel_m, 0, 0)) and the truth at that instant of the front-row plants
+        within half_width_m of the head along x (the leaves sway, so their angles differ from pair to pair)."""
+        near = [p for p in self.plants if p.row == 0 and abs(p.x - travel_m) <= half_width_m]
+        return {"scene": "field", "time_s": float(t_s), "travel_m": float(travel_m),
+                "stem_diameter_band_m": list(STEM_DIAMETER_BAND_M),
+                "plants": [self._plant_truth(p, t_s) for p in near]}
+
+    def _plant_truth(self, p: MaizePlant, t_s: float) -> dict:
+        stem = self._stems[p.plant_id]
+        leaves, verts = [], [stem.vertices]
+        for lf in p.leaves:
+            angle, az, bend = leaf_state(lf, t_s, self.wind_m_s)
+            g = leaf_geometry(p, lf, angle, az, bend)
+            verts.append(g["vertices"])
+            leaves.append({
+                "label": L.leaf(lf.index), "index": lf.index, "leaf_angle_deg": math.degrees(angle),
+                "node_height": float(g["collar"][2]), "area": _mesh_area(g["vertices"], self._leaf_faces),
+                "length": lf.length, "width": lf.width, "azimuth_deg": math.degrees(az),
+                "bend_deg": math.degrees(bend),
+                "collar": g["collar"].tolist(), "midrib": g["midrib"].tolist(), "stem": g["stem"].tolist()})
+        v = np.concatenate(verts)
+        leaf_area = sum(lf["area"] for lf in leaves)
+        lo, hi = STEM_DIAMETER_BAND_M
+        return {
+            "plant_id": p.plant_id, "row": "front" if p.row == 0 else "background", "position": [p.x, p.y],
+            "plant_height": float(v[:, 2].max()), "plant_width": float(np.ptp(v[:, 1])),
+            "convex_hull_volume": float(ConvexHull(v).volume),
+            "surface_area": _mesh_area(stem.vertices, stem.faces) + leaf_area,
+            "stem_diameter": float(2 * p.stem_radius(0.5 * (lo + hi))),
+            "leaf_count": len(leaves), "leaf_area": leaf_area, "leaves": leaves}
 
 
 def _ground(rng: np.random.Generator, x0: float, x1: float) -> list[Surface]:

@@ -118,13 +118,17 @@ def browser():
 
 
 @pytest.fixture
-def page(browser, console):
+def page(browser, console, request):
     context = browser.new_context(viewport={"width": 1366, "height": 900})
     p = context.new_page()
     p.set_default_timeout(TIMEOUT_MS)
     p.goto(console)
     yield p
     context.close()
+    # A test that failed mid-session must not leave it running for the next one (Start would stay disabled).
+    rig = request.getfixturevalue("rig")
+    if rig.service.engine is not None:
+        rig.service._stop_session()
 
 
 def expect(locator):
@@ -231,6 +235,7 @@ def test_the_page_says_when_the_rig_drops_off_and_catches_up_when_it_returns(pag
     expect(page.locator("#link")).to_have_text("rig connected")
     page.select_option("#mode", "free_run")
     assert "start_session: done" in feedback_after(page, "start")
+    page.wait_for_function("state.health && state.health.session")  # the page has seen the session running
     engine = rig.service.engine
     rig.drop()
     try:

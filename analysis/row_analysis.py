@@ -1,0 +1,835 @@
+"""`phenorig analyze` of a side-view field pass along a row (papers 001 and 002): traits per plant and per leaf.
+
+A pass is many distance-triggered pairs; each plant is in several of them.
+Choice: every pair is analysed on its own and each plant's traits are taken
+from the pair where it is seen whole and most centred (paper 002 works per
+image too). Pairs are not merged into one row cloud: the leaves sway between
+pairs (0.13 s apart at 1.5 m/s), so a merged cloud would blur them, and the
+odometry is good to centimetres, coarser than a stem. The odometry is used to
+recognise the same plant in different pairs (stem position along the row =
+position in the head's frame + the pair's ``distance_m``).
+
+Per pair (paper 001's preprocessing, in its order): rectify, SGBM, reproject
+into the head's frame (the calibration's ``world_from_left``: x along travel,
+z up, y from the camera path to the row); background row removed by horizontal
+distance (paper 001: Z < 2.0 m, the midpoint between the front and the first
+background row; here ``background_cut_m``); 1 cm voxel grid; RANSAC ground
+plane (normal within 20 deg of vertical, 3 cm inliers) removed; statistical
+outliers (50 neighbours, 1 sigma); Euclidean clusters (5 cm, at least 400
+voxels). Plants along the row: stems are found as tall vertical columns of
+points just above the ground (a RANSAC line each), and every voxel goes to
+the stem it reaches by the shortest path through the cloud (geodesic
+multi-source Dijkstra), so touching leaves of neighbours split where they meet.
+
+Leaves (paper 002): C-M-S keypoint triplets in the rectified left image come
+from a ``KeypointSource``. The one here, ``AnnotationKeypoints``, is the
+simulator's annotation: the truth triplet of every leaf projected into the
+image, kept when it is visible (what an annotator, or a detector, would
+mark); a detector can replace it. Only the 2D keypoints are used: the 3D
+lines are RANSAC fits to the stereo points along C-M and C-S (5 mm inliers,
+both must score above 0.8, paper 002). C-S is at most 4 cm of stem, too short
+for its direction to hold to a degree in stereo depth, so the stem direction
+is the plant's stem line (RANSAC over its lowest 30 cm) when the leaf's plant
+is known. Node height: where C's viewing ray passes the stem axis, above the
+RANSAC ground.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+from mcap.reader import make_reader
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from protocol import topics
+
+from . import cloud, row, segment
+from .logread import LogError, LogReader, StereoPair
+from .results import Result, truth_rows, write_truth_csv
+from .stereo import Rectifier, SgbmParams, sgbm_disparity
+from .traits import Trait, write_traits_csv
+
+
+@dataclass
+class RowSettings:
+    background_cut_m: float = 0.93  # keep points nearer the camera path than this (midpoint of 0.55 m and 1.31 m rows)
+    near_m: float = 0.15  # and farther than this
+    sgbm_depth_range_m: tuple = (0.22, 2.0)  # depths matched (nearest leaf ~0.2 m; beyond the background row)
+    voxel_m: float = 0.01  # paper 001
+    ground_threshold_m: float = 0.03  # paper 001
+    ground_max_tilt_deg: float = 20.0  # paper 001
+    sor_neighbours: int = 50  # paper 001
+    sor_std_ratio: float = 1.0  # paper 001
+    cluster_tolerance_m: float = 0.05  # paper 001
+    min_cluster_voxels: int = 400  # paper 001
+    stem_band_m: tuple = (0.04, 0.30)  # heights where stems are looked for
+    stem_cell_m: float = 0.02
+    stem_min_level_share: float = 0.75  # a stem fills at least this share of the band's 1 cm levels
+    stem_line_threshold_m: float = 0.008
+    stem_max_tilt_deg: float = 15.0
+    stem_seed_radius_m: float = 0.015
+    stem_seed_top_m: float = 0.30  # voxels this near the stem line and below this height seed its plant
+    stem_diameter_band_m: tuple = (0.05, 0.15)  # heights of the image rows the stem's width is measured on
+    graph_edge_m: float = 0.025  # voxels this close are neighbours (the 26-neighbourhood of a 1 cm grid, and more)
+    normal_penalty: float = 20.0  # path steps between voxels of differing normals cost (1 + this x (1 - |cos|))
+    track_tolerance_m: float = 0.06  # a stem this close along the row to one seen in another pair is the same plant
+    image_margin_px: int = 4  # a plant touching the image border (or SGBM's empty left band) is not whole
+    mesh_step_px: int = 2
+    mesh_max_stretch: float = 4.0  # a mesh edge longer than this many pixel footprints spans a depth jump
+    mls_neighbours: int = 24
+    line_threshold_m: float = 0.005  # paper 002
+    line_min_score: float = 0.8  # paper 002
+    keypoint_band_px: int = 1  # pixels either side of the C-M segment sampled (a blade seen obliquely changes depth fast)
+    stem_band_px: int = 2  # and of the C-S segment
+    midrib_min_extent_m: float = 0.025  # a midrib fit's inliers span at least this
+    midrib_max_miss_m: float = 0.01  # and its line passes this close to C's viewing ray
+    default_stem_radius_px: float = 12.0  # when the plant's stem was not measured
+    colour_mask: bool = True  # plant pixels must be plant-coloured (analysis.segment's HSV window)
+    min_intensity: float = 12.0  # pixels darker than this (5x5 mean, grey levels) are unlit background: no points
+    leaf_merge_m: float = 0.01  # measurements of one plant's collars closer than this in height are one leaf
+
+
+# ---------------------------------------------------------------- keypoints
+
+@dataclass
+class Triplet:
+    """Paper 002's C (collar), M (midrib) and S (stem) keypoints of one leaf, rectified-left pixels (u, v)."""
+
+    c: np.ndarray
+    m: np.ndarray
+    s: np.ndarray
+    ref: object = None  # the source's own id of the leaf (the annotation's (plant_id, leaf index)); None from a detector
+
+
+@dataclass
+class PairContext:
+    pair: StereoPair
+    rect: Rectifier
+    left_rectified: np.ndarray
+    pair_truth: dict | None  # the simulator's /sim/pair_truth of this pair, if any
+
+
+class KeypointSource(Protocol):
+    method: str  # said in every leaf trait's method
+
+    def triplets(self, ctx: PairContext) -> list[Triplet]: ...
+
+
+class AnnotationKeypoints:
+    """The simulator's annotation of the C-M-S triplets (the stand-in for paper 002's CenterNet detector).
+
+    The truth triplet of every front-row leaf, at the pair's instant, is projected into the rectified
+    left image as an annotator marks it (paper 002): C at the collar, where the midrib leaves the stem's
+    surface, M on the midrib at the end of its straight part, S on the stem's centre line (the stem
+    axis at the triplet's S height). A triplet is kept when it is
+    inside the image and visible: at least ``min_visible`` of the samples along C-M and along C-S show
+    that surface in the simulator's depth truth (not hidden behind another leaf or stem).
+    """
+
+    method = "C-M-S keypoints from the simulator's annotations (truth triplets projected into the left image, visible ones)"
+
+    def __init__(self, min_visible: float = 0.7, margin_px: int = 8):
+        self.min_visible, self.margin = min_visible, margin_px
+
+    def triplets(self, ctx: PairContext) -> list[Triplet]:
+        pt = ctx.pair_truth
+        if not pt or "left_depth" not in ctx.pair.truth:
+            return []
+        rect = ctx.rect
+        left_from_world = np.linalg.inv(rect.calib.world_from_left)
+        travel = np.array([pt["travel_m"], 0.0, 0.0])
+        (m1, m2), _ = rect.maps
+        depth = cv2.remap(ctx.pair.truth["left_depth"].astype(np.float32), m1, m2, cv2.INTER_NEAREST)
+        h, w = depth.shape
+        out = []
+        for plant in pt["plants"]:
+            x, y = plant["position"]
+            for lf in plant["leaves"]:
+                c3, m3 = np.array([x, y, lf["node_height"]]), np.array(lf["midrib"])
+                s3 = np.array([x, y, lf["stem"][2]])
+                collar = np.array(lf["collar"])
+                cm = np.linspace(0.3, 1.0, 15)[:, None]
+                pts = np.concatenate([[c3, m3, s3, collar], collar + cm * (m3 - collar),
+                                      c3 + np.linspace(0.2, 1.0, 9)[:, None] * (s3 - c3)])
+                cam = cloud.transform(pts - travel, left_from_world)  # left camera frame
+                uv, z_rect = _project_rectified(cam, rect)
+                if not (np.all(z_rect > 0) and np.all((uv[:4] >= self.margin) & (uv[:4] < [w - self.margin, h - self.margin]))):
+                    continue
+                # C where the annotator sees the midrib leave the stem: the collar on the stem's surface
+                uv, cam = np.concatenate([uv[3:4], uv[1:3], uv[4:]]), np.concatenate([cam[3:4], cam[1:3], cam[4:]])
+                ui = np.clip(np.rint(uv).astype(int), 0, [w - 1, h - 1])
+                seen = depth[ui[:, 1], ui[:, 0]]
+                r = 0.5 * plant["stem_diameter"]
+                mid_ok = np.abs(seen[3:18] - cam[3:18, 2]) < 0.01  # the leaf surface itself
+                stem_ok = np.abs(seen[18:] - (cam[18:, 2] - r)) < r + 0.005  # the stem's front, near the axis
+                if mid_ok.mean() >= self.min_visible and stem_ok.mean() >= self.min_visible:
+                    out.append(Triplet(uv[0], uv[1], uv[2], ref=(plant["plant_id"], lf["index"])))
+        return out
+
+
+def _intersect_2d(a0, a1, b0, b1) -> np.ndarray | None:
+    """Where the image line a0-a1 meets the line b0-b1 (None when they are near parallel)."""
+    da, db = np.asarray(a1, float) - a0, np.asarray(b1, float) - b0
+    den = da[0] * db[1] - da[1] * db[0]
+    if abs(den) < 1e-9 * (np.linalg.norm(da) * np.linalg.norm(db) + 1e-12):
+        return None
+    t = ((b0[0] - a0[0]) * db[1] - (b0[1] - a0[1]) * db[0]) / den
+    return np.asarray(a0, float) + t * da
+
+
+def _project_rectified(cam_points: np.ndarray, rect: Rectifier) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (u, v) in the rectified left image of left-camera-frame points, and their rectified depth."""
+    pr = cam_points @ rect.R1.T
+    hom = np.c_[pr, np.ones(len(pr))] @ rect.P1.T
+    return hom[:, :2] / hom[:, 2:3], pr[:, 2]
+
+
+# ---------------------------------------------------------------- one pair
+
+@dataclass
+class PlantView:
+    """One plant as one pair sees it."""
+
+    x_head: float  # stem position along travel in the head's frame at this pair (m)
+    centring_px: float  # |stem column - image centre|
+    whole: bool  # nowhere touching the image border or SGBM's empty band
+    traits: dict  # trait -> value (SI)
+    stem_radius: float
+    stem_line: row.Line3D
+
+
+@dataclass
+class LeafView:
+    plant: int  # index into the pair's plants
+    leaf_angle: float  # deg
+    node_height: float  # m
+    centring_px: float
+    scores: tuple
+    ref: object
+
+
+@dataclass
+class PairResult:
+    sequence: int
+    plants: list[PlantView]
+    leaves: list[LeafView]
+    diagnostics: dict = field(default_factory=dict)
+    points: np.ndarray | None = None  # the plants' voxels in the head's frame (for the row cloud)
+    point_plant: np.ndarray | None = None
+
+
+class RowPairProcessor:
+    """Paper 001's preprocessing and the per-plant traits of one stereo pair."""
+
+    def __init__(self, rect: Rectifier, settings: RowSettings, keypoints: KeypointSource | None = None):
+        if rect.calib.world_from_left is None:
+            raise ValueError("the calibration has no world_from_left: a row analysis needs the head's pose above the row")
+        self.rect, self.s = rect, settings
+        self.keypoints = keypoints
+        self.wfr = rect.world_from_rectified()
+        lo, num = rect.disparity_range(*settings.sgbm_depth_range_m)
+        self.sgbm = SgbmParams(min_disparity=lo, num_disparities=num)
+        self.valid_from_col = lo + num  # SGBM leaves the columns left of this empty
+        w, h = rect.calib.image_size
+        self.size = (w, h)
+        self.origin = self.wfr[:3, 3]
+        f, cx, cy = rect.P1[0, 0], rect.P1[0, 2], rect.P1[1, 2]
+        self.cx = cx
+        uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+        rays = np.stack([(uu - cx) / f, (vv - cy) / f, np.ones_like(uu)], -1) @ self.wfr[:3, :3].T
+        self.rays = rays  # HxWx3 viewing rays (vehicle frame, z = 1 in the rectified camera)
+
+    # -- steps, each testable on its own ------------------------------------------------
+    def points_image(self, disparity: np.ndarray) -> np.ndarray:
+        """HxWx3 points in the head's frame (NaN where there is no disparity)."""
+        pts, (rows, cols) = cloud.reproject(disparity, self.rect.Q)
+        img = np.full((*disparity.shape, 3), np.nan)
+        img[rows, cols] = cloud.transform(pts, self.wfr)
+        return img
+
+    def preprocess(self, P: np.ndarray, seed: int = 0, diag: dict | None = None, colour_mask: np.ndarray | None = None):
+        """Paper 001's chain on the points image: (flat pixel indices kept, their voxel, voxel centroids,
+        ground plane). Voxels are those left after ground, outliers and small clusters are removed.
+
+        colour_mask (HxW, plant-coloured pixels): when given, only those pixels can be plant. SGBM's
+        border bleeding gives soil and sky pixels next to a leaf the leaf's disparity; colour tells them apart.
+        """
+        s = self.s
+        flat = P.reshape(-1, 3)
+        idx = np.flatnonzero(np.isfinite(flat[:, 0]))
+        pts = flat[idx]
+        keep = (pts[:, 1] >= s.near_m) & (pts[:, 1] <= s.background_cut_m)  # paper 001's Z < 2.0 m
+        idx, pts = idx[keep], pts[keep]
+        if len(pts) < 3:
+            raise ValueError(f"only {len(pts)} points within {s.near_m}..{s.background_cut_m} m of the camera path")
+        _, Vall = voxelize(pts, s.voxel_m)
+        normal, d, inl = cloud.fit_plane_ransac(Vall, s.ground_threshold_m, 1000, s.ground_max_tilt_deg, rng=seed)
+        ground = row.GroundPlane(normal, d)
+        above = ground.height(pts) > s.ground_threshold_m  # the ground's inliers go
+        if colour_mask is not None:
+            above &= colour_mask.reshape(-1)[idx]
+        idx, pts = idx[above], pts[above]
+        if len(pts) == 0:
+            return idx, np.zeros(0, np.int64), np.zeros((0, 3)), ground
+        vox_of, V = voxelize(pts, s.voxel_m)
+        keep_v = cloud.statistical_outlier_mask(V, s.sor_neighbours, s.sor_std_ratio)
+        sel = np.flatnonzero(keep_v)
+        labels = cloud.euclidean_clusters(V[sel], s.cluster_tolerance_m, min_size=s.min_cluster_voxels)
+        keep_v[sel[labels < 0]] = False
+        if diag is not None:
+            diag.update(points=int(keep.sum()), voxels=len(Vall), ground_voxels=int(inl.sum()), plant_voxels=int(keep_v.sum()))
+        # renumber the kept voxels 0..k-1
+        new = np.full(len(V), -1)
+        new[keep_v] = np.arange(int(keep_v.sum()))
+        pix_vox = new[vox_of]
+        ok = pix_vox >= 0
+        return idx[ok], pix_vox[ok], V[keep_v], ground
+
+    def find_stems(self, pts: np.ndarray, ground: row.GroundPlane) -> list[row.Line3D]:
+        """Stems: horizontal cells whose points fill most 1 cm levels of the low band, each refined to a
+        RANSAC line near vertical. Sorted along travel (x)."""
+        s = self.s
+        hgt = ground.height(pts)
+        lo, hi = s.stem_band_m
+        band = (hgt >= lo) & (hgt < hi)
+        p, hb = pts[band], hgt[band]
+        if len(p) < 50:
+            return []
+        cell = np.floor(p[:, :2] / s.stem_cell_m).astype(np.int64)
+        level = np.floor((hb - lo) / 0.01).astype(np.int64)
+        c0 = cell.min(axis=0)
+        cell -= c0
+        dims = cell.max(axis=0) + 1
+        cid = cell[:, 0] * dims[1] + cell[:, 1]
+        n_levels = math.ceil((hi - lo) / 0.01)
+        occupied = np.unique(cid * n_levels + level)
+        counts = np.bincount(occupied // n_levels, minlength=int(dims.prod())).reshape(dims)
+        stem_cells = counts >= s.stem_min_level_share * n_levels
+        n, comp = cv2.connectedComponents(stem_cells.astype(np.uint8), connectivity=8)
+        lines = []
+        for k in range(1, n):
+            cells = np.argwhere(comp == k)
+            centre = (cells.mean(axis=0) + c0 + 0.5) * s.stem_cell_m
+            near = np.linalg.norm(p[:, :2] - centre, axis=1) < 0.025
+            if near.sum() < 30:
+                continue
+            ln = row.fit_line_ransac(p[near], s.stem_line_threshold_m, 200, rng=k)
+            up = row.oriented(ln.direction, ground.normal)
+            if math.degrees(math.acos(min(1.0, float(up @ ground.normal)))) > s.stem_max_tilt_deg:
+                continue
+            span = np.ptp(hb[near][ln.inliers]) if ln.inliers.sum() > 1 else 0.0
+            if ln.inliers.sum() < 30 or span < 0.4 * (hi - lo):
+                continue
+            lines.append(row.Line3D(ln.point, up, ln.inliers, ln.score))
+        # two detections of one stem (a cell gap in the middle) are one
+        lines.sort(key=lambda ln: ln.point[0])
+        merged = []
+        for ln in lines:
+            if merged and np.linalg.norm(_foot(ln, ground)[:2] - _foot(merged[-1], ground)[:2]) < 0.03:
+                if ln.inliers.sum() > merged[-1].inliers.sum():
+                    merged[-1] = ln
+                continue
+            merged.append(ln)
+        return merged
+
+    def assign_plants(self, V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D]) -> np.ndarray:
+        """Plant (index into stems) of each voxel: the stem it reaches by the shortest path through the
+        cloud; -1 for voxels no stem reaches."""
+        s = self.s
+        out = np.full(len(V), -1)
+        if not stems or len(V) == 0:
+            return out
+        hgt = ground.height(V)
+        seeds, seed_plant = [], []
+        for k, ln in enumerate(stems):
+            near = np.flatnonzero((ln.distance(V) < s.stem_seed_radius_m) & (hgt < s.stem_seed_top_m))
+            seeds.append(near)
+            seed_plant.append(np.full(len(near), k))
+        seeds, seed_plant = np.concatenate(seeds), np.concatenate(seed_plant)
+        if len(seeds) == 0:
+            return out
+        pairs = cKDTree(V).query_pairs(s.graph_edge_m, output_type="ndarray")
+        w = np.linalg.norm(V[pairs[:, 0]] - V[pairs[:, 1]], axis=1) + 1e-6
+        if s.normal_penalty > 0:  # where two leaves cross, the path turns sharply: make that step dear
+            n = voxel_normals(V, 12)
+            w = w * (1.0 + s.normal_penalty * (1.0 - np.abs(np.einsum("ij,ij->i", n[pairs[:, 0]], n[pairs[:, 1]]))))
+        g = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(len(V), len(V))).tocsr()
+        dist, _, sources = dijkstra(g, directed=False, indices=seeds, min_only=True, return_predecessors=True)
+        reached = np.isfinite(dist)
+        plant_of_seed = dict(zip(seeds.tolist(), seed_plant.tolist()))
+        out[reached] = [plant_of_seed[int(q)] for q in sources[reached]]
+        out[seeds] = seed_plant
+        return out
+
+    # -- per plant ------------------------------------------------------------------------
+    def plant_traits(self, P: np.ndarray, plant_pix: np.ndarray, colour: np.ndarray | None,
+                     ground: row.GroundPlane, stem: row.Line3D) -> tuple[dict, float, bool, float]:
+        """(traits, stem radius, whole, centring) of one plant from its pixels (flat indices)."""
+        s = self.s
+        w = self.size[0]
+        pts = P.reshape(-1, 3)[plant_pix]
+        rows, cols = np.divmod(plant_pix, w)
+        m = s.image_margin_px
+        whole = bool(cols.min() > self.valid_from_col + m and cols.max() < w - 1 - m and rows.min() > m)
+        mid = stem_point_at(stem, ground, 0.5 * sum(s.stem_diameter_band_m))
+        u_mid = self._project(mid[None])[0]
+        radius = self.stem_radius(colour, P, ground, stem)
+        if not whole:  # never the view a plant's traits come from; its stem still serves its leaves
+            return {}, radius or 0.0, whole, float(abs(u_mid[0] - self.cx))
+        foot = _foot(stem, ground)
+        hull_pts = np.vstack([pts, foot])  # the stem stands on the ground (its lowest 3 cm went with it)
+        traits = {
+            "plant_height": row.plant_height(pts, ground),
+            "plant_width": row.plant_width(pts, ground),
+            "convex_hull_volume": row.convex_hull_volume(hull_pts),
+            "surface_area": self.surface_area(P, plant_pix, stem, radius),
+        }
+        if radius is not None:
+            traits["stem_diameter"] = 2 * radius
+        return traits, radius or 0.0, whole, float(abs(u_mid[0] - self.cx))
+
+    def surface_area(self, P: np.ndarray, plant_pix: np.ndarray, stem: row.Line3D, radius: float | None) -> float:
+        """Paper 001's PSA: MLS smoothing of the plant's points, then a mesh over the image grid (every
+        mesh_step_px pixels; edges longer than mesh_max_stretch footprints span depth jumps and go). The stem
+        is a cylinder of which one side is seen: its triangles count twice."""
+        s = self.s
+        w, h = self.size
+        step = s.mesh_step_px
+        mask = np.zeros(h * w, bool)
+        mask[plant_pix] = True
+        mask = mask.reshape(h, w)[::step, ::step]
+        grid = P[::step, ::step].copy()
+        sel = np.flatnonzero(mask.ravel())
+        if len(sel) < 3:
+            return 0.0
+        flat = grid.reshape(-1, 3)
+        flat[sel] = row.mls_project(flat[sel], s.mls_neighbours)
+        rng = np.linalg.norm(flat - self.origin, axis=1).reshape(mask.shape)
+        footprint = rng * step / self.rect.focal_px
+        weights = np.ones(mask.shape)
+        r = radius if radius is not None else 0.01
+        stem_pts = (stem.distance(flat) < r + 0.004).reshape(mask.shape) & mask
+        weights[stem_pts] = 2.0
+        return row.grid_mesh_area(grid, mask, s.mesh_max_stretch * footprint, weights)
+
+    def stem_radius(self, colour: np.ndarray | None, P: np.ndarray, ground: row.GroundPlane,
+                    stem: row.Line3D) -> float | None:
+        """Stem radius from its silhouette on the image rows of the diameter band (paper 001 measures the stem's
+        width in the image, then scales it by its disparity). The stem's centre line is the projection of
+        its fitted line; in each row the plant-coloured run around it gives both edges (median half-width of
+        each side over the rows: a leaf touching one side in a row does not count); the radius is the distance
+        of the edge rays to the stem axis (``row.stem_radius_from_edges``)."""
+        s = self.s
+        w, h = self.size
+        if colour is None:
+            return None
+        lo, hi = s.stem_diameter_band_m
+        heights = np.arange(lo, hi + 1e-9, 0.0025)
+        uv = self._project(np.array([stem_point_at(stem, ground, z) for z in heights]))
+        inside = (uv[:, 1] >= 0) & (uv[:, 1] < h) & (uv[:, 0] >= self.valid_from_col) & (uv[:, 0] < w)
+        uv = uv[inside]
+        if len(uv) < 5:
+            return None
+        rows, cols = np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)
+        half = row.silhouette_half_widths(colour, rows, cols)
+        if half is None:
+            return None
+        left = [self._ray(c - half[0], r) for r, c in zip(rows, cols)]
+        right = [self._ray(c + half[1], r) for r, c in zip(rows, cols)]
+        # the front line: the stem's points near its centre column in those rows
+        centre_pts = np.concatenate([P[r, max(0, c - 2):c + 3] for r, c in zip(rows, cols)])
+        centre_pts = centre_pts[np.isfinite(centre_pts[:, 0])]
+        centre_pts = centre_pts[stem.distance(centre_pts) < 0.02]
+        if len(centre_pts) < 10:
+            return None
+        front = row.fit_line_ransac(centre_pts, s.line_threshold_m, 200, rng=1)
+        front = row.Line3D(front.point, row.oriented(front.direction, ground.normal), front.inliers, front.score)
+        return row.stem_radius_from_edges(self.origin, np.array(left), np.array(right), front)
+
+    def _ray(self, u: float, v: float) -> np.ndarray:
+        f, cx, cy = self.rect.P1[0, 0], self.rect.P1[0, 2], self.rect.P1[1, 2]
+        return self.wfr[:3, :3] @ np.array([(u - cx) / f, (v - cy) / f, 1.0])
+
+    def _project(self, world_pts: np.ndarray) -> np.ndarray:
+        inv = np.linalg.inv(self.wfr)
+        pr = cloud.transform(world_pts, inv)
+        hom = np.c_[pr, np.ones(len(pr))] @ self.rect.P1.T
+        return hom[:, :2] / hom[:, 2:3]
+
+    # -- leaves ---------------------------------------------------------------------------
+    def measure_leaf(self, P: np.ndarray, trip: Triplet, ground: row.GroundPlane, stem_axis: row.Line3D | None = None,
+                     radius: float = 0.0, stem_radius_px: float | None = None):
+        """(leaf angle deg, collar 3D, (midrib score, stem score)) from the stereo points along the triplet's
+        C-M and C-S segments (paper 002), or None when a line fit scores below line_min_score."""
+        s = self.s
+        pm, tm, uvm = _segment_points(P, trip.c, trip.m, 0.05, 1.0, s.keypoint_band_px)
+        ps, _, _ = _segment_points(P, trip.c, trip.s, 0.2, 1.0, s.stem_band_px)
+        # the midrib leaves the collar on the stem's surface: skip its pixels that show the stem
+        if stem_axis is not None:
+            off_stem = stem_axis.distance(pm) > radius + 0.004
+        else:
+            r_px = stem_radius_px if stem_radius_px else s.default_stem_radius_px
+            off_stem = np.linalg.norm(uvm - trip.c, axis=1) > r_px + 3
+        pm, tm = pm[off_stem], tm[off_stem]
+        if len(pm) < 10 or len(ps) < 10:
+            return None
+        lm = row.fit_line_ransac(pm, s.line_threshold_m, 300, rng=2)
+        ls = row.fit_line_ransac(ps, s.line_threshold_m, 300, rng=3)
+        if lm.score <= s.line_min_score or ls.score <= s.line_min_score:
+            return None
+        # a midrib line worth its name spans a few centimetres and starts at C (its line passes C's ray)
+        extent = np.ptp((pm[lm.inliers] - lm.point) @ lm.direction) if lm.inliers.sum() > 1 else 0.0
+        # ... and its inliers cover most of C-M in the image (a leaf crossing in front is a short stretch of it)
+        if extent < s.midrib_min_extent_m or np.ptp(tm[lm.inliers]) < 0.5 or row.ray_line_distance(
+                self.origin, self._ray(*trip.c)[None], lm.point, lm.direction)[0] > s.midrib_max_miss_m:
+            return None
+        up = row.oriented(ls.direction, ground.normal)
+        if stem_axis is not None:
+            # C-S is at most 4 cm of stem, too short for its direction to hold to a degree in stereo depth; the
+            # plant's stem line (fitted over its whole low band) gives the stem direction, C-S the fit score
+            up = row.oriented(stem_axis.direction, ground.normal)
+        # the midrib runs from C to M: its direction is the one whose image points from C towards M
+        ends = self._project(np.array([lm.point, lm.point + 0.01 * lm.direction]))
+        midrib = lm.direction if float((ends[1] - ends[0]) @ (np.asarray(trip.m) - trip.c)) >= 0 else -lm.direction
+        angle = row.leaf_angle_deg(up, midrib)
+        if stem_axis is None:  # no measured radius: the C-S line (the stem's front) stands in for the axis
+            stem_axis, radius = row.Line3D(ls.point, up, ls.inliers, ls.score), 0.0
+        # the collar is where C's viewing ray passes the stem axis (paper 002: C's height above the ground)
+        collar = row.ray_line_closest(self.origin, self._ray(*trip.c), stem_axis.point, stem_axis.direction)
+        return angle, collar, (lm.score, ls.score)
+
+    # -- the whole pair ---------------------------------------------------------------------
+    def process(self, pair: StereoPair, pair_truth: dict | None = None, timings: dict | None = None) -> PairResult:
+        timings = {} if timings is None else timings
+        diag: dict = {}
+        t = time.perf_counter()
+        left, right = self.rect.rectify(pair.left, pair.right)
+        gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY) if left.ndim == 3 else left
+        gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY) if right.ndim == 3 else right
+        t = _tick(timings, "rectify", t)
+        disp = sgbm_disparity(gl, gr, self.sgbm)
+        t = _tick(timings, "disparity", t)
+        disp[cv2.blur(gl, (5, 5)) < self.s.min_intensity] = np.nan  # the unlit sky matches its noise
+        P = self.points_image(disp)
+        colour = segment.plant_mask(left) if self.s.colour_mask and left.ndim == 3 else None
+        try:
+            pix, pix_vox, V, ground = self.preprocess(P, seed=pair.sequence, diag=diag, colour_mask=colour)
+        except ValueError as e:  # no ground in view (an empty or black pair): nothing to measure here
+            diag["skipped"] = str(e)
+            return PairResult(pair.sequence, [], [], diag)
+        t = _tick(timings, "preprocess", t)
+        stems = self.find_stems(P.reshape(-1, 3)[pix], ground)
+        vox_plant = self.assign_plants(V, ground, stems)
+        pix_plant = vox_plant[pix_vox]
+        t = _tick(timings, "plants", t)
+        plants = []
+        order = np.argsort(pix_plant, kind="stable")
+        bounds = np.searchsorted(pix_plant[order], np.arange(len(stems) + 1))
+        for k, stem in enumerate(stems):
+            own = pix[order[bounds[k]:bounds[k + 1]]]
+            if len(own) < 200:
+                plants.append(None)
+                continue
+            tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem)
+            plants.append(PlantView(float(stem_point_at(stem, ground, 0.1)[0]), centring, whole, tr, radius, stem))
+        t = _tick(timings, "plant_traits", t)
+        leaves = []
+        if self.keypoints is not None:
+            ctx = PairContext(pair, self.rect, left, pair_truth)
+            trips = self.keypoints.triplets(ctx)
+            diag["triplets"] = len(trips)
+            rejected = 0
+            for trip in trips:
+                k = self._plant_of_pixel(trip.c, stems, plants, ground)
+                axis, r_px = None, None
+                if k is not None and plants[k] is not None and plants[k].stem_radius > 0:
+                    axis = stem_axis(plants[k].stem_line, plants[k].stem_radius, self.origin)
+                    dist = float(np.linalg.norm(axis.point - self.origin))
+                    r_px = plants[k].stem_radius * self.rect.focal_px / dist
+                res = self.measure_leaf(P, trip, ground, axis, plants[k].stem_radius if axis is not None else 0.0, r_px)
+                if res is None or k is None:
+                    rejected += 1
+                    continue
+                angle, collar, scores = res
+                leaves.append(LeafView(k, angle, float(ground.height(collar[None])[0]), float(abs(trip.c[0] - self.cx)),
+                                       scores, trip.ref))
+            diag["triplets_rejected"] = rejected
+        _tick(timings, "leaves", t)
+        keep = pix_plant >= 0
+        return PairResult(pair.sequence, plants, leaves, diag, P.reshape(-1, 3)[pix[keep]][::4], pix_plant[keep][::4])
+
+    def _plant_of_pixel(self, uv, stems, plants, ground) -> int | None:
+        """The plant whose stem passes nearest the pixel's viewing ray (within 4 cm)."""
+        if not stems:
+            return None
+        ray = self._ray(*uv)
+        d = [float(row.ray_line_distance(self.origin, ray[None], ln.point, ln.direction)[0]) for ln in stems]
+        k = int(np.argmin(d))
+        return k if d[k] < 0.04 and plants[k] is not None else None
+
+
+def stem_point_at(stem: row.Line3D, ground: row.GroundPlane, height: float) -> np.ndarray:
+    """The stem line's point at that height above the ground."""
+    h0 = float(ground.height(stem.point[None])[0])
+    rate = float(stem.direction @ ground.normal)
+    return stem.point + (height - h0) / rate * stem.direction
+
+
+def _foot(stem: row.Line3D, ground: row.GroundPlane) -> np.ndarray:
+    return stem_point_at(stem, ground, 0.0)
+
+
+def stem_axis(front: row.Line3D, radius: float, origin: np.ndarray) -> row.Line3D:
+    """The stem's axis: its front line moved back by the radius, away from the camera."""
+    e = front.direction
+    away = front.point - origin
+    away = away - (away @ e) * e
+    away /= np.linalg.norm(away)
+    return row.Line3D(front.point + radius * away, e, front.inliers, front.score)
+
+
+def voxel_normals(V: np.ndarray, k: int = 12) -> np.ndarray:
+    """Unit normal of each point: the least-variance axis of its k nearest neighbours."""
+    k = min(k, len(V))
+    _, idx = cKDTree(V).query(V, k=k)
+    nb = V[idx] - V[idx].mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    return vecs[:, :, 0]
+
+
+def voxelize(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """(voxel of each point, voxel centroids): cloud.voxel_downsample's grid, keeping the point-to-voxel map."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
+    inverse = inverse.ravel()
+    counts = np.bincount(inverse)
+    cent = np.stack([np.bincount(inverse, weights=points[:, i]) for i in range(3)], axis=1) / counts[:, None]
+    return inverse, cent
+
+
+def _segment_points(P: np.ndarray, a, b, t0: float, t1: float, band: int):
+    """Finite points of the pixels within ``band`` px of the image segment a->b, between t0 and t1 of it,
+    their t and their pixel (u, v)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    length = np.linalg.norm(b - a)
+    if length < 2:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2))
+    d = (b - a) / length
+    n = np.array([-d[1], d[0]])
+    ts = np.arange(t0 * length, t1 * length + 1e-9, 0.5)
+    offs = np.arange(-band, band + 0.5, 1.0)
+    uv = a + ts[:, None, None] * d + offs[None, :, None] * n
+    ui = np.rint(uv.reshape(-1, 2)).astype(int)
+    h, w = P.shape[:2]
+    ok = (ui[:, 0] >= 0) & (ui[:, 0] < w) & (ui[:, 1] >= 0) & (ui[:, 1] < h)
+    ui = ui[ok]
+    tt = np.repeat(ts / length, len(offs))[ok]
+    flat = ui[:, 1] * w + ui[:, 0]
+    flat, first = np.unique(flat, return_index=True)
+    pts = P.reshape(-1, 3)[flat]
+    good = np.isfinite(pts[:, 0])
+    uv = np.stack([flat % w, flat // w], -1).astype(float)
+    return pts[good], tt[first][good], uv[good]
+
+
+def _tick(timings: dict, name: str, t0: float) -> float:
+    t1 = time.perf_counter()
+    timings.setdefault(name, []).append(t1 - t0)
+    return t1
+
+
+# ---------------------------------------------------------------- the pass
+
+def read_pass_records(path: Path) -> tuple[dict[int, dict], dict[int, dict]]:
+    """(/rig/pair record, /sim/pair_truth) of every pair, by sequence."""
+    recs, truth = {}, {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=[topics.PAIR, topics.SIM_PAIR_TRUTH]):
+            (recs if channel.topic == topics.PAIR else truth)[message.sequence] = json.loads(message.data)
+    return recs, truth
+
+
+@dataclass
+class _Track:
+    x_row: float
+    views: list = field(default_factory=list)  # (pair index, plant index)
+
+
+def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: RowSettings | None = None,
+                keypoints: KeypointSource | None = None) -> Result:
+    """Traits per plant (plant_NN) and per leaf (plant_NN/leaf_MM) of a side-view pass; truth.csv from the
+    simulator's per-pair truth when the log has it."""
+    settings = settings or RowSettings()
+    keypoints = keypoints if keypoints is not None else AnnotationKeypoints()
+    rect = Rectifier.from_calibration(info.calibration)
+    try:
+        proc = RowPairProcessor(rect, settings, keypoints)
+    except ValueError as e:
+        raise LogError(f"{reader.path}: {e}") from None
+    try:
+        records, pair_truths = read_pass_records(reader.path)
+    except Exception as e:  # noqa: BLE001 - the mcap library raises many types for one cause: a bad file
+        raise LogError(f"{reader.path}: cannot read its pair records ({e})") from None
+    timings: dict = {}
+    results, offsets = [], []
+    rec = _Recording(out / "analysis.rrd") if rrd else None
+    for pair in reader.pairs():
+        r = proc.process(pair, pair_truths.get(pair.sequence), timings)
+        results.append(r)
+        offsets.append(float(records.get(pair.sequence, {}).get("distance_m", 0.0)))
+        if rec:
+            rec.log_pair(len(results) - 1, r, offsets[-1])
+    if not results:
+        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
+    t = time.perf_counter()
+    tracks = _track_plants(results, offsets, settings.track_tolerance_m)
+    measured, truth = _select(results, tracks, pair_truths, keypoints.method, settings)
+    _tick(timings, "select", t)
+    if not measured:
+        raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
+    write_traits_csv(out / "traits.csv", measured)
+    pts = [r.points + [o, 0, 0] for r, o in zip(results, offsets) if r.points is not None and len(r.points)]
+    if pts:
+        cloud.write_ply(out / "cloud.ply", np.concatenate(pts))
+    diag = {"pairs": len(results), "tracks": len(tracks),
+            "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
+            "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
+            "per_pair": [r.diagnostics for r in results]}
+    result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
+    if truth:
+        result.truth_rows = truth_rows(measured, truth)
+        write_truth_csv(out / "truth.csv", result.truth_rows)
+    if rec:
+        rec.close()
+    return result
+
+
+def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -> list[_Track]:
+    """Plants along the row: a stem is the plant of the nearest track within tol (stem x + odometry)."""
+    tracks: list[_Track] = []
+    for i, (r, off) in enumerate(zip(results, offsets)):
+        for k, pv in enumerate(r.plants):
+            if pv is None:
+                continue
+            x = pv.x_head + off
+            near = [tr for tr in tracks if abs(tr.x_row - x) < tol and all(j != i for j, _ in tr.views)]
+            if near:
+                tr = min(near, key=lambda tr: abs(tr.x_row - x))
+                tr.views.append((i, k))
+                tr.x_row += (x - tr.x_row) / len(tr.views)
+            else:
+                tracks.append(_Track(x, [(i, k)]))
+    tracks.sort(key=lambda tr: tr.x_row)
+    return tracks
+
+
+PLANT_METHODS = {
+    "plant_height": ("m", ("paper 001 PPH: top of the plant's points above the RANSAC ground plane (5 extreme points "
+                           "skipped), from the pair where the plant is whole and most centred")),
+    "plant_width": ("m", ("paper 001 PPW: extent across the row (horizontal, perpendicular to travel) of the plant's "
+                          "points, one side seen")),
+    "convex_hull_volume": ("m3", "Qhull convex hull of the plant's points and its stem's foot on the ground"),
+    "surface_area": ("m2", ("paper 001 PSA: moving-least-squares smoothing (k=24 planes) then a mesh over the image "
+                            "grid (2 px), depth jumps cut; stem triangles counted twice (one side of the cylinder seen)")),
+    "stem_diameter": ("m", ("paper 001's image width scaled by distance, automated: the stem's plant-coloured "
+                            "silhouette on the image rows 5-15 cm above the ground (median half-width per side), "
+                            "radius = distance of the edge rays to the stem axis")),
+}
+
+
+def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
+    """Trait rows per plant and leaf, and the truth of the same samples (truth at the chosen pair's instant)."""
+    measured, truth = [], {}
+    n = 0
+    for tr in tracks:
+        # the plant's leaves, from every pair that measured them
+        lv = [(results[j].leaves[q], j) for j, kk in tr.views for q in range(len(results[j].leaves))
+              if results[j].leaves[q].plant == kk]
+        whole = [(results[i].plants[k].centring_px, i, k) for i, k in tr.views if results[i].plants[k].whole]
+        if not whole and not lv:
+            continue
+        name = f"plant_{n:02d}"
+        n += 1
+        if whole:  # plant traits only from a view that shows all of the plant
+            _, i, k = min(whole)
+            pv = results[i].plants[k]
+            for trait, value in pv.traits.items():
+                unit, method = PLANT_METHODS[trait]
+                measured.append(Trait(name, trait, float(value), unit, method))
+            tp = _truth_plant(pair_truths.get(results[i].sequence), pv.x_head)
+            if tp is not None:
+                truth[name] = {t: tp[t] for t in PLANT_METHODS if t in tp}
+        lv.sort(key=lambda x: x[0].node_height)
+        groups: list[list] = []
+        for leaf, j in lv:
+            if groups and leaf.node_height - groups[-1][-1][0].node_height < s.leaf_merge_m:
+                groups[-1].append((leaf, j))
+            else:
+                groups.append([(leaf, j)])
+        for q, grp in enumerate(groups):
+            leaf, j = min(grp, key=lambda x: x[0].centring_px)
+            lname = f"{name}/leaf_{q:02d}"
+            measured.append(Trait(lname, "leaf_angle", leaf.leaf_angle, "deg",
+                                  "paper 002: angle between the RANSAC 3D line (5 mm, score > 0.8) fitted to the stereo "
+                                  "points along C-M and the plant's stem line (C-S fit must score > 0.8 too); "
+                                  f"{kp_method}"))
+            measured.append(Trait(lname, "node_height", leaf.node_height, "m",
+                                  "paper 002: height above the RANSAC ground of the collar C (its viewing ray meeting "
+                                  f"the stem axis); {kp_method}"))
+            tl = _truth_leaf(pair_truths.get(results[j].sequence), leaf)
+            if tl is not None:
+                truth[lname] = {"leaf_angle": tl["leaf_angle_deg"], "node_height": tl["node_height"]}
+    return measured, truth
+
+
+def _truth_plant(pt: dict | None, x_head: float, tol: float = 0.05) -> dict | None:
+    if not pt:
+        return None
+    best = min(pt["plants"], key=lambda p: abs(p["position"][0] - pt["travel_m"] - x_head), default=None)
+    return best if best is not None and abs(best["position"][0] - pt["travel_m"] - x_head) < tol else None
+
+
+def _truth_leaf(pt: dict | None, leaf: LeafView) -> dict | None:
+    if not pt or leaf.ref is None:
+        return None
+    pid, idx = leaf.ref
+    for p in pt["plants"]:
+        if p["plant_id"] == pid:
+            return next((lf for lf in p["leaves"] if lf["index"] == idx), None)
+    return None
+
+
+class _Recording:
+    """rerun recording: the plants' points of every pair, coloured by plant, along the row."""
+
+    def __init__(self, path: Path):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rr.RecordingStream("phenorig_row_analysis")
+        self.rec.save(str(path))
+        self.rec.log("row", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    def log_pair(self, index: int, r: PairResult, offset: float) -> None:
+        if r.points is None or not len(r.points):
+            return
+        self.rec.set_time("pair", sequence=index)
+        rng = np.random.default_rng(0)
+        palette = rng.integers(40, 255, (max(1, len(r.plants)), 3)).astype(np.uint8)
+        self.rec.log("row/plants", self.rr.Points3D(r.points + [offset, 0, 0], colors=palette[r.point_plant],
+                                                     radii=0.003))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

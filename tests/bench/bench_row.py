@@ -1,0 +1,98 @@
+"""Row analysis (papers 001 and 002) on simulated side-view field passes: error per trait against the truth
+at each pair's instant, over several scene seeds, beside the papers' figures; time per step.
+
+Each seed is a full `phenorig scan --config device/configs/sim-field.toml` (12 pairs, 1280x1024, 0.2 m apart
+at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze`. Environment knobs for a
+quick look: PHENORIG_BENCH_ROW_SEEDS (default 10), PHENORIG_BENCH_ROW_SIZE (default 1280x1024).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+CMD = ".venv/bin/python -m tests.bench --only bench_row"
+N_PLANTS = 30
+
+# Paper figures the errors stand beside (papers-notes): 002 leaf angle MAE < 5 deg, node height MAE < 3.5 cm;
+# 001 stem diameter MAE 1.64 mm; 001 gives only correlations (R) for height, width, hull volume and surface area.
+PAPER = {"leaf_angle": "paper 002: MAE < 5 deg", "node_height": "paper 002: MAE < 3.5 cm",
+         "stem_diameter": "paper 001: MAE 1.64 mm", "plant_height": "paper 001: R 0.97-0.98 (plot means)",
+         "plant_width": "paper 001: correlation only", "convex_hull_volume": "paper 001: correlation only",
+         "surface_area": "paper 001: R 0.66-0.82 (plot means)"}
+
+
+def fig(name, value, unit, command=CMD, note=None) -> dict:
+    d = {"name": name, "value": float(value), "unit": unit, "command": command}
+    if note:
+        d["note"] = note
+    return d
+
+
+def scan_and_analyze(seed: int, width: int, height: int, out: Path):
+    from analysis.pipeline import analyze
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+
+    # The simulated vehicle drives from the moment the rig is built, so the pass starts wherever it has got to
+    # by the session's start (0.3 m to 3 m, with the machine's load); 30 plants (5.8 m of row) cover that.
+    cfg = config.load(config.builtin("sim-field")).with_values(
+        sim={"seed": seed, "width": width, "height": height, "n_plants": N_PLANTS})
+    t0 = time.monotonic()
+    with Rig(cfg) as rig:
+        summary = run_scan(rig, out / "field.mcap")
+    t1 = time.monotonic()
+    result = analyze(out / "field.mcap", out / "analysis", rrd=False)
+    return result, summary, t1 - t0, time.monotonic() - t1
+
+
+def run() -> list[dict]:
+    seeds = range(int(os.environ.get("PHENORIG_BENCH_ROW_SEEDS", "10")))
+    width, height = (int(v) for v in os.environ.get("PHENORIG_BENCH_ROW_SIZE", "1280x1024").split("x"))
+    errs: dict[str, list[float]] = {}
+    steps: dict[str, list[float]] = {}
+    scan_s, analysis_s, plants, leaves, pairs, drops = [], [], [], [], [], []
+    for seed in seeds:
+        with tempfile.TemporaryDirectory() as d:
+            result, summary, ts, ta = scan_and_analyze(seed, width, height, Path(d))
+        pairs.append(summary.pairs)
+        drops.append(summary.drops)
+        scan_s.append(ts)
+        analysis_s.append(ta)
+        for r in result.truth_rows:
+            errs.setdefault(r["trait"], []).append((r["measured"], r["truth"]))
+        plants.append(sum(1 for t in result.traits if t.trait == "plant_height"))
+        leaves.append(sum(1 for t in result.traits if t.trait == "leaf_angle"))
+        for k, v in result.timings.items():
+            steps.setdefault(k, []).extend(v)
+    n = len(scan_s)
+    figs = []
+    for trait, mt in sorted(errs.items()):
+        m, t = np.array(mt).T
+        e = m - t
+        if trait == "leaf_angle":
+            figs.append(fig("row_leaf_angle_mae_deg", np.abs(e).mean(), "deg", note=PAPER[trait]))
+            figs.append(fig("row_leaf_angle_bias_deg", e.mean(), "deg"))
+        elif trait in ("node_height", "stem_diameter"):
+            figs.append(fig(f"row_{trait}_mae_m", np.abs(e).mean(), "m", note=PAPER[trait]))
+            figs.append(fig(f"row_{trait}_bias_m", e.mean(), "m"))
+        if trait not in ("leaf_angle",):
+            figs.append(fig(f"row_{trait}_mape", 100 * np.mean(np.abs(e) / np.abs(t)), "%", note=PAPER.get(trait)))
+            figs.append(fig(f"row_{trait}_bias_pct", 100 * np.mean(e / np.abs(t)), "%"))
+        if len(m) > 2:
+            figs.append(fig(f"row_{trait}_pearson_r", np.corrcoef(m, t)[0, 1], "1"))
+        figs.append(fig(f"row_{trait}_samples", len(m), "1", note=f"over {n} seeds"))
+    figs += [fig("row_seeds", n, "1"), fig("row_pairs_per_pass", np.mean(pairs), "1", note="of 12 triggered"),
+             fig("row_drops_per_pass", np.mean(drops), "1", note="pairs the simulated cameras did not deliver in time"),
+             fig("row_plants_per_pass", np.mean(plants), "1"),
+             fig("row_leaves_per_pass", np.mean(leaves), "1"),
+             fig("row_scan_s_per_pass", np.median(scan_s), "s", note=f"12 pairs at {width}x{height}, simulator"),
+             fig("row_analysis_s_per_pass", np.median(analysis_s), "s", note=f"12 pairs at {width}x{height}")]
+    for k, v in steps.items():
+        figs.append(fig(f"row_{k}_s_per_pair" if k != "select" else "row_select_s_per_pass", np.median(v), "s"))
+    return figs

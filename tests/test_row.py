@@ -1,0 +1,171 @@
+"""Row traits (analysis/row.py) on geometric objects with exact answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from analysis import row
+from analysis.row_analysis import _segment_points, stem_axis, voxelize
+
+FLAT = row.GroundPlane(np.array([0.0, 0.0, 1.0]), 0.0)
+
+
+def tilted_ground(deg=10.0, offset=0.05):
+    n = np.array([math.sin(math.radians(deg)), 0.0, math.cos(math.radians(deg))])
+    return row.GroundPlane(n, -offset)
+
+
+def box_points(lo, hi, n=20):
+    g = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_height_is_above_the_ground_plane_even_when_it_is_tilted():
+    g = tilted_ground(12.0, 0.05)
+    pts = box_points((0, 0, 0), (0.2, 0.3, 0.5))
+    expected = (pts @ g.normal + g.d).max()
+    assert row.plant_height(pts, g, ignore_extremes=0) == pytest.approx(expected, abs=1e-12)
+    # a few strays above the top are skipped
+    strays = np.array([[0.1, 0.1, 3.0]] * 3)
+    assert row.plant_height(np.vstack([pts, strays]), FLAT, ignore_extremes=3) == pytest.approx(0.5, abs=1e-12)
+
+
+def test_width_is_the_extent_across_the_row():
+    pts = box_points((-0.4, 0.5, 0.0), (0.4, 0.72, 0.6))  # 0.8 m along the row, 0.22 m across
+    assert row.plant_width(pts, FLAT, ignore_extremes=0) == pytest.approx(0.22, abs=1e-12)
+    assert FLAT.across((1.0, 0.0, 0.0)) @ np.array([0.0, 1.0, 0.0]) == pytest.approx(1.0)
+
+
+def test_hull_volume_of_a_box_and_of_a_tetrahedron():
+    assert row.convex_hull_volume(box_points((0, 0, 0), (0.1, 0.2, 0.3), 7)) == pytest.approx(0.006, rel=1e-12)
+    tet = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    assert row.convex_hull_volume(tet) == pytest.approx(1 / 6, rel=1e-12)
+
+
+def test_grid_mesh_area_of_a_tilted_plane_is_exact():
+    h, w, step = 30, 40, 0.002
+    v, u = np.mgrid[0:h, 0:w] * step
+    ang = math.radians(35)
+    grid = np.stack([u, v * math.cos(ang), v * math.sin(ang)], -1)  # plane tilted 35 deg about x
+    valid = np.ones((h, w), bool)
+    expected = (w - 1) * (h - 1) * step * step
+    assert row.grid_mesh_area(grid, valid, 0.01) == pytest.approx(expected, rel=1e-12)
+    # a missing pixel removes exactly the two triangles touching it in each of its cells... here a corner
+    valid[0, 0] = False
+    assert row.grid_mesh_area(grid, valid, 0.01) == pytest.approx(expected - 0.5 * step * step, rel=1e-12)
+
+
+def test_grid_mesh_drops_triangles_across_a_depth_jump_and_weights_the_stem():
+    h, w, step = 10, 20, 0.002
+    v, u = np.mgrid[0:h, 0:w] * step
+    depth = np.where(np.arange(w) < 10, 0.5, 0.6)[None, :].repeat(h, 0)  # two fronto-parallel sheets
+    grid = np.stack([u, v, depth], -1)
+    valid = np.ones((h, w), bool)
+    sheet = 9 * (h - 1) * step * step
+    assert row.grid_mesh_area(grid, valid, 0.01) == pytest.approx(2 * sheet, rel=1e-12)
+    weights = np.ones((h, w))
+    weights[:, :10] = 2.0
+    assert row.grid_mesh_area(grid, valid, 0.01, weights) == pytest.approx(3 * sheet, rel=1e-12)
+
+
+def test_mls_projection_removes_noise_across_a_surface():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 0.1, (3000, 2))
+    z = 0.3 * xy[:, 0] + rng.normal(0, 0.001, len(xy))
+    pts = np.c_[xy, z]
+    smooth = row.mls_project(pts, k=24)
+    n = np.array([-0.3, 0.0, 1.0]) / math.hypot(0.3, 1.0)
+    before, after = np.std(pts @ n), np.std(smooth @ n)
+    assert after < before / 3
+
+
+def test_ransac_line_finds_the_line_among_outliers():
+    rng = np.random.default_rng(1)
+    d = np.array([0.3, -0.2, 0.93])
+    d /= np.linalg.norm(d)
+    t = rng.uniform(0, 0.1, 400)
+    on = np.array([0.1, 0.5, 0.2]) + t[:, None] * d + rng.normal(0, 0.001, (400, 3))
+    off = rng.uniform(-0.1, 0.3, (100, 3)) + [0.1, 0.5, 0.2]
+    ln = row.fit_line_ransac(np.vstack([on, off]), threshold=0.005, iterations=300, rng=0)
+    assert math.degrees(math.acos(abs(ln.direction @ d))) < 1.0
+    assert 0.78 < ln.score < 0.84  # 400 of 500, plus the few outliers that land near the line
+    assert ln.distance(on).max() < 0.006
+    exact = row.fit_line_ransac(np.array([[0, 0, 0], [0, 0, 1.0], [0, 0, 2.0]]), rng=0)
+    assert abs(exact.direction[2]) == pytest.approx(1.0) and exact.score == 1.0
+
+
+def test_leaf_angle_is_the_supplement_of_the_triplet_angle():
+    up = np.array([0.0, 0.0, 1.0])
+    for deg in (5, 30, 60, 89, 120):
+        a = math.radians(deg)
+        midrib = np.array([math.sin(a) * math.cos(1.0), math.sin(a) * math.sin(1.0), math.cos(a)])
+        assert row.leaf_angle_deg(up, 0.2 * midrib) == pytest.approx(deg, abs=1e-9)
+        # paper 002's triplet: the supplement of angle MCS, with S below C
+        c, m, s = np.zeros(3), 0.1 * midrib, -0.04 * up
+        cos_mcs = (m - c) @ (s - c) / (np.linalg.norm(m - c) * np.linalg.norm(s - c))
+        assert 180 - math.degrees(math.acos(cos_mcs)) == pytest.approx(deg, abs=1e-9)
+
+
+def test_ray_meets_the_stem_axis_at_the_collar_height():
+    origin = np.array([0.0, 0.0, 0.5])
+    axis_point, e = np.array([0.1, 0.55, 0.0]), np.array([0.0, 0.0, 1.0])
+    collar = np.array([0.1, 0.55, 0.23])
+    p = row.ray_line_closest(origin, collar - origin, axis_point, e)
+    np.testing.assert_allclose(p, collar, atol=1e-12)
+    assert row.ray_line_distance(origin, (collar - origin)[None], axis_point, e)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_line_leaving_a_cylinder_crosses_its_surface_at_the_collar():
+    axis = row.Line3D(np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.ones(1, bool), 1.0)
+    r, h, a = 0.01, 0.2, math.radians(40)
+    collar = np.array([r, 0.0, h])
+    d = np.array([math.sin(a), 0.0, math.cos(a)])
+    line = row.Line3D(collar + 0.05 * d, d, np.ones(1, bool), 1.0)
+    np.testing.assert_allclose(row.line_meets_cylinder(line, axis, r), collar, atol=1e-12)
+
+
+def cylinder_edge_rays(origin, centre, r):
+    """The two rays from origin tangent to a vertical cylinder (exact), at the origin's height."""
+    v = centre[:2] - origin[:2]
+    dist = np.linalg.norm(v)
+    half = math.asin(r / dist)
+    base = math.atan2(v[1], v[0])
+    return [np.array([math.cos(base + s * half), math.sin(base + s * half), 0.0]) for s in (-1, 1)]
+
+
+@pytest.mark.parametrize("centre_x", [0.0, 0.35])  # on the optical axis and far off it (wide-angle lens)
+def test_stem_radius_from_silhouette_rays_is_exact(centre_x):
+    origin = np.array([0.0, 0.0, 0.0])
+    centre, r = np.array([centre_x, 0.55, 0.0]), 0.0115
+    left, right = cylinder_edge_rays(origin, centre, r)
+    towards = (centre - origin) / np.linalg.norm(centre - origin)
+    front = row.Line3D(centre - r * towards, np.array([0.0, 0.0, 1.0]), np.ones(1, bool), 1.0)  # the front line
+    got = row.stem_radius_from_edges(origin, left[None], right[None], front)
+    assert got == pytest.approx(r, rel=1e-6)
+    axis = stem_axis(front, r, origin)
+    np.testing.assert_allclose(axis.point[:2], centre[:2], atol=1e-12)
+
+
+def test_silhouette_half_widths_ignore_a_leaf_touching_one_side():
+    mask = np.zeros((20, 60), bool)
+    mask[:, 22:39] = True  # a stem 17 px wide, centre column 30: 8.5 px either side of the centre pixel's middle
+    mask[3:7, 39:55] = True  # a leaf touching its right side in 4 of 20 rows
+    mask[12:14, 5:22] = True  # and its left side in 2
+    assert row.run_around(mask[0], 30) == (22, 38) and row.run_around(mask[0], 10) is None
+    hl, hr = row.silhouette_half_widths(mask, range(20), [30] * 20)
+    assert (hl, hr) == (8.5, 8.5)
+
+
+def test_segment_sampling_and_voxel_map():
+    P = np.full((50, 60, 3), np.nan)
+    P[20, 10:50] = np.c_[np.arange(40) * 0.001, np.zeros(40), np.full(40, 0.5)]
+    pts, t, uv = _segment_points(P, (10, 20), (49, 20), 0.0, 1.0, 1)
+    assert len(pts) == 40 and np.all(uv[:, 1] == 20) and t.min() >= 0 and t.max() <= 1
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 0.05, (1000, 3))
+    vox, cent = voxelize(p, 0.01)
+    assert len(cent) == 125
+    np.testing.assert_allclose(cent[vox], np.floor(p / 0.01) * 0.01 + 0.005, atol=0.005)
+    for k in range(len(cent)):
+        np.testing.assert_allclose(cent[k], p[vox == k].mean(axis=0))
