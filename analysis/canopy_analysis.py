@@ -116,7 +116,7 @@ class CanopyPairAnalyzer:
         t = _tick(timings, "rectify", t)
         disp, checked = self.disparity(left, right) if disparity is None else disparity
         t = _tick(timings, "disparity", t)
-        plant = self.svm.plant_mask(left)
+        plant = self.svm.plant_mask_rectified(left_raw, self.rect.maps[0])  # classified before resampling
         t = _tick(timings, "segment", t)
         P = self.points_map(checked)
         valid = np.isfinite(P[..., 2])

@@ -35,10 +35,12 @@ def accuracy(mask: np.ndarray, truth: np.ndarray) -> float:
 #
 # Soil / plant by a support vector machine on the six RGB + HSV components of a pixel (paper 000:
 # 98.5 %), then the 5x5 median filter. The kernel is not given in the paper: an RBF SVM is trained on
-# simulator-labelled pixels, then evaluated once on every colour of a 64-level-per-channel RGB grid,
+# simulator-labelled pixels, then evaluated once on every colour of a 128-level-per-channel RGB grid,
 # so that at run time the classifier is a table look-up (HSV is a function of RGB, so the table is
-# the SVM up to the 4 DN quantisation): ~10 ms for a 1280x1024 image instead of minutes of kernel
-# sums. The excess-green index with Otsu's threshold is the baseline. The 3-class soil / leaf /
+# the SVM up to the 2 DN quantisation): ~10 ms for a 1280x1024 image instead of minutes of kernel
+# sums. It classifies the camera's own pixels; the mask is then warped into the rectified frame
+# (plant_mask_rectified), since bilinear rectification mixes leaf and soil colours at every edge.
+# The excess-green index with Otsu's threshold is the baseline. The 3-class soil / leaf /
 # spike variant (paper 000 at flowering: 99.8 %) adds the height below the canopy's 95th
 # percentile and two 7x7 texture features, and combines three binary classifiers by
 # Error-Correcting Output Codes (one-vs-one code, as paper 000): RBF kernels approximated by a
@@ -53,7 +55,7 @@ from pathlib import Path
 MODEL_DIR = Path(__file__).with_name("models")
 SVM_MODEL = MODEL_DIR / "segment_svm.json"
 THREE_CLASS_MODEL = MODEL_DIR / "segment_3class.json"
-LUT_BITS = 6  # levels per channel = 2**LUT_BITS
+LUT_BITS = 7  # levels per channel = 2**LUT_BITS: 2 DN cells (at 4 DN the best colour table loses ~0.4 %)
 SOIL, LEAF, SPIKE_CLASS = 0, 1, 2  # 3-class output values
 MEDIAN_KSIZE = 5
 
@@ -78,13 +80,20 @@ def excess_green_mask(rgb: np.ndarray, median_ksize: int = MEDIAN_KSIZE) -> np.n
     return cv2.medianBlur(m, median_ksize) > 0
 
 
-def _lut_colours() -> np.ndarray:
+def _lut_colours(bits: int = LUT_BITS) -> np.ndarray:
     """(levels^3, 3) uint8 centre colour of every table cell, index r * L^2 + g * L + b."""
-    levels = 1 << LUT_BITS
+    levels = 1 << bits
     step = 256 // levels
     c = (np.arange(levels) * step + step // 2).astype(np.uint8)
     r, g, b = np.meshgrid(c, c, c, indexing="ij")
     return np.stack([r.ravel(), g.ravel(), b.ravel()], axis=1)
+
+
+def remap_mask(mask: np.ndarray, maps) -> np.ndarray:
+    """A mask of the raw image in the rectified frame: nearest neighbour (as the simulator's labels are
+    warped), outside the source image False."""
+    m1, m2 = maps
+    return cv2.remap(np.asarray(mask, np.uint8), m1, m2, cv2.INTER_NEAREST) > 0
 
 
 @dataclass
@@ -96,14 +105,22 @@ class SvmSegmenter:
     median_ksize: int = MEDIAN_KSIZE
 
     def plant_mask(self, rgb: np.ndarray) -> np.ndarray:
-        shift = 8 - LUT_BITS
-        q = (np.asarray(rgb, np.uint8) >> shift).astype(np.intp)
-        m = self.table[q[..., 0], q[..., 1], q[..., 2]]
+        bits = int(np.log2(self.table.shape[0]))
+        q = np.asarray(rgb, np.uint8) >> (8 - bits)
+        idx = (q[..., 0].astype(np.int32) << (2 * bits)) | (q[..., 1].astype(np.int32) << bits) | q[..., 2]
+        m = self.table.ravel()[idx]
         return cv2.medianBlur(m.astype(np.uint8) * 255, self.median_ksize) > 0 if self.median_ksize > 1 else m
+
+    def plant_mask_rectified(self, raw_rgb: np.ndarray, maps) -> np.ndarray:
+        """Classify the camera's own pixels, then warp the mask (nearest) into the rectified frame: bilinear
+        rectification blends leaf and soil colours at every edge into colours neither has (at 1280x1024
+        ~13 % of the pixels lie on an edge), which costs ~1.3 % accuracy when classified after it."""
+        return remap_mask(self.plant_mask(raw_rgb), maps)
 
     @classmethod
     def train(cls, rgb_pixels: np.ndarray, is_plant: np.ndarray, n_pixels: int = 10_000, seed: int = 0,
-              C: float = 10.0, info: dict | None = None) -> "SvmSegmenter":
+              C: float = 10.0, gamma: float | str = "scale", lut_bits: int = LUT_BITS,
+              info: dict | None = None) -> "SvmSegmenter":
         """Fit on n_pixels drawn from the labelled pixels (70 % training, 30 % validation, as paper 000)."""
         from sklearn.svm import SVC
 
@@ -113,11 +130,13 @@ class SvmSegmenter:
         pick = rng.choice(len(y), min(n_pixels, len(y)), replace=False)
         X, y = rgb_hsv_features(rgb_pixels[pick]), y[pick]
         n_train = int(0.7 * len(y))
-        svm = SVC(kernel="rbf", C=C, gamma="scale").fit(X[:n_train], y[:n_train])
+        svm = SVC(kernel="rbf", C=C, gamma=gamma).fit(X[:n_train], y[:n_train])
         validation = float((svm.predict(X[n_train:]) == y[n_train:]).mean())
-        levels = 1 << LUT_BITS
-        table = svm.predict(rgb_hsv_features(_lut_colours())).astype(bool).reshape(levels, levels, levels)
-        meta = {"kind": "svm_rgb_hsv_lut", "lut_bits": LUT_BITS, "kernel": "rbf", "C": C, "gamma": "scale",
+        levels = 1 << lut_bits
+        colours = rgb_hsv_features(_lut_colours(lut_bits))
+        table = np.concatenate([svm.decision_function(colours[s:s + 262144]) > 0
+                                for s in range(0, len(colours), 262144)]).reshape(levels, levels, levels)
+        meta = {"kind": "svm_rgb_hsv_lut", "lut_bits": lut_bits, "kernel": "rbf", "C": C, "gamma": gamma,
                 "features": ["R", "G", "B", "H", "S", "V"], "train_pixels": n_train,
                 "validation_pixels": len(y) - n_train, "validation_accuracy": validation,
                 "support_vectors": int(svm.support_vectors_.shape[0]), **(info or {})}
@@ -161,9 +180,9 @@ def texture_features(gray: np.ndarray, window: int = 7) -> tuple[np.ndarray, np.
     return mean, mean_sq - 2 * g * mean + g * g
 
 
-def three_class_features(rgb: np.ndarray, height_map: np.ndarray) -> np.ndarray:
+def three_class_features(rgb: np.ndarray, height_map: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
     """(H*W, 9): RGB, HSV, P95 of the heights minus the pixel's height (pixels without a height get the
-    median), and the two texture features."""
+    median), and the two texture features; index: only these flat pixel indices (len(index), 9)."""
     h = np.asarray(height_map, np.float32)
     finite = np.isfinite(h)
     p95 = float(np.percentile(h[finite], 95)) if finite.any() else 0.0
@@ -171,8 +190,11 @@ def three_class_features(rgb: np.ndarray, height_map: np.ndarray) -> np.ndarray:
     offset = p95 - np.where(finite, h, fill)
     gray = cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
     t1, t2 = texture_features(gray)
-    return np.concatenate([rgb_hsv_features(rgb), offset.reshape(-1, 1), t1.reshape(-1, 1), t2.reshape(-1, 1) * 10],
-                          axis=1).astype(np.float32)
+    px = np.asarray(rgb, np.uint8).reshape(-1, 3)
+    cols = [offset.ravel(), t1.ravel(), t2.ravel() * 10]
+    if index is not None:
+        px, cols = px[index], [c[index] for c in cols]
+    return np.concatenate([rgb_hsv_features(px), np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
 
 @dataclass
@@ -189,14 +211,22 @@ class ThreeClassSegmenter:
     info: dict | None = None
     median_ksize: int = MEDIAN_KSIZE
 
-    def decision(self, X: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+    def decision(self, X: np.ndarray, chunk: int = 16_384) -> np.ndarray:
         out = np.empty((len(X), len(self.pairs)), np.float32)
         C = self.components.astype(np.float32)
         cn = (C * C).sum(axis=1)
-        for s in range(0, len(X), chunk):
+        m2C = -2 * C.T
+        W = self.weights.astype(np.float32)
+        g = np.float32(-self.gamma)
+        for s in range(0, len(X), chunk):  # chunks that stay in cache; in place
             Z = ((X[s:s + chunk] - self.mean) / self.scale).astype(np.float32)
-            d2 = (Z * Z).sum(axis=1)[:, None] + cn[None, :] - 2 * Z @ C.T
-            out[s:s + chunk] = np.exp(-self.gamma * np.maximum(d2, 0)) @ self.weights.astype(np.float32) + self.bias
+            d2 = Z @ m2C
+            d2 += cn
+            d2 += (Z * Z).sum(axis=1)[:, None]
+            np.maximum(d2, 0, out=d2)
+            d2 *= g
+            np.exp(d2, out=d2)
+            out[s:s + chunk] = d2 @ W + self.bias
         return out
 
     def predict_features(self, X: np.ndarray) -> np.ndarray:
@@ -213,22 +243,42 @@ class ThreeClassSegmenter:
                stride: int = 1) -> np.ndarray:
         """HxW uint8 class map (SOIL, LEAF, SPIKE_CLASS), median filtered.
 
-        where: classify only these pixels (the rest is SOIL), e.g. the 2-class plant mask; stride: classify
-        every stride-th pixel of each row and column and give the others their nearest result (the kernel
-        sums cost ~3 us a pixel; spikes span thousands of pixels)."""
+        where: the plant mask (e.g. the 2-class SVM's): the rest is SOIL, these pixels are LEAF or SPIKE (the
+        median filter applied to the spike indicator) even where the 3 classes would say soil; stride: classify
+        every stride-th pixel of each row and column, give the others their nearest result (the kernel sums
+        cost ~1 us a pixel; spikes span thousands of pixels), then classify every pixel next to a change of
+        the coarse classes."""
         h, w = rgb.shape[:2]
-        feats = three_class_features(rgb, height_map).reshape(h, w, -1)
+        flat = np.arange(h * w).reshape(h, w)
+
+        def classify(sel: np.ndarray) -> np.ndarray:  # features of the selected pixels only
+            return self.predict_features(three_class_features(rgb, height_map, flat[sel] if sel.shape == (h, w)
+                                                              else sel))
+
         grid = np.ones((h, w), bool) if where is None else np.asarray(where, bool)
         small = np.full(grid[::stride, ::stride].shape, SOIL, np.uint8)
         pick = grid[::stride, ::stride]
-        small[pick] = self.predict_features(feats[::stride, ::stride][pick])
+        small[pick] = classify(flat[::stride, ::stride][pick])
         lab = small if stride == 1 else np.repeat(np.repeat(small, stride, axis=0), stride, axis=1)[:h, :w]
+        if stride > 1:  # where the coarse classes change, every pixel is classified (the errors are there)
+            k = np.ones((3, 3), np.uint8)
+            coarse = small if where is None else np.where(pick, small, LEAF).astype(np.uint8)  # plant edges: settled
+            mixed = cv2.dilate(coarse, k) != cv2.erode(coarse, k)
+            near = np.repeat(np.repeat(mixed, stride, axis=0), stride, axis=1)[:h, :w] & grid
+            lab = lab.copy()
+            lab[near] = classify(near)
         lab = np.ascontiguousarray(np.where(grid, lab, SOIL).astype(np.uint8))
-        return cv2.medianBlur(lab, self.median_ksize) if self.median_ksize > 1 else lab
+        if where is None:
+            return cv2.medianBlur(lab, self.median_ksize) if self.median_ksize > 1 else lab
+        # inside a given plant mask the soil / plant question is settled: leaf or spike, median filtered
+        spike = lab == SPIKE_CLASS
+        if self.median_ksize > 1:
+            spike = cv2.medianBlur(spike.astype(np.uint8), self.median_ksize) > 0
+        return np.where(grid, np.where(spike, SPIKE_CLASS, LEAF), SOIL).astype(np.uint8)
 
     @classmethod
     def train(cls, X: np.ndarray, y: np.ndarray, n_pixels: int = 5000, n_components: int = 100, C: float = 10.0,
-              seed: int = 0, info: dict | None = None) -> "ThreeClassSegmenter":
+              seed: int = 0, gamma: float | None = None, info: dict | None = None) -> "ThreeClassSegmenter":
         """Fit on n_pixels of features (three_class_features) and classes (70 % / 30 % as paper 000)."""
         from sklearn.kernel_approximation import Nystroem
         from sklearn.svm import LinearSVC
@@ -239,7 +289,7 @@ class ThreeClassSegmenter:
         n_train = int(0.7 * len(y))
         mean, scale = X[:n_train].mean(axis=0), X[:n_train].std(axis=0) + 1e-9
         Z = (X - mean) / scale
-        gamma = 1.0 / Z.shape[1]
+        gamma = 1.0 / Z.shape[1] if gamma is None else float(gamma)  # of the standardised features
         ny = Nystroem(gamma=gamma, n_components=min(n_components, n_train), random_state=seed).fit(Z[:n_train])
         F = ny.transform(Z)
         weights, bias = [], []

@@ -61,8 +61,26 @@ def test_shipped_three_class_against_simulator_labels(renders):
     spikes = truth == segment.SPIKE_CLASS
     assert (lab[spikes] == segment.SPIKE_CLASS).mean() > 0.8  # recall
     assert (truth[lab == segment.SPIKE_CLASS] == segment.SPIKE_CLASS).mean() > 0.8  # precision
-    fast = three.labels(r["rgb"], r["heights"], where=L.is_plant(r["labels"]), stride=2)
-    assert (fast == truth).mean() > 0.92
+    plant = L.is_plant(r["labels"])
+    fast = three.labels(r["rgb"], r["heights"], where=plant, stride=2)
+    assert (fast == truth).mean() > 0.95
+    assert np.array_equal(fast != segment.SOIL, plant)  # inside a given plant mask only leaf / spike remain
+    full = three.labels(r["rgb"], r["heights"], where=plant, stride=1)
+    assert (fast != full).mean() < 0.002  # coarse classes, every pixel near their changes classified
+
+
+def test_mask_warped_nearest_like_the_labels():
+    """The pipeline classifies the camera's pixels and warps the mask as the truth labels are warped."""
+    mask = np.zeros((30, 40), bool)
+    mask[10:20, 5:15] = True
+    ys, xs = np.mgrid[0:30, 0:40].astype(np.float32)
+    shifted = segment.remap_mask(mask, (xs + 3.4, ys))  # the rectified pixel (x, y) samples raw (x + 3.4, y)
+    assert np.array_equal(shifted[:, :37], mask[:, 3:40]) and not shifted[:, 37:].any()  # outside: not plant
+    img = np.full((30, 40, 3), (110, 80, 60), np.uint8)  # soil with a band of leaf (no corners for the median)
+    img[10:20] = (40, 120, 30)
+    expect = np.zeros((30, 40), bool)
+    expect[10:20, :37] = True
+    assert np.array_equal(segment.SvmSegmenter.load().plant_mask_rectified(img, (xs + 3.4, ys)), expect)
 
 
 @pytest.mark.slow

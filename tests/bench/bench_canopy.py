@@ -9,7 +9,10 @@ ground by RANSAC). Seeds 0..9 are not among the segmentation models' training se
 Errors are against the truth over the left camera's footprint (hil_sim/canopy.py): all leaves for
 leaf area, LAI and tilt (hidden ones included); `*_visible_*` figures compare the Delaunay method
 with the leaf surface the camera can see. Segmentation accuracy counts every pixel of the
-rectified left image against the simulator's labels. A last run sways one plot in a 5 m/s wind and
+rectified left image against the simulator's labels warped into it (nearest); the pipeline
+classifies the camera's own pixels and warps its mask the same way (`svm_after_rectification`:
+the same SVM on the bilinearly rectified image, for comparison; the ExG baseline is run like the
+pipeline's SVM). PHENORIG_BENCH_CANOPY_NO_WIND=1 skips the wind run. A last run sways one plot in a 5 m/s wind and
 measures it 5 times 15 s apart (paper 000's repeatability protocol): the CV of LAI and MTA.
 
 Paper 000's figures for comparison: MTA by local plane fits 3.5-4 deg MAE (lab, 1280x1024),
@@ -21,6 +24,7 @@ after an exponential calibration; spike-top height RMSE 0.016 m; segmentation 98
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -64,7 +68,7 @@ def run() -> list[dict]:
     from protocol import labels as L
 
     errs: dict[str, list] = {}
-    seg = {"svm": [], "exg": [], "3class": []}
+    seg = {"svm": [], "svm_after_rectification": [], "exg": [], "3class": []}
     t_render, t_analysis, saturated = [], [], []
 
     def add(name, measured, truth):
@@ -99,8 +103,10 @@ def run() -> list[dict]:
         if "spike_top_height" in truth and "spike_top_height" in tr:
             add("spike_top_height", tr["spike_top_height"][0], truth["spike_top_height"])
         labels = out.left.labels
-        seg["svm"].append(segmentation_accuracy(res["mask"], labels, rect))
-        seg["exg"].append(segmentation_accuracy(segment.excess_green_mask(res["left"]), labels, rect))
+        seg["svm"].append(segmentation_accuracy(res["mask"], labels, rect))  # classified raw, warped nearest
+        seg["svm_after_rectification"].append(segmentation_accuracy(analyzer.svm.plant_mask(res["left"]), labels, rect))
+        seg["exg"].append(segmentation_accuracy(segment.remap_mask(segment.excess_green_mask(out.left.image),
+                                                                   rect.maps[0]), labels, rect))
         if c["spikes"] and res["classes"] is not None:
             (m1, m2), _ = rect.maps
             t3 = segment.three_class_truth(cv2.remap(labels, m1, m2, cv2.INTER_NEAREST))
@@ -135,22 +141,23 @@ def run() -> list[dict]:
     fig("canopy_render_seconds_per_pair", np.mean(t_render), "s")
     fig("canopy_analysis_seconds_per_pair", np.mean(t_analysis), "s", "0.8 s (disparity alone)")
 
-    # wind: one plot measured 5 times 15 s apart in a 5 m/s wind
-    scene = C.CanopyScene.generate(3, wind_m_s=5.0, lai=2.0)
-    rig = C.nadir_rig(*SIZE, scene.params["camera_height_m"])
-    scene.footprint_rig = rig
-    analyzer = CanopyPairAnalyzer(Rectifier.from_calibration(rig.calibration))
-    lai, mta, lai_t = [], [], []
-    for k in range(5):
-        t_s = 15.0 * k
-        out = render_pair(scene, rig, 350.0, 100 + k, t_s=t_s)
-        tr = analyzer.analyze(out.left.image, out.right.image)["traits"]
-        lai.append(tr["lai"][0])
-        mta.append(tr["mean_tilt_angle"][0])
-        lai_t.append(scene.truth(t_s)["lai"])
-    fig("canopy_lai_wind_cv", 100 * np.std(lai) / np.mean(lai), "%", PAPER["lai_wind_cv"])
-    fig("canopy_lai_wind_truth_cv", 100 * np.std(lai_t) / np.mean(lai_t), "%")
-    fig("canopy_mean_tilt_angle_wind_cv", 100 * np.std(mta) / np.mean(mta), "%", "< 1.5 % (Delaunay, field)")
+    if not os.environ.get("PHENORIG_BENCH_CANOPY_NO_WIND"):  # e.g. segmentation work: skip the 5 wind pairs
+        # wind: one plot measured 5 times 15 s apart in a 5 m/s wind
+        scene = C.CanopyScene.generate(3, wind_m_s=5.0, lai=2.0)
+        rig = C.nadir_rig(*SIZE, scene.params["camera_height_m"])
+        scene.footprint_rig = rig
+        analyzer = CanopyPairAnalyzer(Rectifier.from_calibration(rig.calibration))
+        lai, mta, lai_t = [], [], []
+        for k in range(5):
+            t_s = 15.0 * k
+            out = render_pair(scene, rig, 350.0, 100 + k, t_s=t_s)
+            tr = analyzer.analyze(out.left.image, out.right.image)["traits"]
+            lai.append(tr["lai"][0])
+            mta.append(tr["mean_tilt_angle"][0])
+            lai_t.append(scene.truth(t_s)["lai"])
+        fig("canopy_lai_wind_cv", 100 * np.std(lai) / np.mean(lai), "%", PAPER["lai_wind_cv"])
+        fig("canopy_lai_wind_truth_cv", 100 * np.std(lai_t) / np.mean(lai_t), "%")
+        fig("canopy_mean_tilt_angle_wind_cv", 100 * np.std(mta) / np.mean(mta), "%", "< 1.5 % (Delaunay, field)")
 
     print("   trait / our error / paper 000")
     for f in figures:
