@@ -42,7 +42,8 @@ class GroundPlane:
         return a / np.linalg.norm(a)
 
 
-def _trimmed_range(values: np.ndarray, ignore_extremes: int) -> tuple[float, float]:
+def trimmed_range(values: np.ndarray, ignore_extremes: int) -> tuple[float, float]:
+    """(lowest, highest) of the values, skipping the ignore_extremes lowest and highest."""
     v = np.asarray(values, float)
     k = int(ignore_extremes)
     if len(v) <= 2 * k + 1:
@@ -54,12 +55,12 @@ def _trimmed_range(values: np.ndarray, ignore_extremes: int) -> tuple[float, flo
 def plant_height(points: np.ndarray, ground: GroundPlane, ignore_extremes: int = 5) -> float:
     """Height of the plant's top above the ground (paper 001: X_min := X_ground), skipping the
     ``ignore_extremes`` highest points (strays that survived the outlier filter)."""
-    return _trimmed_range(ground.height(points), ignore_extremes)[1]
+    return trimmed_range(ground.height(points), ignore_extremes)[1]
 
 
 def plant_width(points: np.ndarray, ground: GroundPlane, along=(1.0, 0.0, 0.0), ignore_extremes: int = 5) -> float:
     """Extent across the row (paper 001's PPW = Z_max - Z_min, Z from the camera to the row)."""
-    lo, hi = _trimmed_range(np.asarray(points, float) @ ground.across(along), ignore_extremes)
+    lo, hi = trimmed_range(np.asarray(points, float) @ ground.across(along), ignore_extremes)
     return hi - lo
 
 

@@ -3,10 +3,18 @@
 A pass is many distance-triggered pairs; each plant is in several of them.
 Choice: every pair is analysed on its own and each plant's traits are taken
 from the pair where it is seen whole and most centred (paper 002 works per
-image too). Pairs are not merged into one row cloud: the leaves sway between
-pairs (0.13 s apart at 1.5 m/s), so a merged cloud would blur them, and the
-odometry is good to centimetres, coarser than a stem. The odometry is used to
-recognise the same plant in different pairs (stem position along the row =
+image too), except what one side view cannot see whole: the top and the
+edges across the row do not depend on where along the row the head was, so
+height and width combine all the pairs that see the plant whole (a top hidden
+behind leaves in one view shows in another; the single most extreme view is
+skipped, it may hold a neighbour's leaf); the hull volume is that of the
+plant's points from all those pairs, each moved so its stem meets the chosen
+view's stem (the stem does not sway: a per-pair rigid correction finer than
+the odometry), and the surface area is the chosen view's mesh area scaled by
+the share of 1 cm voxels the other views add. The leaves sway between pairs
+(0.13 s apart at 1.5 m/s), so merged views blur them a little: the leaf traits
+stay per view. The odometry (good to centimetres, coarser than a stem) is used
+to recognise the same plant in different pairs (stem position along the row =
 position in the head's frame + the pair's ``distance_m``).
 
 Per pair (paper 001's preprocessing, in its order): rectify, SGBM, reproject
@@ -15,7 +23,8 @@ z up, y from the camera path to the row); background row removed by horizontal
 distance (paper 001: Z < 2.0 m, the midpoint between the front and the first
 background row; here ``background_cut_m``); 1 cm voxel grid; RANSAC ground
 plane (normal within 20 deg of vertical, 3 cm inliers) removed; statistical
-outliers (50 neighbours, 1 sigma); Euclidean clusters (5 cm, at least 400
+outliers (50 neighbours, 1 sigma; rejected voxels that continue the kept
+cloud voxel by voxel, thin leaf tips, are grown back); Euclidean clusters (5 cm, at least 400
 voxels). Plants along the row: stems are found as tall vertical columns of
 points just above the ground (a RANSAC line each), and every voxel goes to
 the stem it reaches by the shortest path through the cloud (geodesic
@@ -69,6 +78,8 @@ class RowSettings:
     ground_max_tilt_deg: float = 20.0  # paper 001
     sor_neighbours: int = 50  # paper 001
     sor_std_ratio: float = 1.0  # paper 001
+    sor_regrow_m: float = 0.018  # outlier-rejected voxels this close to a kept one come back (a 1 cm grid's diagonal)
+    sor_regrow_steps: int = 12  # ... repeatedly: a thin leaf tip is sparse, not stray; a floating stray stays out
     cluster_tolerance_m: float = 0.05  # paper 001
     min_cluster_voxels: int = 400  # paper 001
     stem_band_m: tuple = (0.04, 0.30)  # heights where stems are looked for
@@ -96,6 +107,9 @@ class RowSettings:
     colour_mask: bool = True  # plant pixels must be plant-coloured (analysis.segment's HSV window)
     min_intensity: float = 12.0  # pixels darker than this (5x5 mean, grey levels) are unlit background: no points
     leaf_merge_m: float = 0.01  # measurements of one plant's collars closer than this in height are one leaf
+    views_skip_highest: int = 1  # plant height and width over a plant's whole views: skip this many extreme views
+    hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
+    area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one
 
 
 # ---------------------------------------------------------------- keypoints
@@ -205,6 +219,7 @@ class PlantView:
     traits: dict  # trait -> value (SI)
     stem_radius: float
     stem_line: row.Line3D
+    across_m: tuple | None = None  # (nearest, farthest) extent across the row of its points (trimmed), whole views
 
 
 @dataclass
@@ -281,7 +296,8 @@ class RowPairProcessor:
         if len(pts) == 0:
             return idx, np.zeros(0, np.int64), np.zeros((0, 3)), ground
         vox_of, V = voxelize(pts, s.voxel_m)
-        keep_v = cloud.statistical_outlier_mask(V, s.sor_neighbours, s.sor_std_ratio)
+        keep_v = regrow(V, cloud.statistical_outlier_mask(V, s.sor_neighbours, s.sor_std_ratio), s.sor_regrow_m,
+                        s.sor_regrow_steps)
         sel = np.flatnonzero(keep_v)
         labels = cloud.euclidean_clusters(V[sel], s.cluster_tolerance_m, min_size=s.min_cluster_voxels)
         keep_v[sel[labels < 0]] = False
@@ -540,7 +556,9 @@ class RowPairProcessor:
                 plants.append(None)
                 continue
             tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem)
-            plants.append(PlantView(float(stem_point_at(stem, ground, 0.1)[0]), centring, whole, tr, radius, stem))
+            across = row.trimmed_range(P.reshape(-1, 3)[own] @ ground.across(), 5) if whole else None
+            plants.append(PlantView(float(stem_point_at(stem, ground, 0.1)[0]), centring, whole, tr, radius, stem,
+                                    across))
         t = _tick(timings, "plant_traits", t)
         leaves = []
         if self.keypoints is not None:
@@ -595,6 +613,27 @@ def stem_axis(front: row.Line3D, radius: float, origin: np.ndarray) -> row.Line3
     away = away - (away @ e) * e
     away /= np.linalg.norm(away)
     return row.Line3D(front.point + radius * away, e, front.inliers, front.score)
+
+
+def regrow(V: np.ndarray, keep: np.ndarray, radius: float, steps: int) -> np.ndarray:
+    """The kept mask grown back over rejected voxels within radius of a kept one, up to steps times.
+
+    The statistical outlier filter (paper 001: 50 neighbours, 1 sigma) rejects what is sparse: SGBM strays, but
+    also the thin, upright leaf tips at the top of a plant, whose 1 cm voxels form a chain one voxel wide. Those
+    continue the kept blade voxel by voxel; a stray floats clear of it and stays out.
+    """
+    keep = np.asarray(keep, bool).copy()
+    out = np.flatnonzero(~keep)
+    if not len(out) or not keep.any() or steps <= 0:
+        return keep
+    near = cKDTree(V[out]).sparse_distance_matrix(cKDTree(V), radius, output_type="coo_matrix")
+    adj = coo_matrix((np.ones(len(near.row)), (near.row, near.col)), shape=(len(out), len(V))).tocsr()
+    for _ in range(steps):
+        back = (adj @ keep.astype(float) > 0) & ~keep[out]
+        if not back.any():
+            break
+        keep[out[back]] = True
+    return keep
 
 
 def voxel_normals(V: np.ndarray, k: int = 12) -> np.ndarray:
@@ -736,12 +775,17 @@ def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -
 
 PLANT_METHODS = {
     "plant_height": ("m", ("paper 001 PPH: top of the plant's points above the RANSAC ground plane (5 extreme points "
-                           "skipped), from the pair where the plant is whole and most centred")),
+                           "skipped) in each pair that sees the plant whole; the highest of those views after skipping "
+                           "the highest one (with 4 or more views)")),
     "plant_width": ("m", ("paper 001 PPW: extent across the row (horizontal, perpendicular to travel) of the plant's "
-                          "points, one side seen")),
-    "convex_hull_volume": ("m3", "Qhull convex hull of the plant's points and its stem's foot on the ground"),
+                          "points (5 extreme points skipped), nearest and farthest edge each over the pairs that see "
+                          "the plant whole (the most extreme view skipped with 4 or more); one side seen")),
+    "convex_hull_volume": ("m3", ("Qhull convex hull of the plant's points and its stem's foot on the ground; with "
+                                  "several whole views, of its points from all of them aligned on its stem (if larger)")),
     "surface_area": ("m2", ("paper 001 PSA: moving-least-squares smoothing (k=24 planes) then a mesh over the image "
-                            "grid (2 px), depth jumps cut; stem triangles counted twice (one side of the cylinder seen)")),
+                            "grid (2 px), depth jumps cut; stem triangles counted twice (one side of the cylinder seen); "
+                            "with several whole views, scaled by the share of 1 cm voxels the other views (aligned on "
+                            "its stem) add")),
     "stem_diameter": ("m", ("paper 001's image width scaled by distance, automated: the stem's plant-coloured "
                             "silhouette on the image rows 5-15 cm above the ground (median half-width per side), "
                             "radius = distance of the edge rays to the stem axis")),
@@ -764,7 +808,20 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
         if whole:  # plant traits only from a view that shows all of the plant
             _, i, k = min(whole)
             pv = results[i].plants[k]
-            for trait, value in pv.traits.items():
+            values = dict(pv.traits)
+            views = [results[j].plants[q] for _, j, q in whole]
+            values["plant_height"] = _extreme([v.traits["plant_height"] for v in views], s.views_skip_highest)
+            values["plant_width"] = (_extreme([v.across_m[1] for v in views], s.views_skip_highest)
+                                     + _extreme([-v.across_m[0] for v in views], s.views_skip_highest))
+            if len(views) > 1 and (s.hull_from_views or s.area_from_views):
+                merged, own = _merged_points(results, whole, pv, i, k)
+                if s.hull_from_views and len(merged) >= 4:
+                    values["convex_hull_volume"] = max(values["convex_hull_volume"], row.convex_hull_volume(merged))
+                if s.area_from_views and len(own):
+                    gain = len(np.unique(np.floor(merged / s.voxel_m).astype(np.int64), axis=0)) / len(
+                        np.unique(np.floor(own / s.voxel_m).astype(np.int64), axis=0))
+                    values["surface_area"] *= max(1.0, gain)
+            for trait, value in values.items():
                 unit, method = PLANT_METHODS[trait]
                 measured.append(Trait(name, trait, float(value), unit, method))
             tp = _truth_plant(pair_truths.get(results[i].sequence), pv.x_head)
@@ -791,6 +848,32 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             if tl is not None:
                 truth[lname] = {"leaf_angle": tl["leaf_angle_deg"], "node_height": tl["node_height"]}
     return measured, truth
+
+
+def _merged_points(results, whole, ref: PlantView, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the plant's points from all its whole views, each moved so its stem meets ref's; ref's own points).
+
+    The stem is the per-pair rigid correction: it does not sway, and its position in each pair's head frame
+    places that pair along the row better than the odometry's centimetres."""
+    pts, own = [], np.zeros((0, 3))
+    for _, j, q in whole:
+        r, pv = results[j], results[j].plants[q]
+        if r.points is None:
+            continue
+        shift = np.array([ref.x_head - pv.x_head, ref.stem_line.point[1] - pv.stem_line.point[1], 0.0])
+        pts.append(r.points[r.point_plant == q] + shift)
+        if (j, q) == (i, k):
+            own = pts[-1]
+    return (np.concatenate(pts) if pts else np.zeros((0, 3))), own
+
+
+def _extreme(values: list[float], skip: int) -> float:
+    """The highest value after skipping the ``skip`` highest, with 4 or more values (3 or fewer: the highest).
+
+    Each view sees the plant from a different place along the row, so its top (or far edge) may hide behind
+    leaves in one view and show in another, while one view's segmentation may give it a neighbour's leaf."""
+    v = sorted(values, reverse=True)
+    return float(v[min(skip, (len(v) - 1) // 3)])  # 1-3 values: none skipped; 4-6: up to 1
 
 
 def _truth_plant(pt: dict | None, x_head: float, tol: float = 0.05) -> dict | None:

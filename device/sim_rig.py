@@ -73,7 +73,11 @@ class SimRig:
             from hil_sim.vehicle_twin import VehicleTwin
 
             self.can_channel = f"phenorig-sim-{os.getpid()}-{next(_channels)}"
-            self.vehicle = VehicleTwin(self.can_channel, speed_m_s=odo["speed_m_s"], seed=sim["seed"])
+            # Parked at the start of the row, its ECU already broadcasting (speed 0, the counter where it is),
+            # until a distance pass begins (start_pass): a pass built on a loaded machine would otherwise
+            # begin wherever the vehicle had got to meanwhile, past the end of a short simulated row.
+            self._pass_speed_m_s = float(odo["speed_m_s"])
+            self.vehicle = VehicleTwin(self.can_channel, speed_m_s=0.0, seed=sim["seed"])
             self._closers.append(self.vehicle.close)
         if config["usb"]["backend"] == "sim":
             from hil_sim.usb_twin import UsbTwinBackend, UsbTwinDevice
@@ -82,6 +86,13 @@ class SimRig:
                 UsbTwinDevice(d["vid"], d["pid"], d.get("serial") or None, "phenorig sim", d["name"],
                               bus=1, address=i + 2, port_numbers=(i + 1,))
                 for i, d in enumerate(config["usb"]["devices"])])
+
+    def start_pass(self) -> None:
+        """The driver sets off: the simulated vehicle drives at the configured speed from now on (called when a
+        distance-mode session starts; a second call changes nothing). Its distance counter is not reset, as on a
+        real tractor: the session records where it found the vehicle and counts its steps from there."""
+        if self.vehicle is not None and self.vehicle.speed_m_s == 0.0 and self._pass_speed_m_s > 0:
+            self.vehicle.set_speed(self._pass_speed_m_s)
 
     def _strobe_level(self) -> float:
         """The LEDs' dimming (0..1) as the controller twin drives its PWM outputs: the mean over its

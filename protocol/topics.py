@@ -95,6 +95,7 @@ SCHEMAS: dict[str, dict] = {
             "distance_m": {**_num, "description": "odometry distance travelled at the trigger (distance mode)"},
             "distance_step": {**_int, "description": "n: the n-th spacing of travel this pair answers (distance mode)"},
             "odometry_distance_m": {**_num, "description": "the last distance the odometry reported (distance mode)"},
+            "odometry_start_m": {**_num, "description": "the odometry's distance when the session began: distance_m counts from it (distance mode)"},
             "mode": _str,
             "controller_us": _int,
             "left_residual_ns": _int,

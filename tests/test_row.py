@@ -169,3 +169,50 @@ def test_segment_sampling_and_voxel_map():
     np.testing.assert_allclose(cent[vox], np.floor(p / 0.01) * 0.01 + 0.005, atol=0.005)
     for k in range(len(cent)):
         np.testing.assert_allclose(cent[k], p[vox == k].mean(axis=0))
+
+
+def test_regrow_brings_back_a_thin_tip_but_not_a_stray():
+    """The outlier filter rejects a leaf tip one voxel wide along with a stray; regrow returns the tip only."""
+    from analysis import cloud
+    from analysis.row_analysis import regrow
+
+    blade = box_points((0.0, 0.0, 0.0), (0.2, 0.2, 0.01), n=21)[:, :3]  # 1 cm grid, two layers deep
+    tip = np.stack([np.full(15, 0.1), np.full(15, 0.1), 0.02 + 0.01 * np.arange(15)], -1)  # 15 cm up, 1 voxel wide
+    stray = np.array([[0.1, 0.1, 0.40], [0.11, 0.1, 0.40]])
+    V = np.vstack([blade, tip, stray])
+    keep = cloud.statistical_outlier_mask(V, 50, 1.0)
+    is_tip = np.r_[np.zeros(len(blade), bool), np.ones(len(tip), bool), np.zeros(2, bool)]
+    assert not keep[is_tip].all() and not keep[-2:].any()  # the filter took (part of) the tip and the stray
+    grown = regrow(V, keep, 0.018, 20)
+    assert grown[is_tip].all() and not grown[-2:].any()
+    assert grown[keep].all()  # nothing kept is lost
+    assert not regrow(V, keep, 0.018, 3)[is_tip].all()  # a few steps grow a few voxels only
+
+
+def test_views_combine_to_the_highest_but_one_with_enough_views():
+    from analysis.row_analysis import _extreme
+
+    assert _extreme([0.5], 1) == 0.5
+    assert _extreme([0.5, 0.7, 0.6], 1) == 0.7  # 3 views: the highest
+    assert _extreme([0.5, 0.9, 0.6, 0.7], 1) == 0.7  # 4 views: one neighbour's leaf in one view does not count
+    assert _extreme([0.5, 0.9, 0.6, 0.7], 0) == 0.9
+
+
+def test_views_of_one_plant_merge_on_its_stem():
+    """Two pairs see the two halves of a box-shaped plant from head positions 0.2 m apart (and 1 cm off in y, as
+    a pair's pose error would put it): aligned on the stem, they make the whole box."""
+    from analysis.row_analysis import PairResult, PlantView, _merged_points
+
+    def view(x_stem, dy, half):
+        pts = box_points((-0.1, 0.0, 0.0), (0.1, 0.1, 0.5), n=11)
+        pts = pts[(pts[:, 0] <= 0) if half == 0 else (pts[:, 0] >= 0)] + [x_stem, dy, 0.0]
+        line = row.Line3D(np.array([x_stem, 0.05 + dy, 0.1]), np.array([0.0, 0.0, 1.0]), np.ones(2, bool), 1.0)
+        pv = PlantView(x_stem, abs(x_stem), True, {}, 0.01, line)
+        return PairResult(0, [pv], [], {}, pts, np.zeros(len(pts), int))
+
+    results = [view(0.1, 0.0, 0), view(-0.1, 0.01, 1)]
+    whole = [(0.1, 0, 0), (0.1, 1, 0)]
+    merged, own = _merged_points(results, whole, results[0].plants[0], 0, 0)
+    assert len(own) == len(results[0].points)
+    assert row.convex_hull_volume(merged) == pytest.approx(0.2 * 0.1 * 0.5, rel=1e-9)
+    assert row.convex_hull_volume(own) == pytest.approx(0.1 * 0.1 * 0.5, rel=1e-9)

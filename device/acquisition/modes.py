@@ -214,6 +214,7 @@ class DistanceRunner:
         before = dict(eng.pairer.counters)
         t0 = time.monotonic()
         fired, start, step, resumes = 0, None, 1, 0
+        getattr(getattr(eng.rig, "sim", None), "start_pass", lambda: None)()  # a simulated vehicle sets off now
         while not _limits_reached(plan, t0, fired, stop_event):
             if eng.pause_requested.is_set():  # the steps count on from where the vehicle is at resume
                 at_pause = self.distance_now()
@@ -237,7 +238,8 @@ class DistanceRunner:
                 time.sleep(self.POLL_S)
                 continue
             ticket = eng.queue_capture({"mode": "distance", "distance_m": round(estimate - start, 4),
-                                        "distance_step": step, "odometry_distance_m": round(reported - start, 4)})
+                                        "distance_step": step, "odometry_distance_m": round(reported - start, 4),
+                                        "odometry_start_m": round(start, 4)})
             try:
                 eng.trigger.fire()
                 fired += 1

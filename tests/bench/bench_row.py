@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 CMD = ".venv/bin/python -m tests.bench --only bench_row"
-N_PLANTS = 30
 
 # Paper figures the errors stand beside (papers-notes): 002 leaf angle MAE < 5 deg, node height MAE < 3.5 cm;
 # 001 stem diameter MAE 1.64 mm; 001 gives only correlations (R) for height, width, hull volume and surface area.
@@ -39,10 +38,9 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path):
     from device.rig import Rig
     from device.scan import run_scan
 
-    # The simulated vehicle drives from the moment the rig is built, so the pass starts wherever it has got to
-    # by the session's start (0.3 m to 3 m, with the machine's load); 30 plants (5.8 m of row) cover that.
-    cfg = config.load(config.builtin("sim-field")).with_values(
-        sim={"seed": seed, "width": width, "height": height, "n_plants": N_PLANTS})
+    # The simulated vehicle waits at the row's start until the distance pass begins (device/sim_rig.py), so the
+    # config's 12 plants (2.2 m of row) fill the 12 pairs' 2.4 m.
+    cfg = config.load(config.builtin("sim-field")).with_values(sim={"seed": seed, "width": width, "height": height})
     t0 = time.monotonic()
     with Rig(cfg) as rig:
         summary = run_scan(rig, out / "field.mcap")
