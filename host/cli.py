@@ -119,6 +119,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"phenorig {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # an output that cannot be written (a file where a folder should be, no permission, disk full)
+        if os.environ.get("PHENORIG_DEBUG"):
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"phenorig {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"phenorig {args.command}: interrupted", file=sys.stderr)
         return 130

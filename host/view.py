@@ -129,6 +129,9 @@ def main(args) -> int:
         raise ViewError(f"{path}: no such log file")
     url = None
     if args.save:
+        save = Path(args.save)
+        if save.is_dir() or not save.parent.is_dir():
+            raise UserError(f"{save}: cannot write the recording there ({'a folder' if save.is_dir() else 'no such folder'})")
         live = LiveRecording.to_file(args.save)
     elif os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
         live = LiveRecording.spawn_viewer()

@@ -13,6 +13,7 @@ import never leaves a half log under the name asked for, nor clobbers an existin
 
 from __future__ import annotations
 
+import errno
 import os
 import time
 from pathlib import Path
@@ -34,6 +35,8 @@ class LogWriter:
     def __init__(self, path: str | Path, chunk_size: int = 8 * MiB, compression: str = "lz4"):
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
+        if self.path.is_dir():
+            raise IsADirectoryError(errno.EISDIR, "is a folder, not a log file name", str(self.path))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.partial, "wb")  # noqa: SIM115 - closed in close()/abort()
         comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]

@@ -72,3 +72,18 @@ def test_info_and_recover_from_the_command_line(tmp_path):
 
 def test_info_of_a_missing_log(tmp_path):
     assert_one_line_error(phenorig("info", str(tmp_path / "none.mcap")), "none.mcap")
+
+
+def test_an_output_that_cannot_be_written_is_one_line(tmp_path):
+    """A file where the output folder should be, or a folder where a file should be: one line, no traceback."""
+    from tests.test_log_roundtrip import write_log
+
+    write_log(tmp_path / "a.mcap")
+    blocker = tmp_path / "blocker"
+    blocker.write_text("a file, not a folder")
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    assert_one_line_error(phenorig("analyze", str(tmp_path / "a.mcap"), "--out", str(blocker)), "blocker")
+    assert_one_line_error(phenorig("batch", str(tmp_path / "a.mcap"), "--out", str(blocker / "sub")), "blocker")
+    assert_one_line_error(phenorig("view", str(tmp_path / "a.mcap"), "--save", str(folder)), "folder")
+    assert_one_line_error(phenorig("view", str(tmp_path / "a.mcap"), "--save", str(blocker / "v.rrd")), "v.rrd")
