@@ -102,7 +102,6 @@ def test_indents():
 
 def test_mask_path_matches_polygon():
     """A rasterised leaf-like outline gives the polygon's traits within a pixel's worth."""
-    rng = np.random.default_rng(1)
     t = np.linspace(0, 2 * np.pi, 1500, endpoint=False)
     r = 0.025 * (1 + 0.25 * np.cos(3 * t))  # three lobes, sinuses 0.5 r deep
     outline = ls.Outline(np.column_stack([r * np.cos(t), 0.8 * r * np.sin(t)]), [circle(0.002, 200, (0.01, 0.0))])
@@ -117,7 +116,6 @@ def test_mask_path_matches_polygon():
     assert meas["aaic"] == pytest.approx(exact["aaic"], rel=0.1)
     assert meas["tni"] == exact["tni"] == 3 and meas["eni"] == exact["eni"]
     assert meas["adi"] == pytest.approx(exact["adi"], rel=0.03)
-    assert rng is not None
 
 
 def test_empty_mask_is_an_error():

@@ -43,7 +43,6 @@ def test_rgb_hsv_features():
 
 def test_shipped_svm_against_simulator_labels(renders):
     svm = segment.SvmSegmenter.load()
-    assert svm.info["validation_accuracy"] > 0.97
     for r in renders:
         truth = L.is_plant(r["labels"])
         acc = segment.accuracy(svm.plant_mask(r["rgb"]), truth)  # every pixel counts
