@@ -227,9 +227,7 @@ def _tick(timings: dict, name: str, t0: float) -> float:
 
 def segmentation_accuracy(mask: np.ndarray, labels_raw: np.ndarray, rect: Rectifier) -> float:
     """Rectified mask against the simulator's labels warped into the rectified frame, every pixel counted."""
-    (m1, m2), _ = rect.maps
-    truth = cv2.remap(labels_raw, m1, m2, cv2.INTER_NEAREST)
-    return segment.accuracy(mask, L.is_plant(truth))
+    return segment.accuracy(mask, L.is_plant(rect.rectify_left_labels(labels_raw)))
 
 
 def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySettings | None = None) -> Result:

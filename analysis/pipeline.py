@@ -104,16 +104,14 @@ class ViewProcessor:
         pts_plant = cloud.transform(pts, to_plant)
         colors = left[rows, cols]
         view_pts, colors = cloud.voxel_downsample(pts_plant, self.settings.view_voxel_m, colors)
-        labels = None
-        if "left_labels" in pair.truth:  # simulator truth: the true label of each point, for scoring only
-            import cv2
-
-            (m1, m2), _ = self.rect.maps
-            truth = cv2.remap(pair.truth["left_labels"], m1, m2, cv2.INTER_NEAREST)
+        labels = segmentation_accuracy = None
+        if "left_labels" in pair.truth:  # simulator truth: each point's true label and the mask's score, for scoring only
+            truth = self.rect.rectify_left_labels(pair.truth["left_labels"])
             labels = cloud.voxel_labels(pts_plant, self.settings.view_voxel_m, truth[rows, cols])
+            segmentation_accuracy = segment.accuracy(mask, L.is_plant(truth))
         _tick(timings, "reproject", t)
         return {"points": view_pts, "colors": colors, "labels": labels, "left": left, "disparity": disp,
-                "mask": mask, "origin": to_plant[:3, 3].copy()}
+                "mask": mask, "origin": to_plant[:3, 3].copy(), "segmentation_accuracy": segmentation_accuracy}
 
 
 def _tick(timings: dict, name: str, t0: float) -> float:
@@ -385,8 +383,8 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
     for pair in reader.pairs():
         view = proc.process(pair, timings)
         views.append({k: view[k] for k in ("points", "colors", "labels")})
-        if "left_labels" in pair.truth:
-            diag["segmentation_accuracy"].append(_segmentation_accuracy(view["mask"], pair, rect))
+        if view["segmentation_accuracy"] is not None:
+            diag["segmentation_accuracy"].append(view["segmentation_accuracy"])
         if rec:
             rec.log_view(n, pair, view)
         n += 1
@@ -513,15 +511,6 @@ def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict,
             ha, hb = true_leaves[sample_label[a]]["attach_height"], true_leaves[sample_label[b]]["attach_height"]
             out[sample] = {"internode_distance": abs(hb - ha)}
     return out
-
-
-def _segmentation_accuracy(mask: np.ndarray, pair: StereoPair, rect: Rectifier) -> float:
-    """Mask (rectified) against the simulator's labels warped into the rectified frame."""
-    import cv2
-
-    (m1, m2), _ = rect.maps
-    truth = cv2.remap(pair.truth["left_labels"], m1, m2, cv2.INTER_NEAREST)
-    return segment.accuracy(mask, L.is_plant(truth))
 
 
 def main(args) -> int:

@@ -555,8 +555,7 @@ def leaf_names(view: dict, pair: StereoPair, rect: Rectifier) -> list[str]:
     """Names of the pair's leaves: after the simulator's leaf they mostly cover, else by decreasing area."""
     leaves = view["leaves"]
     if "left_labels" in pair.truth:
-        (m1, m2), _ = rect.maps
-        truth = cv2.remap(pair.truth["left_labels"], m1, m2, cv2.INTER_NEAREST)
+        truth = rect.rectify_left_labels(pair.truth["left_labels"])
         names, taken = [], {}
         order = sorted(range(len(leaves)), key=lambda i: -leaves[i]["area"])
         result = [""] * len(leaves)
@@ -611,8 +610,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         if info.sim_truth is not None:
             truth.update(truth_by_sample(info.sim_truth, sample))
         if "left_labels" in pair.truth:
-            (m1, m2), _ = rect.maps
-            lab = cv2.remap(pair.truth["left_labels"], m1, m2, cv2.INTER_NEAREST)
+            lab = rect.rectify_left_labels(pair.truth["left_labels"])
             diag["segmentation_accuracy"].append(segment.accuracy(view["mask"], L.is_plant(lab)))
         pts = [analyzer.to_world(lf["points"]) for lf in view["leaves"]]
         cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]

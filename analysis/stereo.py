@@ -58,6 +58,12 @@ class Rectifier:
         (l1, l2), (r1, r2) = self.maps
         return (cv2.remap(left, l1, l2, cv2.INTER_LINEAR), cv2.remap(right, r1, r2, cv2.INTER_LINEAR))
 
+    def rectify_left_labels(self, labels: np.ndarray) -> np.ndarray:
+        """Per-pixel labels of the left camera (e.g. the simulator's) in the rectified frame; nearest
+        neighbour, since label values must not blend."""
+        (m1, m2), _ = self.maps
+        return cv2.remap(labels, m1, m2, cv2.INTER_NEAREST)
+
     def world_from_rectified(self) -> np.ndarray:
         """4x4: rectified-left frame -> world (needs the calibration's world_from_left)."""
         T = np.eye(4)

@@ -12,12 +12,26 @@ from pathlib import Path
 from websockets.sync.client import connect
 
 
+def free_port() -> int:
+    """A loopback TCP port nobody listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout_s=20.0, what="condition"):
+    """Poll predicate until true; AssertionError naming what after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
 def start_logger(cfg, directory: Path, **popen) -> tuple[subprocess.Popen, str]:
     """Start `phenorig logger` with cfg on a free loopback port; (process, ws:// url)."""
     (directory / "rig.toml").write_text(cfg.text)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "host.cli", "logger", "--config", str(directory / "rig.toml"),
                              "--bind", f"127.0.0.1:{port}", "--log-dir", str(directory / "logs")], **popen)
     return proc, f"ws://127.0.0.1:{port}/"

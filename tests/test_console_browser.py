@@ -31,25 +31,12 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="browser tests need
 
 from device.control_server import ControlServer  # noqa: E402
 from device.logger import LoggerService, read_temperatures  # noqa: E402
+from tests.logger_process import free_port, wait_for  # noqa: E402
 from tests.test_logger import sim_config  # noqa: E402
 
 pytestmark = pytest.mark.slow  # a browser, a rig and a console: about 35 s together
 
 TIMEOUT_MS = 20_000
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout_s=20.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 class Rig:

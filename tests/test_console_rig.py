@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 from device.control_server import ControlServer
 from device.logger import LoggerService
 from protocol import topics
-from tests.logger_process import Client
+from tests.logger_process import Client, wait_for
 from tests.test_logger import sim_config
 
 
@@ -27,14 +27,6 @@ def logger(tmp_path_factory):
     yield service, server
     server.stop()
     service.close()
-
-
-def wait_for(predicate, timeout_s=20.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 def messages(path, topic):
