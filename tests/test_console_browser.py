@@ -114,8 +114,8 @@ def page(browser, console, request):
     context.close()
     # A test that failed mid-session must not leave it running for the next one (Start would stay disabled).
     rig = request.getfixturevalue("rig")
-    if rig.service.engine is not None:
-        rig.service._stop_session()
+    if rig.service.session is not None:
+        rig.service.command("stop_session", {})
 
 
 def expect(locator):
@@ -222,7 +222,8 @@ def test_the_page_says_when_the_rig_drops_off_and_catches_up_when_it_returns(pag
     expect(page.locator("#link")).to_have_text("rig connected")
     page.select_option("#mode", "free_run")
     assert "start_session: done" in feedback_after(page, "start")
-    page.wait_for_function("state.health && state.health.session")  # the page has seen the session running
+    # the page has seen the session running (a health report from before the engine started has no count yet)
+    page.wait_for_function("state.health && state.health.session && state.health.session.pairs_done != null")
     engine = rig.service.engine
     rig.drop()
     try:
