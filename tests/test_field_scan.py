@@ -14,8 +14,10 @@ from protocol import topics
 
 
 def test_a_field_pass_shoots_every_spacing_along_the_row(tmp_path):
+    # half the field speed: a step that fires late (the simulator's render thread holds the interpreter
+    # on a loaded machine) is then half as far off, and the test checks the stepping, not the machine's load
     cfg = config.load(config.builtin("sim-field")).with_values(sim={"width": 320, "height": 256},
-                                                               plan={"pairs": 5})
+                                                               plan={"pairs": 5}, odometry={"speed_m_s": 0.75})
     assert cfg["plan"]["mode"] == "distance" and cfg["sim"]["scene"] == "field"
     with Rig(cfg) as rig:
         summary = run_scan(rig, tmp_path / "field.mcap")
