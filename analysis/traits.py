@@ -272,9 +272,10 @@ class LeafTest(NamedTuple):
     piece 5 times as long as thick already 0.97, hence 0.95. ``position``:
     centroid above this fraction of the plant height over the plant's base:
     rejects soil and pot debris. Paper 004 uses 0.25 for its plants; here the
-    lowest leaf's centroid sits at 0.2-0.25 of the height (measured: 0.22 on
-    seed 0), so 0.25 would reject a real leaf; 0.1 still rejects anything
-    lying on the soil.
+    lowest leaf's centroid sits at 0.17-0.37 of the height (the simulator's
+    plants of seeds 100-299, none of them scored: minimum 0.171, median
+    0.27), so 0.25 would reject a real leaf on half the plants; 0.1 keeps
+    them all and still rejects anything lying on the soil.
     """
 
     size: float = 9e-5
