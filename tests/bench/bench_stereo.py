@@ -199,7 +199,7 @@ def time_1280x1024(venus) -> list[dict]:
                     cpu["refined"].append(time.process_time() - c0)
                     steps.append(res.seconds)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    sgbm_two = float(np.median([s["sgbm_left"] + s["sgbm_right"] for s in steps]))
+    sgbm_two = float(np.median([s["sgbm"] for s in steps]))
     post = float(np.median([sum(v for k, v in s.items() if not k.startswith("sgbm")) for s in steps]))
     t_wmf = median_seconds(lambda: compute_disparity_details(
         left, right, DisparitySettings(num_disparities=128, edge_filter="wmf")), 3)
@@ -212,7 +212,7 @@ def time_1280x1024(venus) -> list[dict]:
         fig("stereo_1280x1024_overhead_over_bare_sgbm", med["refined"] / med["bare"], "x (ratio of the medians)"),
         fig("stereo_1280x1024_cpu_s_per_pair", float(np.median(cpu["refined"])), "CPU s, all threads (median of 5 runs)"),
         fig("stereo_1280x1024_bare_sgbm_cpu_s_per_pair", float(np.median(cpu["bare"])), "CPU s, all threads (median of 5 runs)"),
-        fig("stereo_1280x1024_two_sgbm_calls_s", sgbm_two, unit + ", left and right SGBM inside the refined matcher"),
+        fig("stereo_1280x1024_both_sgbm_calls_s", sgbm_two, unit + ", left and right SGBM side by side inside the refined matcher"),
         fig("stereo_1280x1024_post_processing_s", post, unit + ": check, speckle, fill, filter"),
         fig("stereo_1280x1024_internal_lr_check_s_per_pair", med["internal_lr_check"], unit),
         fig("stereo_1280x1024_binned_s_per_pair", med["binned"], unit),
