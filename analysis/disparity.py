@@ -80,7 +80,10 @@ class DisparitySettings:
     uniqueness: int = 5  # percent margin of the best cost over the second best (paper 000's value)
     pre_filter_cap: int = 31
     pad_left: bool = True  # match SGBM's otherwise empty left border
-    lr_check: str = "full"  # "full" (second SGBM of the mirrored pair), "internal" (SGBM's disp12MaxDiff), "none"
+    # "full" (second SGBM of the mirrored pair), "internal" (SGBM's disp12MaxDiff), "none". OpenCV's internal
+    # check takes the right view's disparities from the left view's own costs: at 1-4 px it rejects nothing
+    # here (Middlebury scores equal to "none"; OpenCV 5.1), so "full" is the real check.
+    lr_check: str = "full"
     lr_max_diff: float = 1.0  # px
     speckle_window: int = 20  # px at the matched resolution; 0 = off
     speckle_range: float = 2.0  # px
