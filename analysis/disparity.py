@@ -82,7 +82,7 @@ class DisparitySettings:
     pad_left: bool = True  # match SGBM's otherwise empty left border
     # "full" (second SGBM of the mirrored pair), "internal" (SGBM's disp12MaxDiff), "none". OpenCV's internal
     # check takes the right view's disparities from the left view's own costs; in OpenCV 5.1 its maps at 1 px
-    # are the same as with it off (-1), on Middlebury and the rig's views, so "full" is the real check.
+    # are the same as with it off (-1) (measured on Middlebury cones), so "full" is the real check.
     lr_check: str = "full"
     lr_max_diff: float = 1.0  # px
     speckle_window: int = 20  # px at the matched resolution; 0 = off
