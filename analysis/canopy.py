@@ -226,6 +226,32 @@ def lai_from_gap_fraction(gap: float, g: float, n_pixels: int | None = None) -> 
     return float(-np.log(max(gap, floor)) / g)
 
 
+def leaf_area_from_gap_profile(first_hit_heights: np.ndarray, n_gap: int, g: float, s1: float,
+                               camera_height_m: float) -> tuple[float, float]:
+    """Leaf area (m2) and LAI in the footprint pyramid from the heights where the pixel rays first hit the
+    canopy (MacArthur-Horn): a ray gets below height h unobstructed with probability P(h) = share of the
+    footprint's rays whose first hit is lower (soil rays: below everything), and under Beer-Lambert the
+    leaf area index above h is L(h) = -ln P(h) / G. Each layer's leaf area is its LAI share times the
+    pyramid's cross-section there, S1 (d - h)^2: hidden lower leaves stand over a wider ground than the
+    visible top, which one height for the whole canopy misses. At the ground L is -ln(gap) / G, the plain
+    gap-fraction LAI. first_hit_heights: the plant rays' heights (m above the ground; NaN: unknown, they
+    count as plant at the height distribution of the others); n_gap: the soil rays."""
+    h = np.asarray(first_hit_heights, float).ravel()
+    n_plant = len(h)
+    h = np.clip(np.sort(h[np.isfinite(h)])[::-1], 0.0, None)  # highest first
+    n = n_plant + int(n_gap)
+    if not (g > 0) or n == 0:
+        return float("nan"), float("nan")
+    if not len(h):
+        h = np.zeros(1)
+    p = 1.0 - (n_plant / n) * np.arange(len(h) + 1) / len(h)  # P(h) just above, then below, each hit, descending
+    p = np.maximum(p, 0.5 / n)  # no gap at all: half a ray
+    L = -np.log(p) / g
+    dL = np.diff(L)
+    area = float((dL * s1 * (camera_height_m - h) ** 2).sum())
+    return area, float(L[-1])
+
+
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares plane (SVD) of (N, 3) points: unit normal and RMS residual."""
     c = points - points.mean(axis=0)

@@ -11,7 +11,13 @@ over the footprint: height percentiles over the plant pixels, plant height
 (highest point after outlier removal and clustering), spike-top height, a
 2.5D mesh of the leaf pixels (5x5 median filtered depth) for leaf area, LAI and
 the Delaunay mean tilt angle, and paper 000's local plane fits on edge-free
-ROIs for the second mean tilt angle and the leaf angle distribution.
+ROIs for the second mean tilt angle and the leaf angle distribution; LAI by
+the gap fraction (counted on the SVM mask without its median filter, which
+closes narrow soil gaps) and the leaf area of all leaves, hidden ones
+included, from the gap-fraction profile over the first-hit heights
+(canopy.leaf_area_from_gap_profile). The 3-class output separates leaf from
+spike inside the SVM mask with a 3x3 median (the 5x5 one costs ~0.8 % of the
+pixels in the soil gaps it fills).
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ class CanopySettings:
     block_size: int = 5
     uniqueness: int = 5  # paper 000
     median_ksize: int = 5  # paper 000's median filter on the depth map
+    gap_median_ksize: int = 1  # median filter of the soil / plant mask the gap fraction counts (1: none)
+    three_class_median_ksize: int = 3  # median filter of the soil / plant mask under the 3-class output
     mesh_step: int = 2  # px between mesh vertices
     giant_factor: float = 6.0
     roi_sizes_1280: tuple = (30, 20, 10)  # paper 000's ROI sizes, here for 1280 px wide images (scaled with the width)
@@ -138,7 +146,9 @@ class CanopyPairAnalyzer:
         spike = np.zeros_like(plant)
         classes = None
         if self.three is not None:
-            classes = self.three.labels(left, np.where(plausible, H, np.nan), where=plant, stride=self.s.three_class_stride)
+            plant3 = self._plant_mask(left_raw, plant, self.s.three_class_median_ksize)
+            classes = self.three.labels(left, np.where(plausible, H, np.nan), where=plant3,
+                                        stride=self.s.three_class_stride)
             spike = plant & (classes == segment.SPIKE_CLASS)
         leaf = plant & ~spike
         diag["plant_share"], diag["spike_share"] = float(plant.mean()), float(spike.mean())
@@ -198,17 +208,26 @@ class CanopyPairAnalyzer:
         # LAI of all leaves, hidden ones included: Beer-Lambert inversion of the gap fraction seen at nadir
         # with the measured leaf angles (G = mean |cos tilt|, area-weighted); paper 000's Delaunay LAI only
         # sees the top layer
-        gap = float((~plant & fp).sum() / fp.sum())
+        gap_plant = self._plant_mask(left_raw, plant, self.s.gap_median_ksize)
+        gap = float((~gap_plant & fp).sum() / fp.sum())
         g = canopy.weighted_mean(np.cos(np.radians(rt)), ra) if len(rt) else float("nan")
         lai_gap = canopy.lai_from_gap_fraction(gap, g, fp.sum())
-        out["lai"] = (lai_gap, "m2/m2", f"-ln(gap fraction {gap:.3f}) / G, G = {g:.3f} from the local-fit tilts")
-        h_mid = float(np.median(H[leaf & plausible & fp])) if (leaf & plausible & fp).any() else 0.0
-        out["leaf_area"] = (lai_gap * s1 * (d - h_mid) ** 2, "m2",
-                            "lai x the footprint's ground area at the median leaf height")
+        out["lai"] = (lai_gap, "m2/m2",
+                      f"-ln(gap fraction {gap:.3f}, SVM mask unfiltered) / G, G = {g:.3f} from the local-fit tilts")
+        first_hit = np.where(plausible, H, np.nan)[gap_plant & fp]
+        area_gap, _ = canopy.leaf_area_from_gap_profile(first_hit, int((~gap_plant & fp).sum()), g, s1, d)
+        out["leaf_area"] = (area_gap, "m2", ("gap-fraction profile over the first-hit heights (MacArthur-Horn, "
+                                             f"G = {g:.3f}): each layer's LAI x the footprint's cross-section there"))
         diag["gap_fraction"], diag["g_function"] = gap, g
         _tick(timings, "local_fit", t)
         return {"traits": out, "diagnostics": diag, "left": left, "disparity": disp, "mask": plant, "spike": spike,
                 "classes": classes}
+
+    def _plant_mask(self, left_raw: np.ndarray, plant: np.ndarray, median_ksize: int) -> np.ndarray:
+        """The SVM's soil / plant mask with another median filter (plant: the one with the model's)."""
+        if median_ksize == self.svm.median_ksize:
+            return plant
+        return self.svm.plant_mask_rectified(left_raw, self.rect.maps[0], median_ksize)
 
 
 def _mesh_with_pixels(P, valid, step, giant, f):

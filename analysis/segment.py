@@ -104,18 +104,20 @@ class SvmSegmenter:
     info: dict
     median_ksize: int = MEDIAN_KSIZE
 
-    def plant_mask(self, rgb: np.ndarray) -> np.ndarray:
+    def plant_mask(self, rgb: np.ndarray, median_ksize: int | None = None) -> np.ndarray:
+        """median_ksize: the median filter's size instead of the model's (1: none)."""
+        k = self.median_ksize if median_ksize is None else int(median_ksize)
         bits = int(np.log2(self.table.shape[0]))
         q = np.asarray(rgb, np.uint8) >> (8 - bits)
         idx = (q[..., 0].astype(np.int32) << (2 * bits)) | (q[..., 1].astype(np.int32) << bits) | q[..., 2]
         m = self.table.ravel()[idx]
-        return cv2.medianBlur(m.astype(np.uint8) * 255, self.median_ksize) > 0 if self.median_ksize > 1 else m
+        return cv2.medianBlur(m.astype(np.uint8) * 255, k) > 0 if k > 1 else m
 
-    def plant_mask_rectified(self, raw_rgb: np.ndarray, maps) -> np.ndarray:
+    def plant_mask_rectified(self, raw_rgb: np.ndarray, maps, median_ksize: int | None = None) -> np.ndarray:
         """Classify the camera's own pixels, then warp the mask (nearest) into the rectified frame: bilinear
         rectification blends leaf and soil colours at every edge into colours neither has (at 1280x1024
         ~13 % of the pixels lie on an edge), which costs ~1.3 % accuracy when classified after it."""
-        return remap_mask(self.plant_mask(raw_rgb), maps)
+        return remap_mask(self.plant_mask(raw_rgb, median_ksize), maps)
 
     @classmethod
     def train(cls, rgb_pixels: np.ndarray, is_plant: np.ndarray, n_pixels: int = 10_000, seed: int = 0,

@@ -176,3 +176,20 @@ def test_smooth_disparity_ignores_invalid_pixels():
     d[:, :19] = 0.0
     s = canopy.smooth_disparity(d, valid, 5)
     assert np.isnan(s[:, :19]).all() and np.allclose(s[:, 19:], 50.0)
+
+
+def test_leaf_area_from_the_gap_profile_weights_each_layer_by_its_cross_section():
+    g, s1, d = 0.6, 0.4, 1.5
+    # one layer at 0.3 m over 70 % of the rays: LAI -ln(0.3) / G, all of it 1.2 m below the camera
+    area, lai = canopy.leaf_area_from_gap_profile(np.full(700, 0.3), 300, g, s1, d)
+    assert lai == pytest.approx(-math.log(0.3) / g)
+    assert area == pytest.approx(lai * s1 * (d - 0.3) ** 2)
+    # two layers: a top one at 0.4 m stops 40 % of the rays, a lower one at 0.1 m half of the rest
+    h = np.concatenate([np.full(400, 0.4), np.full(300, 0.1), [np.nan] * 0])
+    area, lai = canopy.leaf_area_from_gap_profile(h, 300, g, s1, d)
+    top, low = -math.log(0.6) / g, (math.log(0.6) - math.log(0.3)) / g
+    assert lai == pytest.approx(top + low)
+    assert area == pytest.approx(top * s1 * (d - 0.4) ** 2 + low * s1 * (d - 0.1) ** 2)
+    # rays with an unknown height count as plant, at the heights of the others
+    area_nan, lai_nan = canopy.leaf_area_from_gap_profile(np.concatenate([h, [np.nan] * 700]), 600, g, s1, d)
+    assert lai_nan == pytest.approx(lai) and area_nan == pytest.approx(area, rel=1e-3)

@@ -107,3 +107,17 @@ def test_plant_mask_still_works_for_existing_callers():
     img[:, :10] = (40, 140, 30)
     m = segment.plant_mask(img)
     assert m.dtype == bool and m[:, :8].all() and not m[:, 12:].any()
+
+
+def test_the_median_filter_closes_narrow_soil_gaps_which_the_unfiltered_mask_keeps():
+    """Why the gap fraction is counted on the unfiltered SVM mask: a 5x5 median fills soil gaps under 3 px."""
+    from analysis import segment
+
+    model = segment.SvmSegmenter.load()
+    leaf, soil = np.array([40, 110, 25], np.uint8), np.array([120, 90, 70], np.uint8)
+    assert model.plant_mask(leaf[None, None], 1)[0, 0] and not model.plant_mask(soil[None, None], 1)[0, 0]
+    img = np.tile(leaf, (40, 40, 1))
+    img[:, 20:22] = soil  # a 2 px wide strip of soil between two leaves
+    assert model.plant_mask(img).all()  # the model's 5x5 median
+    m = model.plant_mask(img, median_ksize=1)
+    assert not m[:, 20:22].any() and m[:, :20].all() and m[:, 22:].all()

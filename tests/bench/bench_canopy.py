@@ -12,7 +12,9 @@ with the leaf surface the camera can see. Segmentation accuracy counts every pix
 rectified left image against the simulator's labels warped into it (nearest); the pipeline
 classifies the camera's own pixels and warps its mask the same way (`svm_after_rectification`:
 the same SVM on the bilinearly rectified image, for comparison; the ExG baseline is run like the
-pipeline's SVM). PHENORIG_BENCH_CANOPY_NO_WIND=1 skips the wind run. A last run sways one plot in a 5 m/s wind and
+pipeline's SVM; the 3-class output separates leaf from spike inside the same SVM's mask with a 3x3
+median, the 2-class figure keeps paper 000's 5x5). Parameters of the methods were chosen on seeds
+100..104, never on the scored seeds 0..9. PHENORIG_BENCH_CANOPY_NO_WIND=1 skips the wind run. A last run sways one plot in a 5 m/s wind and
 measures it 5 times 15 s apart (paper 000's repeatability protocol): the CV of LAI and MTA.
 
 Paper 000's figures for comparison: MTA by local plane fits 3.5-4 deg MAE (lab, 1280x1024),
@@ -65,7 +67,6 @@ def run() -> list[dict]:
     from analysis.canopy_analysis import CanopyPairAnalyzer, segmentation_accuracy
     from analysis.stereo import Rectifier
     from hil_sim import canopy as C
-    from protocol import labels as L
 
     errs: dict[str, list] = {}
     seg = {"svm": [], "svm_after_rectification": [], "exg": [], "3class": []}
@@ -100,6 +101,13 @@ def run() -> list[dict]:
         lad = np.array([tr[f"lad_{5 * i}_{5 * i + 5}"][0] for i in range(18)])
         lad_t = np.array([truth[f"lad_{5 * i}_{5 * i + 5}"] for i in range(18)])
         add("lad", float(np.abs(lad - lad_t).sum()), 0.0)
+        # the LAI error's parts: the gap fraction the pipeline counts, its G, and Beer-Lambert itself fed
+        # with the truth's gap fraction and G (the truth's 5 deg classes at their middles): the model's limit
+        gap_t = 1.0 - truth["plant_pixel_share"]
+        g_t = float((lad_t * np.cos(np.radians(np.arange(18) * 5 + 2.5))).sum())
+        add("gap_fraction", res["diagnostics"]["gap_fraction"], gap_t)
+        add("g_function", res["diagnostics"]["g_function"], g_t)
+        add("lai_beer_lambert_exact_inputs", -math.log(gap_t) / g_t, truth["lai"])
         if "spike_top_height" in truth and "spike_top_height" in tr:
             add("spike_top_height", tr["spike_top_height"][0], truth["spike_top_height"])
         labels = out.left.labels
@@ -128,6 +136,7 @@ def run() -> list[dict]:
             continue
         deg = "tilt" in name
         unit = "deg" if deg else ("m" if "height" in name else ("m2" if "area" in name else "m2/m2"))
+        unit = "1" if name in ("gap_fraction", "g_function") else unit
         fig(f"canopy_{name}_mae_{unit.replace('/', '_per_')}", np.abs(m - t).mean(), unit, PAPER.get(name))
         if not deg:
             fig(f"canopy_{name}_mape", 100 * np.mean(np.abs(m - t) / np.abs(t)), "%", PAPER.get(name))
