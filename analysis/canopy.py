@@ -269,10 +269,10 @@ def local_plane_tilts(points: np.ndarray, valid: np.ndarray, gray: np.ndarray, u
     than max_jump_px pixel sizes (two leaves at different depths, which Canny misses when they look
     alike), is dropped. stride: ROIs start every stride pixels (None: ROIs tile the image without
     overlap, as in paper 000; size // 2 gives four times as many overlapping ROIs, which shrinks the
-    sampling error of their mean on narrow leaves).
+    sampling error of their mean on narrow leaves). canny None: no edge rule (the depth rules alone).
 
     Returns (tilts deg, ROI areas m2 (the fitted plane's area over the ROI), ROI size used)."""
-    edges = cv2.Canny(gray, *canny) > 0
+    edges = cv2.Canny(gray, *canny) > 0 if canny else np.zeros(valid.shape, bool)
     ok = valid & ~edges & np.isfinite(points).all(axis=-1)
     up = np.asarray(up, float) / np.linalg.norm(up)
     tilts = areas = np.zeros(0)

@@ -10,8 +10,9 @@ classes (ECOC, with the height feature); then the traits of analysis/canopy.py
 over the footprint: height percentiles over the plant pixels, plant height
 (highest point after outlier removal and clustering), spike-top height, a
 2.5D mesh of the leaf pixels (5x5 median filtered depth) for leaf area, LAI and
-the Delaunay mean tilt angle, and paper 000's local plane fits on edge-free
-ROIs for the second mean tilt angle and the leaf angle distribution; LAI by
+the Delaunay mean tilt angle, and paper 000's local plane fits on square leaf
+ROIs (without its Canny edge rule by default: CanopySettings.canny) for the
+second mean tilt angle and the leaf angle distribution; LAI by
 the gap fraction (counted on the SVM mask without its median filter, which
 closes narrow soil gaps) and the leaf area of all leaves, hidden ones
 included, from the gap-fraction profile over the first-hit heights
@@ -56,7 +57,11 @@ class CanopySettings:
     three_class: bool = True
     three_class_stride: int = 2
     min_spike_pixels_1280: int = 60
-    canny: tuple = (80, 200)  # on the 5x5-Gaussian-blurred grey image
+    # Canny thresholds on the 5x5-Gaussian-blurred grey image for the local fits' edge rule; None (default):
+    # no edge rule. The edges are mostly shadow and texture edges inside leaves, and dropping the ROIs they
+    # touch leaves a sample of the visible leaves that is off by +-10 % in G (flatter in overcast light);
+    # the RMS and depth-step rules already drop ROIs across two leaves. Chosen on seeds 100..104.
+    canny: tuple | None = None
     roi_depth: str = "filled"  # local fits on the "filled" map or only on left-right "checked" pixels
     roi_overlap: bool = True  # ROIs every half size (4x as many on narrow leaves); False: paper 000's tiling
 
@@ -200,7 +205,8 @@ class CanopyPairAnalyzer:
             rt, ra, used = canopy.local_plane_tilts(Pr, roi_valid, gray, normal, f, (used,), 1, canny=self.s.canny,
                                                     stride=max(1, used // 2))
         diag["rois"], diag["roi_size"] = int(len(rt)), int(used)
-        local = (f"least-squares planes on {len(rt)} Canny-edge-free {used}x{used} px leaf ROIs (paper 000's local "
+        edge_rule = "Canny-edge-free " if self.s.canny else ""
+        local = (f"least-squares planes on {len(rt)} {edge_rule}{used}x{used} px leaf ROIs (paper 000's local "
                  f"fitting{', overlapping by half' if self.s.roi_overlap else ''}), area-weighted")
         out["mean_tilt_angle"] = (canopy.weighted_mean(rt, ra), "deg", local)
         for k, v in canopy.leaf_angle_distribution(rt, ra).items():

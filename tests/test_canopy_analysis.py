@@ -66,7 +66,10 @@ def test_surface_steps_on_the_exact_depth(pair):
     d = true_disparity(pair)
     res = pair["analyzer"].analyze(pair["out"].left.image, pair["out"].right.image, disparity=(d, d))["traits"]
     t = pair["truth"]
-    assert res["mean_tilt_angle"][0] == pytest.approx(t["mean_tilt_angle_visible"], abs=3.0)
+    # without paper 000's Canny rule (CanopySettings.canny) the ROIs that pass the depth rules on exact depth
+    # favour the flatter leaf parts: 1..4 deg flat on the benchmark's plots (3.2 here when this was written);
+    # on matched depth the stereo noise steepens small planes by about as much
+    assert -4.5 < res["mean_tilt_angle"][0] - t["mean_tilt_angle_visible"] < 1.0
     assert res["mean_tilt_angle_delaunay"][0] == pytest.approx(t["mean_tilt_angle_visible"], abs=4.0)
     # Paper 000's Delaunay LAI reads low even on exact depth at this test's 640x512: narrow and steep leaves
     # lose triangles to the giant-triangle cut (0.68 against 0.99 visible when this was written; the

@@ -139,8 +139,11 @@ def test_local_plane_tilts_avoid_canny_edges():
     gray = np.full((H, W), 60, np.uint8)
     gray[:, W // 2:] = 200  # an edge down the middle
     P = pinhole_points(tilted_plane(1.0, 30.0))
-    t, _, _ = canopy.local_plane_tilts(P, np.ones((H, W), bool), gray, UP, F, (32,), 1)
+    t, _, _ = canopy.local_plane_tilts(P, np.ones((H, W), bool), gray, UP, F, (32,), 1, canny=(40, 100))
     assert len(t) == (H // 32) * (W // 32) - (H // 32)  # the column of ROIs holding the edge is out
+    t, _, _ = canopy.local_plane_tilts(P, np.ones((H, W), bool), gray, UP, F, (32,), 1, canny=None)
+    assert len(t) == (H // 32) * (W // 32)  # no edge rule: a texture edge on one plane drops nothing
+    assert np.allclose(t, 30.0, atol=1e-6)
 
 
 def test_leaf_angle_distribution_and_weighted_mean():

@@ -14,7 +14,8 @@ classifies the camera's own pixels and warps its mask the same way (`svm_after_r
 the same SVM on the bilinearly rectified image, for comparison; the ExG baseline is run like the
 pipeline's SVM; the 3-class output separates leaf from spike inside the same SVM's mask with a 3x3
 median, the 2-class figure keeps paper 000's 5x5). Parameters of the methods were chosen on seeds
-100..104, never on the scored seeds 0..9. PHENORIG_BENCH_CANOPY_NO_WIND=1 skips the wind run. A last run sways one plot in a 5 m/s wind and
+100..104 (checked on 105..109), never on the scored seeds 0..9 (PHENORIG_BENCH_CANOPY_TUNING=1 scores
+100..109 instead). PHENORIG_BENCH_CANOPY_NO_WIND=1 skips the wind run. A last run sways one plot in a 5 m/s wind and
 measures it 5 times 15 s apart (paper 000's repeatability protocol): the CV of LAI and MTA.
 
 Paper 000's figures for comparison: MTA by local plane fits 3.5-4 deg MAE (lab, 1280x1024),
@@ -32,7 +33,8 @@ import time
 import numpy as np
 
 CMD = ".venv/bin/python -m tests.bench --only bench_canopy"
-SEEDS = range(10)
+# PHENORIG_BENCH_CANOPY_TUNING=1 scores the tuning seeds 100..109 instead (to see how much the choices overfit)
+SEEDS = range(100, 110) if os.environ.get("PHENORIG_BENCH_CANOPY_TUNING") else range(10)
 SIZE = (1280, 1024)
 PAPER = {
     "mean_tilt_angle": "3.5-4 deg (local plane fits, lab)", "mean_tilt_angle_delaunay": "6.2-7.4 deg (lab)",
