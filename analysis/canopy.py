@@ -136,23 +136,56 @@ def highest_point(points: np.ndarray, normal: np.ndarray, d: float, voxel_m: flo
                   sor_std: float = 1.0, cluster_m: float = 0.05, min_cluster: int = 20, reattach: float = 1.5) -> float:
     """plant_height: the highest plant point above the ground after paper 001's clean-up (1 cm voxel grid,
     statistical outlier removal 50 / 1 sigma, Euclidean clusters of 5 cm): stray mismatches above the
-    canopy go. Removed voxels within ``reattach`` voxels of a kept one come back (the 1 sigma rule also
-    strips the sparse leaf tips that make the top). The height is that of the highest surviving voxel
-    centroid."""
+    canopy go.
+
+    The 1 sigma rule also strips the sparse top of the canopy (a leaf tip or an ear standing above the
+    rest is a thin chain of voxels, and the sparser the voxels the higher they are): a removed voxel comes
+    back when a chain of voxels at most ``reattach`` voxels apart joins it to a kept one (region growing
+    from the kept surface), so only groups of removed voxels that touch nothing kept go. The height is that
+    of the highest point inside a surviving voxel (its centroid sits up to half a voxel lower)."""
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) < 10:
         return float("nan")
-    vox, _ = cloud.voxel_downsample(pts, voxel_m)
+    voxel_of_point = _voxel_index(pts, voxel_m)
+    count = np.bincount(voxel_of_point)
+    vox = np.stack([np.bincount(voxel_of_point, weights=pts[:, i]) for i in range(3)], axis=1) / count[:, None]
     keep = cloud.statistical_outlier_mask(vox, sor_k, sor_std)
-    if keep.any() and not keep.all():  # leaf tips are sparse but touch the kept surface: give them back
-        from scipy.spatial import cKDTree
+    if keep.any() and not keep.all():
+        keep = _grown_from(vox, keep, reattach * voxel_m)
+    survivors = np.flatnonzero(keep)[cloud.euclidean_clusters(vox[keep], cluster_m, min_size=min_cluster) >= 0]
+    if not len(survivors):
+        return float("nan")
+    alive = np.zeros(len(vox), bool)
+    alive[survivors] = True
+    return float(heights(pts[alive[voxel_of_point]], normal, d).max())
 
-        dist, _ = cKDTree(vox[keep]).query(vox[~keep], k=1)
-        keep[np.flatnonzero(~keep)[dist <= reattach * voxel_m]] = True
-    vox = vox[keep]
-    vox = vox[cloud.euclidean_clusters(vox, cluster_m, min_size=min_cluster) >= 0]
-    return float(heights(vox, normal, d).max()) if len(vox) else float("nan")
+
+def _voxel_index(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Index of each point's voxel of a grid of voxel_m (0 .. number of occupied voxels - 1)."""
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if np.prod(dims.astype(np.float64)) < 2**62:
+        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
+    else:
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return inverse.ravel()
+
+
+def _grown_from(vox: np.ndarray, keep: np.ndarray, link_m: float) -> np.ndarray:
+    """keep plus every voxel joined to a kept one by a chain of voxels at most link_m apart."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = len(vox)
+    pairs = cKDTree(vox).query_pairs(link_m, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, component = connected_components(graph, directed=False)
+    seeded = np.zeros(component.max() + 1, bool)
+    seeded[component[keep]] = True
+    return seeded[component]
 
 
 # ---------------------------------------------------------------- surfaces

@@ -166,7 +166,8 @@ class CanopyPairAnalyzer:
         for k, v in hp.items():
             out[k] = (v, "m", f"percentile of plant-pixel heights above the {ground}; {seg}")
         out["plant_height"] = (canopy.highest_point(P[plant & plausible & fp], normal, d), "m",
-                               "highest plant point above the ground (1 cm voxels, SOR 50/1, 5 cm clusters)")
+                               ("highest plant point above the ground (1 cm voxels, SOR 50/1 with the removed "
+                                "voxels joined to the kept ones given back, 5 cm clusters)"))
         w = self.size[0]
         min_px = max(5, int(self.s.min_spike_pixels_1280 * (w / 1280) ** 2))
         sth, n_spikes = canopy.spike_top_height(np.where(plausible & fp, H, np.nan), spike & fp, min_px)

@@ -172,6 +172,23 @@ def test_highest_point_ignores_a_stray_point_above_the_canopy():
     assert top == pytest.approx(0.55, abs=0.01)
 
 
+def test_highest_point_keeps_a_thin_tip_joined_to_the_canopy_and_takes_its_highest_point():
+    # a dense canopy surface at 0.40 m (ground 1.4 m below the camera), a leaf tip rising from it as a thin
+    # column of points every 2 mm up to 0.47 m (its voxels are far sparser than the surface's, so the 1 sigma
+    # rule removes them), and a small stray blob at 0.60 m joined to nothing
+    g = np.arange(-0.15, 0.15, 0.002)
+    x, y = np.meshgrid(g, g)
+    surface = np.column_stack([x.ravel(), y.ravel(), np.full(x.size, 1.4 - 0.40)])
+    h_tip = np.arange(0.402, 0.4700001, 0.002)
+    tip = np.column_stack([np.full(len(h_tip), 0.0031), np.full(len(h_tip), 0.0047), 1.4 - h_tip])
+    stray = np.array([[0.05, 0.05, 1.4 - 0.60], [0.051, 0.05, 1.4 - 0.601], [0.05, 0.052, 1.4 - 0.599]])
+    pts = np.concatenate([surface, tip, stray])
+    assert canopy.highest_point(pts, UP, 1.4) == pytest.approx(1.4 - (1.4 - 0.47), abs=1e-12)
+    # the same tip cut off from the surface (a 3 cm gap) is a separate removed group: it goes
+    cut = tip[h_tip > 0.43]
+    assert canopy.highest_point(np.concatenate([surface, cut, stray]), UP, 1.4) == pytest.approx(0.40, abs=1e-12)
+
+
 def test_smooth_disparity_ignores_invalid_pixels():
     d = np.full((40, 40), 50.0, np.float32)
     valid = np.ones_like(d, bool)
