@@ -11,6 +11,7 @@ stereo points of a field pass.
   points, then a mesh over the image grid, paper 001's MLS + triangulation);
 - stem diameter from the stem's silhouette in the image and its distance
   (paper 001's D = b d / d_shared, done with rays so it holds off the image centre);
+- a leaf followed from its straight part to its top in its vertical plane (``trace_leaf``);
 - a RANSAC 3D line (paper 002: two points per hypothesis, 5 mm inliers, fit score
   = inlier share, valid above 0.8), leaf angle between the stem and midrib lines
   and node height of the collar (paper 002's C-M-S triplet).
@@ -295,3 +296,50 @@ def stem_radius_from_edges(origin: np.ndarray, left_rays: np.ndarray, right_rays
         dr = ray_line_distance(origin, right_rays, axis_point, e)
         r = float(np.median(0.5 * (dl + dr)))
     return r
+
+
+# ---------------------------------------------------------------- leaf tracing
+
+def trace_leaf(points: np.ndarray, start: np.ndarray, tangent: np.ndarray, lateral: np.ndarray, step: float = 0.01,
+               window: float = 0.015, slab: float = 0.04, max_turn_deg: float = 12.0, max_gap: float = 0.06,
+               max_length: float = 0.8) -> np.ndarray:
+    """Points (n x 3) along a leaf's midrib, followed through a cloud from where it is known.
+
+    A maize blade leaves its collar in a vertical plane and curves on within it, so from a start point and
+    tangent the midrib is followed step by step in that plane: the next point is the centroid of the cloud's
+    points near the predicted one (within ``window`` in the plane, ``slab`` across it), the tangent turns
+    towards it by at most ``max_turn_deg`` a step, and the prediction carries on over gaps (a blade hidden
+    behind a nearer one) up to ``max_gap``. Returns the supported points, start included."""
+    p = np.asarray(points, float)
+    lat = np.asarray(lateral, float) / np.linalg.norm(lateral)
+    t = np.asarray(tangent, float)
+    t = t - (t @ lat) * lat
+    t /= np.linalg.norm(t)
+    x = np.asarray(start, float).copy()
+    off = (p - x) @ lat
+    p = p[np.abs(off) < slab]
+    p = p - np.outer((p - x) @ lat, lat)  # into the leaf's plane
+    tree = cKDTree(p)
+    out, gap, walked = [x.copy()], 0.0, 0.0
+    cmax = math.cos(math.radians(max_turn_deg))
+    while walked < max_length and gap <= max_gap:
+        guess = x + step * t
+        near = p[tree.query_ball_point(guess, window)]
+        near = near[(near - x) @ t > 0.3 * step]
+        walked += step
+        if not len(near):
+            x, gap = guess, gap + step
+            continue
+        c = near.mean(axis=0)
+        nt = c - x
+        nt /= np.linalg.norm(nt)
+        if nt @ t < cmax:  # turn at most max_turn_deg: rotate t towards nt in the plane
+            axis = np.cross(t, nt)
+            axis /= np.linalg.norm(axis)
+            a = math.radians(max_turn_deg)
+            nt = t * math.cos(a) + np.cross(axis, t) * math.sin(a)
+        t = nt
+        x = x + step * t
+        out.append(x.copy())
+        gap = 0.0
+    return np.array(out)

@@ -29,6 +29,22 @@ voxels). Plants along the row: stems are found as tall vertical columns of
 points just above the ground (a RANSAC line each), and every voxel goes to
 the stem it reaches by the shortest path through the cloud (geodesic
 multi-source Dijkstra), so touching leaves of neighbours split where they meet.
+The straight part of every measured leaf (the RANSAC inliers along C-M below)
+seeds its plant too: a blade whose base is hidden still starts from its own
+plant. The top of a plant is usually the arch of a long leaf standing over a
+neighbour's stem (10-30 cm along the row from its own), where shortest paths
+from the stems give it to the neighbour (in a single view the blade is often
+cut from its stem by a nearer leaf); so each measured leaf is also followed
+from its straight part through the voxels in its vertical plane
+(``row.trace_leaf``, over gaps up to 6 cm), the voxels it runs through are
+given to its plant (for its height only: a strayed path must not grow its
+hull), and the plant's height is the highest of its view heights
+and of its leaves' tops (each leaf's upper median over the pairs that followed
+it). The wind moves a top by about 3 % between pairs, so the height is
+compared with the truth of the pair its value came from (the truth at the
+chosen pair is kept in the diagnostics); the other plant traits keep the
+chosen pair's truth. A second "stem" beside a plant's in one or two pairs (a
+leaf's upright base) is dropped as an echo of that plant.
 
 Leaves (paper 002): C-M-S keypoint triplets in the rectified left image come
 from a ``KeypointSource``. The one here, ``AnnotationKeypoints``, is the
@@ -87,11 +103,17 @@ class RowSettings:
     stem_min_level_share: float = 0.75  # a stem fills at least this share of the band's 1 cm levels
     stem_line_threshold_m: float = 0.008
     stem_max_tilt_deg: float = 15.0
+    stem_merge_m: float = 0.045  # stems whose feet are this close are one (a leaf's upright base beside its stem)
     stem_seed_radius_m: float = 0.015
     stem_seed_top_m: float = 0.30  # voxels this near the stem line and below this height seed its plant
     stem_diameter_band_m: tuple = (0.05, 0.15)  # heights of the image rows the stem's width is measured on
     graph_edge_m: float = 0.025  # voxels this close are neighbours (the 26-neighbourhood of a 1 cm grid, and more)
     normal_penalty: float = 20.0  # path steps between voxels of differing normals cost (1 + this x (1 - |cos|))
+    leaf_seeds: bool = True  # a measured leaf's midrib voxels start its plant's shortest paths too
+    trace_leaves: bool = True  # follow each measured leaf beyond its straight part to its highest point
+    trace_slab_m: float = 0.04  # ... through voxels this near its vertical plane
+    trace_max_gap_m: float = 0.06  # ... over hidden stretches this long
+    trace_claim_m: float = 0.012  # voxels this near a followed midrib are the leaf's plant's, for its height (0: none)
     track_tolerance_m: float = 0.06  # a stem this close along the row to one seen in another pair is the same plant
     image_margin_px: int = 4  # a plant touching the image border (or SGBM's empty left band) is not whole
     mesh_step_px: int = 2
@@ -230,6 +252,8 @@ class LeafView:
     centring_px: float
     scores: tuple
     ref: object
+    top: float = math.nan  # height of the leaf's highest point, followed from its straight part (m)
+    path: np.ndarray | None = None  # its midrib's points, straight part and followed (head frame)
 
 
 @dataclass
@@ -350,16 +374,18 @@ class RowPairProcessor:
         lines.sort(key=lambda ln: ln.point[0])
         merged = []
         for ln in lines:
-            if merged and np.linalg.norm(_foot(ln, ground)[:2] - _foot(merged[-1], ground)[:2]) < 0.03:
+            if merged and np.linalg.norm(_foot(ln, ground)[:2] - _foot(merged[-1], ground)[:2]) < s.stem_merge_m:
                 if ln.inliers.sum() > merged[-1].inliers.sum():
                     merged[-1] = ln
                 continue
             merged.append(ln)
         return merged
 
-    def assign_plants(self, V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D]) -> np.ndarray:
+    def assign_plants(self, V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D],
+                      extra_seeds: list | None = None) -> np.ndarray:
         """Plant (index into stems) of each voxel: the stem it reaches by the shortest path through the
-        cloud; -1 for voxels no stem reaches."""
+        cloud; -1 for voxels no stem reaches. extra_seeds: (voxel indices, plant) known to be that plant's
+        (a measured leaf's midrib leaving its stem): paths start there too."""
         s = self.s
         out = np.full(len(V), -1)
         if not stems or len(V) == 0:
@@ -370,7 +396,11 @@ class RowPairProcessor:
             near = np.flatnonzero((ln.distance(V) < s.stem_seed_radius_m) & (hgt < s.stem_seed_top_m))
             seeds.append(near)
             seed_plant.append(np.full(len(near), k))
-        seeds, seed_plant = np.concatenate(seeds), np.concatenate(seed_plant)
+        for vox, k in extra_seeds or []:
+            seeds.append(np.asarray(vox, np.int64))
+            seed_plant.append(np.full(len(vox), k))
+        seeds, first = np.unique(np.concatenate(seeds), return_index=True)  # a voxel seeds one plant
+        seed_plant = np.concatenate(seed_plant)[first]
         if len(seeds) == 0:
             return out
         pairs = cKDTree(V).query_pairs(s.graph_edge_m, output_type="ndarray")
@@ -388,8 +418,9 @@ class RowPairProcessor:
 
     # -- per plant ------------------------------------------------------------------------
     def plant_traits(self, P: np.ndarray, plant_pix: np.ndarray, colour: np.ndarray | None,
-                     ground: row.GroundPlane, stem: row.Line3D) -> tuple[dict, float, bool, float]:
-        """(traits, stem radius, whole, centring) of one plant from its pixels (flat indices)."""
+                     ground: row.GroundPlane, stem: row.Line3D, radius: float | None = None) -> tuple[dict, float, bool, float]:
+        """(traits, stem radius, whole, centring) of one plant from its pixels (flat indices); the stem radius
+        is measured here unless given."""
         s = self.s
         w = self.size[0]
         pts = P.reshape(-1, 3)[plant_pix]
@@ -398,7 +429,8 @@ class RowPairProcessor:
         whole = bool(cols.min() > self.valid_from_col + m and cols.max() < w - 1 - m and rows.min() > m)
         mid = stem_point_at(stem, ground, 0.5 * sum(s.stem_diameter_band_m))
         u_mid = self._project(mid[None])[0]
-        radius = self.stem_radius(colour, P, ground, stem)
+        if radius is None:
+            radius = self.stem_radius(colour, P, ground, stem)
         if not whole:  # never the view a plant's traits come from; its stem still serves its leaves
             return {}, radius or 0.0, whole, float(abs(u_mid[0] - self.cx))
         foot = _foot(stem, ground)
@@ -484,10 +516,12 @@ class RowPairProcessor:
     # -- leaves ---------------------------------------------------------------------------
     def measure_leaf(self, P: np.ndarray, trip: Triplet, ground: row.GroundPlane, stem_axis: row.Line3D | None = None,
                      radius: float = 0.0, stem_radius_px: float | None = None):
-        """(leaf angle deg, collar 3D, (midrib score, stem score)) from the stereo points along the triplet's
-        C-M and C-S segments (paper 002), or None when a line fit scores below line_min_score."""
+        """(leaf angle deg, collar 3D, (midrib score, stem score), flat pixels of the midrib line's inliers) from
+        the stereo points along the triplet's C-M and C-S segments (paper 002), or None when a line fit scores
+        below line_min_score."""
         s = self.s
         pm, tm, uvm = _segment_points(P, trip.c, trip.m, 0.05, 1.0, s.keypoint_band_px)
+        flat_m = (uvm[:, 1] * P.shape[1] + uvm[:, 0]).astype(np.int64)
         ps, _, _ = _segment_points(P, trip.c, trip.s, 0.2, 1.0, s.stem_band_px)
         # the midrib leaves the collar on the stem's surface: skip its pixels that show the stem
         if stem_axis is not None:
@@ -495,7 +529,7 @@ class RowPairProcessor:
         else:
             r_px = stem_radius_px if stem_radius_px else s.default_stem_radius_px
             off_stem = np.linalg.norm(uvm - trip.c, axis=1) > r_px + 3
-        pm, tm = pm[off_stem], tm[off_stem]
+        pm, tm, flat_m = pm[off_stem], tm[off_stem], flat_m[off_stem]
         if len(pm) < 10 or len(ps) < 10:
             return None
         lm = row.fit_line_ransac(pm, s.line_threshold_m, 300, rng=2)
@@ -521,12 +555,12 @@ class RowPairProcessor:
             stem_axis, radius = row.Line3D(ls.point, up, ls.inliers, ls.score), 0.0
         # the collar is where C's viewing ray passes the stem axis (paper 002: C's height above the ground)
         collar = row.ray_line_closest(self.origin, self._ray(*trip.c), stem_axis.point, stem_axis.direction)
-        return angle, collar, (lm.score, ls.score)
+        return angle, collar, (lm.score, ls.score), flat_m[lm.inliers]
 
     # -- the whole pair ---------------------------------------------------------------------
-    def process(self, pair: StereoPair, pair_truth: dict | None = None, timings: dict | None = None) -> PairResult:
-        timings = {} if timings is None else timings
-        diag: dict = {}
+    def points(self, pair: StereoPair, timings: dict, diag: dict):
+        """(rectified left, points image, colour mask, (pixels, their voxel, voxels, ground) or the reason
+        there is nothing to measure): stereo and paper 001's preprocessing of one pair."""
         t = time.perf_counter()
         left, right = self.rect.rectify(pair.left, pair.right)
         gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY) if left.ndim == 3 else left
@@ -538,13 +572,60 @@ class RowPairProcessor:
         P = self.points_image(disp)
         colour = segment.plant_mask(left) if self.s.colour_mask and left.ndim == 3 else None
         try:
-            pix, pix_vox, V, ground = self.preprocess(P, seed=pair.sequence, diag=diag, colour_mask=colour)
+            pre = self.preprocess(P, seed=pair.sequence, diag=diag, colour_mask=colour)
         except ValueError as e:  # no ground in view (an empty or black pair): nothing to measure here
-            diag["skipped"] = str(e)
+            pre = str(e)
+        _tick(timings, "preprocess", t)
+        return left, P, colour, pre
+
+    def process(self, pair: StereoPair, pair_truth: dict | None = None, timings: dict | None = None) -> PairResult:
+        timings = {} if timings is None else timings
+        diag: dict = {}
+        left, P, colour, pre = self.points(pair, timings, diag)
+        if isinstance(pre, str):
+            diag["skipped"] = pre
             return PairResult(pair.sequence, [], [], diag)
-        t = _tick(timings, "preprocess", t)
+        pix, pix_vox, V, ground = pre
+        t = time.perf_counter()
         stems = self.find_stems(P.reshape(-1, 3)[pix], ground)
-        vox_plant = self.assign_plants(V, ground, stems)
+        radii = [self.stem_radius(colour, P, ground, stem) for stem in stems]
+        t = _tick(timings, "stems", t)
+        # the leaves first: each measured midrib leaves its own plant's stem, so it seeds that plant's voxels
+        measured, rejected = [], 0
+        if self.keypoints is not None:
+            ctx = PairContext(pair, self.rect, left, pair_truth)
+            trips = self.keypoints.triplets(ctx)
+            diag["triplets"] = len(trips)
+            for trip in trips:
+                k = self._plant_of_pixel(trip.c, stems)
+                axis, r_px = None, None
+                if k is not None and radii[k]:
+                    axis = stem_axis(stems[k], radii[k], self.origin)
+                    dist = float(np.linalg.norm(axis.point - self.origin))
+                    r_px = radii[k] * self.rect.focal_px / dist
+                res = self.measure_leaf(P, trip, ground, axis, radii[k] if axis is not None else 0.0, r_px)
+                if res is None or k is None:
+                    rejected += 1
+                    continue
+                path = self.leaf_path(P.reshape(-1, 3)[res[3]], res[1], V, ground) if self.s.trace_leaves else None
+                measured.append((k, trip, res, path))
+        t = _tick(timings, "leaves", t)
+        extra = None
+        if self.s.leaf_seeds and measured:
+            vox_of_pixel = np.full(P.shape[0] * P.shape[1], -1)
+            vox_of_pixel[pix] = pix_vox
+            extra = []
+            for k, _, res, path in measured:
+                v = vox_of_pixel[res[3]]
+                extra.append((v[v >= 0], k))
+        vox_plant = self.assign_plants(V, ground, stems, extra)
+        vox_top = vox_plant.copy()  # for the plants' heights only: a followed leaf may stray, its hull would grow
+        if self.s.trace_claim_m > 0:  # the voxels a followed leaf runs through are its plant's
+            tree = cKDTree(V)
+            for k, _, _, path in measured:
+                if path is not None and len(path) > 1:
+                    near = np.unique(np.concatenate(tree.query_ball_point(path[1:], self.s.trace_claim_m))).astype(int)
+                    vox_top[near] = k
         pix_plant = vox_plant[pix_vox]
         t = _tick(timings, "plants", t)
         plants = []
@@ -555,44 +636,55 @@ class RowPairProcessor:
             if len(own) < 200:
                 plants.append(None)
                 continue
-            tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem)
+            tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem, radii[k])
+            if whole and self.s.trace_claim_m > 0:
+                top_pix = pix[vox_top[pix_vox] == k]
+                if len(top_pix) > 11:
+                    tr["plant_height"] = row.plant_height(P.reshape(-1, 3)[top_pix], ground)
             across = row.trimmed_range(P.reshape(-1, 3)[own] @ ground.across(), 5) if whole else None
             plants.append(PlantView(float(stem_point_at(stem, ground, 0.1)[0]), centring, whole, tr, radius, stem,
                                     across))
         t = _tick(timings, "plant_traits", t)
         leaves = []
+        for k, trip, (angle, collar, scores, mid_pix), path in measured:
+            if plants[k] is None:
+                rejected += 1
+                continue
+            top, midrib = math.nan, None
+            if path is not None:
+                midrib = np.vstack([P.reshape(-1, 3)[mid_pix], path])
+                top = float(ground.height(midrib).max())
+            leaves.append(LeafView(k, angle, float(ground.height(collar[None])[0]), float(abs(trip.c[0] - self.cx)),
+                                   scores, trip.ref, top, midrib))
         if self.keypoints is not None:
-            ctx = PairContext(pair, self.rect, left, pair_truth)
-            trips = self.keypoints.triplets(ctx)
-            diag["triplets"] = len(trips)
-            rejected = 0
-            for trip in trips:
-                k = self._plant_of_pixel(trip.c, stems, plants, ground)
-                axis, r_px = None, None
-                if k is not None and plants[k] is not None and plants[k].stem_radius > 0:
-                    axis = stem_axis(plants[k].stem_line, plants[k].stem_radius, self.origin)
-                    dist = float(np.linalg.norm(axis.point - self.origin))
-                    r_px = plants[k].stem_radius * self.rect.focal_px / dist
-                res = self.measure_leaf(P, trip, ground, axis, plants[k].stem_radius if axis is not None else 0.0, r_px)
-                if res is None or k is None:
-                    rejected += 1
-                    continue
-                angle, collar, scores = res
-                leaves.append(LeafView(k, angle, float(ground.height(collar[None])[0]), float(abs(trip.c[0] - self.cx)),
-                                       scores, trip.ref))
             diag["triplets_rejected"] = rejected
-        _tick(timings, "leaves", t)
         keep = pix_plant >= 0
         return PairResult(pair.sequence, plants, leaves, diag, P.reshape(-1, 3)[pix[keep]][::4], pix_plant[keep][::4])
 
-    def _plant_of_pixel(self, uv, stems, plants, ground) -> int | None:
+    def leaf_path(self, midrib_pts: np.ndarray, collar: np.ndarray, V: np.ndarray,
+                  ground: row.GroundPlane) -> np.ndarray | None:
+        """A leaf's midrib beyond its measured straight part, followed through the pair's voxels
+        (``row.trace_leaf``); None for a blade too upright to have a vertical plane. The top of an arching
+        blade often stands over a neighbour, where no shortest path from its own stem gets to it."""
+        if len(midrib_pts) < 5:
+            return None
+        c = midrib_pts.mean(axis=0)
+        _, _, vt = np.linalg.svd(midrib_pts - c, full_matrices=False)
+        t = vt[0] if float((c - collar) @ vt[0]) >= 0 else -vt[0]
+        lateral = np.cross(ground.normal, t)
+        if np.linalg.norm(lateral) < 0.05:  # an upright blade: no plane to follow it in
+            return None
+        start = midrib_pts[np.argmax((midrib_pts - c) @ t)]
+        return row.trace_leaf(V, start, t, lateral, slab=self.s.trace_slab_m, max_gap=self.s.trace_max_gap_m)
+
+    def _plant_of_pixel(self, uv, stems) -> int | None:
         """The plant whose stem passes nearest the pixel's viewing ray (within 4 cm)."""
         if not stems:
             return None
         ray = self._ray(*uv)
         d = [float(row.ray_line_distance(self.origin, ray[None], ln.point, ln.direction)[0]) for ln in stems]
         k = int(np.argmin(d))
-        return k if d[k] < 0.04 and plants[k] is not None else None
+        return k if d[k] < 0.04 else None
 
 
 def stem_point_at(stem: row.Line3D, ground: row.GroundPlane, height: float) -> np.ndarray:
@@ -733,7 +825,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
     t = time.perf_counter()
     tracks = _track_plants(results, offsets, settings.track_tolerance_m)
-    measured, truth = _select(results, tracks, pair_truths, keypoints.method, settings)
+    measured, truth, height_at_chosen = _select(results, tracks, pair_truths, keypoints.method, settings)
     _tick(timings, "select", t)
     if not measured:
         raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
@@ -744,7 +836,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     diag = {"pairs": len(results), "tracks": len(tracks),
             "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
             "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
-            "per_pair": [r.diagnostics for r in results]}
+            "per_pair": [r.diagnostics for r in results],
+            "plant_height_truth_at_chosen_pair": height_at_chosen}
     result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
     if truth:
         result.truth_rows = truth_rows(measured, truth)
@@ -755,7 +848,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
 
 
 def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -> list[_Track]:
-    """Plants along the row: a stem is the plant of the nearest track within tol (stem x + odometry)."""
+    """Plants along the row: a stem is the plant of the nearest track within tol (stem x + odometry); a
+    track seen in a third or less of the pairs of another within 2 tol is dropped (an echo of that one)."""
     tracks: list[_Track] = []
     for i, (r, off) in enumerate(zip(results, offsets)):
         for k, pv in enumerate(r.plants):
@@ -770,13 +864,18 @@ def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -
             else:
                 tracks.append(_Track(x, [(i, k)]))
     tracks.sort(key=lambda tr: tr.x_row)
-    return tracks
+    # a second "stem" beside a plant's (a leaf's upright base) in one or two pairs is an echo of that plant, not
+    # a plant: a real neighbour is seen in about as many pairs as the plant itself
+    return [b for b in tracks if not any(a is not b and abs(a.x_row - b.x_row) < 2 * tol
+                                         and len(a.views) >= 3 * len(b.views) for a in tracks)]
 
 
 PLANT_METHODS = {
     "plant_height": ("m", ("paper 001 PPH: top of the plant's points above the RANSAC ground plane (5 extreme points "
                            "skipped) in each pair that sees the plant whole; the highest of those views after skipping "
-                           "the highest one (with 4 or more views)")),
+                           "the highest one (with 4 or more views); raised to the highest of its measured leaves' tops, "
+                           "each leaf followed from its straight part through the cloud in its vertical plane (median "
+                           "over the pairs that followed it)")),
     "plant_width": ("m", ("paper 001 PPW: extent across the row (horizontal, perpendicular to travel) of the plant's "
                           "points (5 extreme points skipped), nearest and farthest edge each over the pairs that see "
                           "the plant whole (the most extreme view skipped with 4 or more); one side seen")),
@@ -788,13 +887,15 @@ PLANT_METHODS = {
                             "its stem) add")),
     "stem_diameter": ("m", ("paper 001's image width scaled by distance, automated: the stem's plant-coloured "
                             "silhouette on the image rows 5-15 cm above the ground (median half-width per side), "
-                            "radius = distance of the edge rays to the stem axis")),
+                            "radius = distance of the edge rays to the stem axis; median over the pairs that "
+                            "measured the stem")),
 }
 
 
 def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
-    """Trait rows per plant and leaf, and the truth of the same samples (truth at the chosen pair's instant)."""
-    measured, truth = [], {}
+    """Trait rows per plant and leaf, the truth of the same samples (at the chosen pair's instant; a plant's
+    height at the instant of the pair its value came from), and each plant's true height at the chosen pair."""
+    measured, truth, at_chosen = [], {}, {}
     n = 0
     for tr in tracks:
         # the plant's leaves, from every pair that measured them
@@ -805,12 +906,31 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             continue
         name = f"plant_{n:02d}"
         n += 1
+        lv.sort(key=lambda x: x[0].node_height)
+        groups: list[list] = []  # one leaf measured in several pairs
+        for leaf, j in lv:
+            if groups and leaf.node_height - groups[-1][-1][0].node_height < s.leaf_merge_m:
+                groups[-1].append((leaf, j))
+            else:
+                groups.append([(leaf, j)])
         if whole:  # plant traits only from a view that shows all of the plant
             _, i, k = min(whole)
             pv = results[i].plants[k]
             values = dict(pv.traits)
             views = [results[j].plants[q] for _, j, q in whole]
-            values["plant_height"] = _extreme([v.traits["plant_height"] for v in views], s.views_skip_highest)
+            # candidates (height, pair, plant in that pair): the views' tops; and, as a top standing over a neighbour
+            # is reached by following its leaf, not by paths from the stem, each leaf's top: the (lower) median
+            # over the pairs that followed it (one may stray onto a crossing blade)
+            hv = sorted(((results[j].plants[q].traits["plant_height"], j, q) for _, j, q in whole), reverse=True)
+            cands = [hv[min(s.views_skip_highest, (len(hv) - 1) // 3)]]  # as _extreme
+            for g in groups:
+                t = sorted((lf.top, j, lf.plant) for lf, j in g if np.isfinite(lf.top))
+                if t:
+                    cands.append(t[len(t) // 2])
+            values["plant_height"], hj, hq = max(cands)
+            radii = [results[j].plants[q].stem_radius for j, q in tr.views if results[j].plants[q].stem_radius > 0]
+            if "stem_diameter" in values and radii:  # the stem does not sway: every pair that measured it counts
+                values["stem_diameter"] = 2 * float(np.median(radii))
             values["plant_width"] = (_extreme([v.across_m[1] for v in views], s.views_skip_highest)
                                      + _extreme([-v.across_m[0] for v in views], s.views_skip_highest))
             if len(views) > 1 and (s.hull_from_views or s.area_from_views):
@@ -827,13 +947,11 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             tp = _truth_plant(pair_truths.get(results[i].sequence), pv.x_head)
             if tp is not None:
                 truth[name] = {t: tp[t] for t in PLANT_METHODS if t in tp}
-        lv.sort(key=lambda x: x[0].node_height)
-        groups: list[list] = []
-        for leaf, j in lv:
-            if groups and leaf.node_height - groups[-1][-1][0].node_height < s.leaf_merge_m:
-                groups[-1].append((leaf, j))
-            else:
-                groups.append([(leaf, j)])
+                # the wind moves the top between pairs: the height is compared with the truth of the pair it came from
+                th = _truth_plant(pair_truths.get(results[hj].sequence), results[hj].plants[hq].x_head)
+                at_chosen[name] = tp["plant_height"]
+                if th is not None and th["plant_id"] == tp["plant_id"]:
+                    truth[name]["plant_height"] = th["plant_height"]
         for q, grp in enumerate(groups):
             leaf, j = min(grp, key=lambda x: x[0].centring_px)
             lname = f"{name}/leaf_{q:02d}"
@@ -847,7 +965,7 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             tl = _truth_leaf(pair_truths.get(results[j].sequence), leaf)
             if tl is not None:
                 truth[lname] = {"leaf_angle": tl["leaf_angle_deg"], "node_height": tl["node_height"]}
-    return measured, truth
+    return measured, truth, at_chosen
 
 
 def _merged_points(results, whole, ref: PlantView, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:

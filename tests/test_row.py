@@ -216,3 +216,55 @@ def test_views_of_one_plant_merge_on_its_stem():
     assert len(own) == len(results[0].points)
     assert row.convex_hull_volume(merged) == pytest.approx(0.2 * 0.1 * 0.5, rel=1e-9)
     assert row.convex_hull_volume(own) == pytest.approx(0.1 * 0.1 * 0.5, rel=1e-9)
+
+
+def arc_blade(centre_x, x0, e0_deg, kappa, length, width=0.05, y=0.55, z0=0.3, spacing=0.005):
+    """Points of a blade leaving (x0, y, z0) along +x at elevation e0 and turning down at curvature kappa
+    (a maize leaf's arch, in the vertical plane y = const), ``width`` wide across y; its midrib's (x, z)."""
+    s = np.arange(0.0, length, spacing)
+    elev = math.radians(e0_deg) - kappa * s
+    x = x0 + np.concatenate([[0.0], np.cumsum(np.cos(elev[:-1]) * spacing)])
+    z = z0 + np.concatenate([[0.0], np.cumsum(np.sin(elev[:-1]) * spacing)])
+    across = np.arange(-width / 2, width / 2 + 1e-9, spacing)
+    pts = np.stack([np.repeat(x, len(across)), y + np.tile(across, len(x)), np.repeat(z, len(across))], -1)
+    return pts, x, z
+
+
+def test_tracing_a_leaf_reaches_the_top_of_its_arch_past_a_gap_and_a_crossing_blade():
+    pts, x, z = arc_blade(0.0, 0.0, 60.0, 4.0, 0.5)
+    hidden = (pts[:, 0] > x[30]) & (pts[:, 0] < x[30] + 0.035)  # a 3.5 cm stretch behind a nearer leaf
+    # a neighbour's blade crossing it 6 cm nearer the camera, in a plane at 45 deg to it
+    s = np.linspace(-0.2, 0.2, 81)
+    cross = np.stack([0.12 + s * 0.7, 0.49 + s * 0.7, np.full_like(s, 0.42)], -1)
+    cloud = np.vstack([pts[~hidden], cross])
+    start = np.array([x[10], 0.55, z[10]])
+    tangent = np.array([x[11] - x[10], 0.0, z[11] - z[10]])
+    path = row.trace_leaf(cloud, start, tangent, lateral=np.array([0.0, 1.0, 0.0]))
+    assert path[:, 2].max() == pytest.approx(z.max(), abs=0.01)  # the arch's top
+    assert np.abs(path[:, 1] - 0.55).max() < 0.02  # it stayed on its own blade
+    # without the blade beyond the start, it stops there
+    alone = row.trace_leaf(pts[pts[:, 0] <= x[10]], start, tangent, lateral=np.array([0.0, 1.0, 0.0]))
+    assert alone[:, 2].max() == pytest.approx(start[2], abs=0.011)
+
+
+def test_an_echo_stem_beside_a_plant_in_one_pair_is_not_a_plant():
+    """A leaf's upright base found as a second stem 4.7 cm from a plant's in one pair makes a track of its own
+    (that pair's plant is taken); seen in one pair of six it is an echo and goes. A real neighbour 10 cm away,
+    seen in about as many pairs, stays."""
+    from analysis.row_analysis import PairResult, PlantView, _track_plants
+
+    line = row.Line3D(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.ones(2, bool), 1.0)
+
+    def pv(x):
+        return PlantView(x, 0.0, True, {}, 0.01, line)
+
+    offsets = [0.2 * i for i in range(6)]
+    results = []
+    for i, off in enumerate(offsets):
+        plants = [pv(0.5 - off), pv(0.6 - off) if i < 5 else None]
+        if i == 2:
+            plants.append(pv(0.547 - off))
+        results.append(PairResult(i, plants, []))
+    tracks = _track_plants(results, offsets, 0.06)
+    assert [round(t.x_row, 3) for t in tracks] == [0.5, 0.6]
+    assert [len(t.views) for t in tracks] == [6, 5]

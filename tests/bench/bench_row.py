@@ -46,7 +46,22 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path):
         summary = run_scan(rig, out / "field.mcap")
     t1 = time.monotonic()
     result = analyze(out / "field.mcap", out / "analysis", rrd=False)
-    return result, summary, t1 - t0, time.monotonic() - t1
+    return result, summary, t1 - t0, time.monotonic() - t1, height_sway(out / "field.mcap")
+
+
+def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
+    """Per front-row plant, the mean absolute deviation of its TRUE height over the pairs that see it (within
+    seen_m of the head along the row), relative to its mean: the wind moves the top between pairs, so a height
+    combined over pairs differs from the truth at one pair's instant by about this much even when exact."""
+    from analysis.row_analysis import read_pass_records
+
+    _, truths = read_pass_records(path)
+    by: dict[int, list[float]] = {}
+    for pt in truths.values():
+        for p in pt["plants"]:
+            if abs(p["position"][0] - pt["travel_m"]) <= seen_m:
+                by.setdefault(p["plant_id"], []).append(p["plant_height"])
+    return [float(np.mean(np.abs(np.array(h) - np.mean(h))) / np.mean(h)) for h in by.values() if len(h) > 1]
 
 
 def run() -> list[dict]:
@@ -54,10 +69,14 @@ def run() -> list[dict]:
     width, height = (int(v) for v in os.environ.get("PHENORIG_BENCH_ROW_SIZE", "1280x1024").split("x"))
     errs: dict[str, list[float]] = {}
     steps: dict[str, list[float]] = {}
-    scan_s, analysis_s, plants, leaves, pairs, drops = [], [], [], [], [], []
+    scan_s, analysis_s, plants, leaves, pairs, drops, sway, chosen = [], [], [], [], [], [], [], []
     for seed in seeds:
         with tempfile.TemporaryDirectory() as d:
-            result, summary, ts, ta = scan_and_analyze(seed, width, height, Path(d))
+            result, summary, ts, ta, sway_seed = scan_and_analyze(seed, width, height, Path(d))
+        sway.extend(sway_seed)
+        at_chosen = result.diagnostics.get("plant_height_truth_at_chosen_pair", {})
+        chosen.extend((t.value, at_chosen[t.sample]) for t in result.traits
+                      if t.trait == "plant_height" and t.sample in at_chosen)
         pairs.append(summary.pairs)
         drops.append(summary.drops)
         scan_s.append(ts)
@@ -85,6 +104,14 @@ def run() -> list[dict]:
         if len(m) > 2:
             figs.append(fig(f"row_{trait}_pearson_r", np.corrcoef(m, t)[0, 1], "1"))
         figs.append(fig(f"row_{trait}_samples", len(m), "1", note=f"over {n} seeds"))
+    if chosen:
+        m, t = np.array(chosen).T
+        figs.append(fig("row_plant_height_mape_vs_chosen_pair", 100 * np.mean(np.abs(m - t) / t), "%",
+                        note="against the truth at the pair the plant's other traits come from, not the pair its "
+                             "height came from"))
+    figs.append(fig("row_plant_height_sway_pct", 100 * np.mean(sway), "%",
+                    note="true height's mean abs deviation over the pairs that see a plant (wind): the floor of a "
+                         "height combined over pairs against the truth at one pair's instant"))
     figs += [fig("row_seeds", n, "1"), fig("row_pairs_per_pass", np.mean(pairs), "1", note="of 12 triggered"),
              fig("row_drops_per_pass", np.mean(drops), "1", note="pairs the simulated cameras did not deliver in time"),
              fig("row_plants_per_pass", np.mean(plants), "1"),
