@@ -21,8 +21,8 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
    8 px on the right), so SGBM's otherwise empty left border is matched too;
 3. SGBM (OpenCV 3-way, pixelwise Birchfield-Tomasi cost, P1=8, P2=24,
    uniqueness 5 %, 1/16 px parabola sub-pixel) of the left view, and of the
-   right view by the same matcher on the mirrored, swapped pair, in a second thread
-   beside the left's (OpenCV's 3-way mode uses a second core only for part of its work);
+   right view by the same matcher on the mirrored, swapped pair (one after the other: the
+   3-way mode already uses both cores, and side by side in two threads was slower);
 4. left-right check: d_L(x) kept only if |d_L(x) - d_R(x - d_L(x))| <= 1 px;
 5. speckle filter (cv2.filterSpeckles: blobs under 20 px, 2 px range);
 6. hole filling: each hole takes the disparity of the nearest valid pixel in
@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -149,13 +148,11 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
     matcher = _matcher(s, lo, num, channels)
     if s.lr_check == "internal":
         matcher.setDisp12MaxDiff(max(1, round(s.lr_max_diff)))
-    right_pass = None
-    if s.lr_check == "full":  # the right view's match runs beside the left's, on the other core
-        right_pass = _second_core().submit(_sgbm, _matcher(s, lo, num, channels), right[:, ::-1].copy(),
-                                          left[:, ::-1].copy(), lo, num, s.pad_left)
     raw_left = _sgbm(matcher, left, right, lo, num, s.pad_left)
-    raw_right = None if right_pass is None else right_pass.result()[:, ::-1]
-    t = _tick(seconds, "sgbm", t)  # both views, side by side
+    raw_right = None
+    if s.lr_check == "full":  # after the left's, not beside it: SGBM's 3-way mode already uses both cores
+        raw_right = _sgbm(matcher, right[:, ::-1].copy(), left[:, ::-1].copy(), lo, num, s.pad_left)[:, ::-1]
+    t = _tick(seconds, "sgbm", t)  # both views
     holes = raw_left < lo * 16
     if raw_right is not None:
         holes |= ~_left_right_consistent(raw_left, raw_right, lo, s.lr_max_diff)
@@ -179,17 +176,6 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
         holes = ~np.isfinite(checked)
         _tick(seconds, "unbin", t)
     return DisparityResult(out, checked, holes, seconds)
-
-
-_SECOND_CORE: ThreadPoolExecutor | None = None
-
-
-def _second_core() -> ThreadPoolExecutor:
-    """One worker thread for the right view's SGBM (OpenCV releases the GIL while it matches)."""
-    global _SECOND_CORE
-    if _SECOND_CORE is None:
-        _SECOND_CORE = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sgbm-right")
-    return _SECOND_CORE
 
 
 def _tick(seconds: dict, name: str, t0: float) -> float:

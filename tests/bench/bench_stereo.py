@@ -212,7 +212,7 @@ def time_1280x1024(venus) -> list[dict]:
         fig("stereo_1280x1024_overhead_over_bare_sgbm", med["refined"] / med["bare"], "x (ratio of the medians)"),
         fig("stereo_1280x1024_cpu_s_per_pair", float(np.median(cpu["refined"])), "CPU s, all threads (median of 5 runs)"),
         fig("stereo_1280x1024_bare_sgbm_cpu_s_per_pair", float(np.median(cpu["bare"])), "CPU s, all threads (median of 5 runs)"),
-        fig("stereo_1280x1024_both_sgbm_calls_s", sgbm_two, unit + ", left and right SGBM side by side inside the refined matcher"),
+        fig("stereo_1280x1024_both_sgbm_calls_s", sgbm_two, unit + ", left and right SGBM inside the refined matcher"),
         fig("stereo_1280x1024_post_processing_s", post, unit + ": check, speckle, fill, filter"),
         fig("stereo_1280x1024_internal_lr_check_s_per_pair", med["internal_lr_check"], unit),
         fig("stereo_1280x1024_binned_s_per_pair", med["binned"], unit),
