@@ -147,7 +147,7 @@ def highest_point(points: np.ndarray, normal: np.ndarray, d: float, voxel_m: flo
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) < 10:
         return float("nan")
-    voxel_of_point = _voxel_index(pts, voxel_m)
+    voxel_of_point = cloud.voxel_index(pts, voxel_m)
     count = np.bincount(voxel_of_point)
     vox = np.stack([np.bincount(voxel_of_point, weights=pts[:, i]) for i in range(3)], axis=1) / count[:, None]
     keep = cloud.statistical_outlier_mask(vox, sor_k, sor_std)
@@ -159,18 +159,6 @@ def highest_point(points: np.ndarray, normal: np.ndarray, d: float, voxel_m: flo
     alive = np.zeros(len(vox), bool)
     alive[survivors] = True
     return float(heights(pts[alive[voxel_of_point]], normal, d).max())
-
-
-def _voxel_index(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Index of each point's voxel of a grid of voxel_m (0 .. number of occupied voxels - 1)."""
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    if np.prod(dims.astype(np.float64)) < 2**62:
-        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
-    else:
-        _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    return inverse.ravel()
 
 
 def _grown_from(vox: np.ndarray, keep: np.ndarray, link_m: float) -> np.ndarray:

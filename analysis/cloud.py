@@ -57,6 +57,18 @@ def depth_range_filter(points: np.ndarray, zmin: float, zmax: float) -> np.ndarr
     return (z >= zmin) & (z <= zmax)
 
 
+def voxel_index(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Index of each point's voxel in a grid of ``voxel_size``: 0 .. occupied voxels - 1, in sorted key order."""
+    keys = np.floor(np.asarray(points, dtype=np.float64) / voxel_size).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if np.prod(dims.astype(np.float64)) < 2**62:
+        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
+    else:  # a huge sparse extent: fall back to row-wise unique
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return inverse.ravel()
+
+
 def voxel_downsample(points: np.ndarray, voxel_size: float, colors: np.ndarray | None = None):
     """Centroid (and mean colour) of the points in each occupied voxel of a grid of ``voxel_size``.
 
@@ -68,14 +80,7 @@ def voxel_downsample(points: np.ndarray, voxel_size: float, colors: np.ndarray |
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return points.reshape(0, 3), (None if colors is None else np.zeros((0, 3), np.uint8))
-    keys = np.floor(points / voxel_size).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    if np.prod(dims.astype(np.float64)) < 2**62:
-        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
-    else:  # a huge sparse extent: fall back to row-wise unique
-        _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
+    inverse = voxel_index(points, voxel_size)
     counts = np.bincount(inverse)
 
     def mean_per_voxel(values):
@@ -223,14 +228,7 @@ def voxel_labels(points: np.ndarray, voxel_size: float, labels: np.ndarray) -> n
     labels = np.asarray(labels).astype(np.int64).ravel()
     if len(points) == 0:
         return np.zeros(0, np.int64)
-    keys = np.floor(points / voxel_size).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    if np.prod(dims.astype(np.float64)) < 2**62:
-        _, inverse = np.unique(np.ravel_multi_index(keys.T, dims), return_inverse=True)
-    else:
-        _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
+    inverse = voxel_index(points, voxel_size)
     n_labels = int(labels.max()) + 1
     combo, counts = np.unique(inverse * n_labels + labels, return_counts=True)
     voxel, label = combo // n_labels, combo % n_labels
