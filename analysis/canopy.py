@@ -118,7 +118,7 @@ def spike_top_height(height_map: np.ndarray, spike_mask: np.ndarray, min_pixels:
 
     Spike objects are the 8-connected components of the mask with at least min_pixels finite heights.
     Returns (mean, number of objects); NaN and 0 without any."""
-    n, comp = cv2.connectedComponents(spike_mask.astype(np.uint8), connectivity=8)
+    _, comp = cv2.connectedComponents(spike_mask.astype(np.uint8), connectivity=8)
     ok = spike_mask & np.isfinite(height_map)
     comp, hv = comp[ok], height_map[ok]
     tops = []
