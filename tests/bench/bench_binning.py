@@ -45,19 +45,6 @@ def fig(name: str, value: float, unit: str) -> dict:
     return {"name": name, "value": float(value), "unit": unit, "command": CMD}
 
 
-def exact_disparity(rig, render, rect) -> tuple[np.ndarray, np.ndarray]:
-    """(disparity of the rendered surface in the rectified left view, its labels there)."""
-    import cv2
-
-    w, h = rig.image_size
-    points = rig.rays(0).reshape(h, w, 3) * render.left.depth[..., None]  # left camera frame; inf = no hit
-    z_rect = (points @ rect.R1.T)[..., 2].astype(np.float32)
-    c = rig.calibration
-    mx, my = cv2.initUndistortRectifyMap(c.left.K, c.left.D, rect.R1, rect.P1, (w, h), cv2.CV_32FC1)
-    z = cv2.remap(z_rect, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=float("inf"))
-    return (rect.focal_px * rect.baseline_m / z).astype(np.float32), rect.rectify_left_labels(render.left.labels)
-
-
 def paper_sgbm(left, right, lo: int, num: int, binning: int) -> np.ndarray:
     """Paper 000's matcher: gray, optional 2x2 mean binning, SGBM with 15 px blocks and uniqueness 5."""
     import cv2
@@ -94,21 +81,18 @@ def mesh_area_and_tilt(disp: np.ndarray, mask: np.ndarray, rect) -> tuple[float,
 def run() -> list[dict]:
     from analysis.disparity import DisparitySettings, compute_disparity
     from analysis.stereo import Rectifier
-    from hil_sim import canopy as C
     from protocol import labels as L
-    from tests.bench.bench_canopy import conditions, render_pair
+    from tests.bench.bench_canopy import plot, render_pair
+    from tests.bench.bench_stereo import exact_disparity
 
     scores: dict[str, dict[str, list[float]]] = {v: {} for v in VARIANTS}
     for seed in SEEDS:
-        c = conditions(seed)
-        scene = C.CanopyScene.generate(seed, spikes=c["spikes"], sun_elevation_deg=c["sun_elevation_deg"],
-                                       sun_azimuth_deg=c["sun_azimuth_deg"], sun_lux=c["sun_lux"])
-        rig = C.nadir_rig(*FULL, scene.params["camera_height_m"])
-        scene.footprint_rig = rig
+        scene, rig, c = plot(seed, FULL)
         out = render_pair(scene, rig, c["white_dn"], seed)
         rect = Rectifier.from_calibration(rig.calibration)
         left, right = rect.rectify(out.left.image, out.right.image)
-        truth, labels = exact_disparity(rig, out, rect)
+        truth, _ = exact_disparity(rig, out, rect)
+        labels = rect.rectify_left_labels(out.left.labels)
         plant = L.is_plant(labels) & np.isfinite(truth)
         d = truth[np.isfinite(truth) & (truth > 0)]
         lo = max(0, int(np.floor(d.min() * 0.95)))

@@ -51,6 +51,18 @@ def conditions(seed: int) -> dict:
             "white_dn": float(rng.uniform(250, 700))}
 
 
+def plot(seed: int, size=SIZE):
+    """(scene, rig, conditions) of one benchmark plot: the seed's wheat plot under its sun, the head above it."""
+    from hil_sim import canopy as C
+
+    c = conditions(seed)
+    scene = C.CanopyScene.generate(seed, spikes=c["spikes"], sun_elevation_deg=c["sun_elevation_deg"],
+                                   sun_azimuth_deg=c["sun_azimuth_deg"], sun_lux=c["sun_lux"])
+    rig = C.nadir_rig(*size, scene.params["camera_height_m"])
+    scene.footprint_rig = rig
+    return scene, rig, c
+
+
 def render_pair(scene, rig, white_dn, seed, sky_lux=None, t_s=None):
     from hil_sim import canopy as C
     from hil_sim.render import AMBIENT_DN_PER_S, StereoRenderer
@@ -78,11 +90,7 @@ def run() -> list[dict]:
         errs.setdefault(name, []).append((measured, truth))
 
     for seed in SEEDS:
-        c = conditions(seed)
-        scene = C.CanopyScene.generate(seed, spikes=c["spikes"], sun_elevation_deg=c["sun_elevation_deg"],
-                                       sun_azimuth_deg=c["sun_azimuth_deg"], sun_lux=c["sun_lux"])
-        rig = C.nadir_rig(*SIZE, scene.params["camera_height_m"])
-        scene.footprint_rig = rig
+        scene, rig, c = plot(seed, SIZE)
         truth = scene.truth()
         t0 = time.perf_counter()
         out = render_pair(scene, rig, c["white_dn"], seed)

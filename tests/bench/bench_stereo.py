@@ -117,6 +117,19 @@ def run() -> list[dict]:
     return figs
 
 
+def exact_disparity(rig, render, rect) -> tuple[np.ndarray, tuple]:
+    """(disparity of the rendered surface in the rectified left view, the float rectification maps used)."""
+    import cv2
+
+    w, h = rig.image_size
+    points = rig.rays(0).reshape(h, w, 3) * render.left.depth[..., None]  # left camera frame, inf = no hit
+    z_rect = (points @ rect.R1.T)[..., 2].astype(np.float32)  # depth along the rectified axis
+    c = rig.calibration
+    mx, my = cv2.initUndistortRectifyMap(c.left.K, c.left.D, rect.R1, rect.P1, (w, h), cv2.CV_32FC1)
+    z = cv2.remap(z_rect, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+    return (rect.focal_px * rect.baseline_m / z).astype(np.float32), (mx, my)
+
+
 def sim_plant_pair(seed: int = 0, angle_rad: float = 0.0):
     """A rendered 1280x1024 pair of the demo plant, rectified, with its exact disparity on plant pixels."""
     import cv2
@@ -131,14 +144,8 @@ def sim_plant_pair(seed: int = 0, angle_rad: float = 0.0):
     render = StereoRenderer(PlantScene.generate(seed), rig).render(angle_rad, exposure_s=3e-4, noise_seed=0)
     rect = Rectifier.from_calibration(rig.calibration)
     left, right = rect.rectify(render.left.image, render.right.image)
-    w, h = rig.image_size
-    points = rig.rays(0).reshape(h, w, 3) * render.left.depth[..., None]  # left camera frame, inf = no hit
-    z_rect = (points @ rect.R1.T)[..., 2].astype(np.float32)  # depth along the rectified axis
-    c = rig.calibration
-    mx, my = cv2.initUndistortRectifyMap(c.left.K, c.left.D, rect.R1, rect.P1, (w, h), cv2.CV_32FC1)
-    z = cv2.remap(z_rect, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+    truth, (mx, my) = exact_disparity(rig, render, rect)
     lab = cv2.remap(render.left.labels, mx, my, cv2.INTER_NEAREST)
-    truth = (rect.focal_px * rect.baseline_m / z).astype(np.float32)
     mask = labels.is_plant(lab) & np.isfinite(truth) & (truth > 0)
     d = truth[mask]
     lo = max(0, int(np.floor(d.min() * 0.95)))
