@@ -129,7 +129,8 @@ class CanopyPairAnalyzer:
         t = _tick(timings, "rectify", t)
         disp, checked = self.disparity(left, right) if disparity is None else disparity
         t = _tick(timings, "disparity", t)
-        plant = self.svm.plant_mask_rectified(left_raw, self.rect.maps[0])  # classified before resampling
+        classified = self.svm.plant_mask(left_raw, median_ksize=1)  # the camera's own pixels, before resampling
+        plant = self._plant_mask(classified, None, self.svm.median_ksize)
         t = _tick(timings, "segment", t)
         P = self.points_map(checked)
         valid = np.isfinite(P[..., 2])
@@ -151,7 +152,7 @@ class CanopyPairAnalyzer:
         spike = np.zeros_like(plant)
         classes = None
         if self.three is not None:
-            plant3 = self._plant_mask(left_raw, plant, self.s.three_class_median_ksize)
+            plant3 = self._plant_mask(classified, plant, self.s.three_class_median_ksize)
             classes = self.three.labels(left, np.where(plausible, H, np.nan), where=plant3,
                                         stride=self.s.three_class_stride)
             spike = plant & (classes == segment.SPIKE_CLASS)
@@ -215,7 +216,7 @@ class CanopyPairAnalyzer:
         # LAI of all leaves, hidden ones included: Beer-Lambert inversion of the gap fraction seen at nadir
         # with the measured leaf angles (G = mean |cos tilt|, area-weighted); paper 000's Delaunay LAI only
         # sees the top layer
-        gap_plant = self._plant_mask(left_raw, plant, self.s.gap_median_ksize)
+        gap_plant = self._plant_mask(classified, plant, self.s.gap_median_ksize)
         gap = float((~gap_plant & fp).sum() / fp.sum())
         g = canopy.weighted_mean(np.cos(np.radians(rt)), ra) if len(rt) else float("nan")
         lai_gap = canopy.lai_from_gap_fraction(gap, g, fp.sum())
@@ -230,11 +231,12 @@ class CanopyPairAnalyzer:
         return {"traits": out, "diagnostics": diag, "left": left, "disparity": disp, "mask": plant, "spike": spike,
                 "classes": classes}
 
-    def _plant_mask(self, left_raw: np.ndarray, plant: np.ndarray, median_ksize: int) -> np.ndarray:
-        """The SVM's soil / plant mask with another median filter (plant: the one with the model's)."""
-        if median_ksize == self.svm.median_ksize:
+    def _plant_mask(self, classified: np.ndarray, plant: np.ndarray | None, median_ksize: int) -> np.ndarray:
+        """The SVM's soil / plant mask of the raw left image (``classified``, unfiltered) through a median
+        filter, warped into the rectified frame; ``plant``: the one with the model's filter, if made already."""
+        if plant is not None and median_ksize == self.svm.median_ksize:
             return plant
-        return self.svm.plant_mask_rectified(left_raw, self.rect.maps[0], median_ksize)
+        return segment.remap_mask(segment.median_mask(classified, median_ksize), self.rect.maps[0])
 
 
 def _mesh_with_pixels(P, valid, step, giant, f):

@@ -96,6 +96,11 @@ def remap_mask(mask: np.ndarray, maps) -> np.ndarray:
     return cv2.remap(np.asarray(mask, np.uint8), m1, m2, cv2.INTER_NEAREST) > 0
 
 
+def median_mask(mask: np.ndarray, ksize: int) -> np.ndarray:
+    """A boolean mask through a ksize x ksize median filter (1: as it is)."""
+    return cv2.medianBlur(mask.astype(np.uint8) * 255, ksize) > 0 if ksize > 1 else mask
+
+
 @dataclass
 class SvmSegmenter:
     """Soil / plant: the RBF SVM on RGB + HSV as a colour table, then a 5x5 median filter."""
@@ -110,8 +115,7 @@ class SvmSegmenter:
         bits = int(np.log2(self.table.shape[0]))
         q = np.asarray(rgb, np.uint8) >> (8 - bits)
         idx = (q[..., 0].astype(np.int32) << (2 * bits)) | (q[..., 1].astype(np.int32) << bits) | q[..., 2]
-        m = self.table.ravel()[idx]
-        return cv2.medianBlur(m.astype(np.uint8) * 255, k) > 0 if k > 1 else m
+        return median_mask(self.table.ravel()[idx], k)
 
     def plant_mask_rectified(self, raw_rgb: np.ndarray, maps, median_ksize: int | None = None) -> np.ndarray:
         """Classify the camera's own pixels, then warp the mask (nearest) into the rectified frame: bilinear
