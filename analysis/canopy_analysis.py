@@ -23,6 +23,7 @@ pixels in the soil gaps it fills).
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,12 @@ import numpy as np
 from protocol import labels as L
 
 from . import canopy, cloud, segment, traits
+from .disparity import (
+    LOW_MATCH_FRACTION,
+    DisparitySettings,
+    compute_disparity_details,
+    scene_range,
+)
 from .logread import LogError
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
@@ -83,29 +90,16 @@ class CanopyPairAnalyzer:
             self.three = segment.ThreeClassSegmenter.load()
 
     # -- stereo
-    def disparity_range(self, left: np.ndarray, right: np.ndarray) -> tuple[int, int]:
-        lo, num = self.rect.disparity_range(self.s.depth_min_m, self.s.depth_max_m)
-        small = [cv2.resize(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY), None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
-                 for im in (left, right)]
-        lo4, hi4 = lo // 4, int(np.ceil((lo + num) / 4))
-        d = sgbm_disparity(small[0], small[1], SgbmParams(lo4, max(16, int(np.ceil((hi4 - lo4) / 16)) * 16), 5, 10))
-        d = d[np.isfinite(d)]
-        if len(d) < 100:
-            return lo, num
-        d_lo, d_hi = np.percentile(d, [0.5, 99.5]) * 4
-        lo2 = max(0, int(d_lo) - 8)
-        return lo2, max(16, int(np.ceil((d_hi + 8 - lo2) / 16)) * 16)
-
     def disparity(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(filled, checked) disparity: the dense map for surfaces, and only the left-right consistent
-        pixels for heights and the ground (filling is "accessory" for height, paper 000)."""
-        lo, num = self.disparity_range(left, right)
+        pixels for heights and the ground (filling is "accessory" for height, paper 000). Both matchers
+        search only the plot's disparities (analysis.disparity.scene_range) inside the depth interval's."""
+        lo, num = self.rect.disparity_range(self.s.depth_min_m, self.s.depth_max_m)
         if self.s.disparity == "refined":
-            from .disparity import DisparitySettings, compute_disparity_details
-
             r = compute_disparity_details(left, right, DisparitySettings(min_disparity=lo, num_disparities=num))
             return r.disparity, r.checked
         gl, gr = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (left, right))
+        lo, num = scene_range(gl, gr, lo, num)
         d = sgbm_disparity(gl, gr, SgbmParams(lo, num, self.s.block_size, self.s.uniqueness))
         return d, d
 
@@ -129,13 +123,19 @@ class CanopyPairAnalyzer:
         t = _tick(timings, "rectify", t)
         disp, checked = self.disparity(left, right) if disparity is None else disparity
         t = _tick(timings, "disparity", t)
+        matched = float(np.isfinite(checked).mean())
+        if matched < LOW_MATCH_FRACTION:  # not a pair this calibration can match: its traits would be noise
+            reason = (f"only {100 * matched:.1f} % of pixels passed the left-right check ({100 * LOW_MATCH_FRACTION:.0f} "
+                      "% needed): not a rectifiable stereo pair of this calibration (swapped, another rig, or blank?)")
+            return {"traits": {}, "diagnostics": {"matched_share": matched, "skipped": reason}, "left": left,
+                    "disparity": disp, "mask": np.zeros(left.shape[:2], bool), "spike": None, "classes": None}
         classified = self.svm.plant_mask(left_raw, median_ksize=1)  # the camera's own pixels, before resampling
         plant = self._plant_mask(classified, None, self.svm.median_ksize)
         t = _tick(timings, "segment", t)
         P = self.points_map(checked)
         valid = np.isfinite(P[..., 2])
         soil_pts = P[~plant & valid]
-        diag = {"soil_points": int(len(soil_pts)), "valid_share": float(valid.mean())}
+        diag = {"soil_points": int(len(soil_pts)), "valid_share": float(valid.mean()), "matched_share": matched}
         if len(soil_pts) >= self.s.min_soil_points:
             normal, d = canopy.lowest_ground_plane(soil_pts)
             ground = "RANSAC plane of the soil pixels"
@@ -269,7 +269,7 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
         from .rrd import AnalysisRecording
 
         rec = AnalysisRecording(Path(out) / "analysis.rrd", rect)
-    n = 0
+    n, skipped = 0, []
     for pair in reader.pairs():
         res = analyzer.analyze(pair.left, pair.right, timings)
         sample = f"pair_{n:04d}"
@@ -277,6 +277,8 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
             if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
                 measured.append(traits.Trait(sample, name, float(value), unit, method))
         diag = dict(res["diagnostics"], sample=sample, sequence=pair.sequence)
+        if "skipped" in diag:
+            skipped.append((sample, diag["skipped"]))
         if "left_labels" in pair.truth:
             diag["segmentation_accuracy"] = segmentation_accuracy(res["mask"], pair.truth["left_labels"], rect)
         diags.append(diag)
@@ -288,6 +290,12 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
         n += 1
     if n == 0:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
+    if len(skipped) == n:
+        raise LogError(f"{reader.path}: none of its {n} pairs could be matched: {skipped[0][1]}")
+    if skipped:
+        names = ", ".join(name for name, _ in skipped[:5]) + (", ..." if len(skipped) > 5 else "")
+        print(f"phenorig analyze: warning: {len(skipped)} of {n} pairs skipped ({names}): {skipped[0][1]}",
+              file=sys.stderr)
     traits.write_traits_csv(Path(out) / "traits.csv", measured)
     result = Result(measured, timings=timings, pairs=n, diagnostics={"pairs": diags})
     if info.sim_truth is not None:

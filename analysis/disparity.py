@@ -16,8 +16,12 @@ Usage (what analysis/pipeline.py needs)::
 
 Steps (defaults; each measured on the tuning views, figures in tests/bench/bench_stereo.py):
 
-1. optional 2x2 mean binning (paper 000 matched its 1 m field pairs binned);
-2. gray conversion; both images padded by the search range on the left (and
+1. gray conversion; the given range narrowed to the disparities the scene has
+   (``scene_range``: a bare SGBM of the pair at 1/4 size, 0.5-99.5 percentiles
+   plus 8 px; ``search="given"`` keeps it whole). A rig's range comes from a
+   generous depth interval and SGBM's time is proportional to it;
+2. optional 2x2 mean binning (paper 000 matched its 1 m field pairs binned);
+   both images padded by the search range on the left (and
    8 px on the right), so SGBM's otherwise empty left border is matched too;
 3. SGBM (OpenCV 3-way, pixelwise Birchfield-Tomasi cost, P1=8, P2=24,
    uniqueness 5 %, 1/16 px parabola sub-pixel) of the left view, and of the
@@ -57,7 +61,7 @@ import numpy as np
 
 from protocol.errors import UserError
 
-from .stereo import ImageSizeError
+from .stereo import ImageSizeError, SgbmParams, sgbm_disparity
 
 
 class DisparityFileError(UserError):
@@ -79,6 +83,10 @@ class DisparitySettings:
     uniqueness: int = 5  # percent margin of the best cost over the second best (paper 000's value)
     pre_filter_cap: int = 31
     pad_left: bool = True  # match SGBM's otherwise empty left border
+    # "auto": search only the disparities the scene has (scene_range: a 1/4-size pass over the given range),
+    # "given": the whole given range. A rig's range comes from a generous depth interval, so auto is usually
+    # several times narrower, and SGBM's time is proportional to the disparities searched
+    search: str = "auto"
     # "full" (second SGBM of the mirrored pair), "internal" (SGBM's disp12MaxDiff), "none". OpenCV's internal
     # check takes the right view's disparities from the left view's own costs; in OpenCV 5.1 its maps at 1 px
     # are the same as with it off (-1) (measured on Middlebury cones), so "full" is the real check.
@@ -102,6 +110,7 @@ class DisparitySettings:
             raise UserError(f"min_disparity must be 0 or more, not {self.min_disparity}")
         for name, value, allowed in (("binning", self.binning, (1, 2)), ("mode", self.mode, tuple(_MODES)),
                                      ("lr_check", self.lr_check, ("full", "internal", "none")),
+                                     ("search", self.search, ("auto", "given")),
                                      ("fill_method", self.fill_method, ("guided", "directions")),
                                      ("fill_directions", self.fill_directions, (4, 8)),
                                      ("edge_filter", self.edge_filter, ("median", "wmf", "none"))):
@@ -118,6 +127,7 @@ class DisparityResult:
     checked: np.ndarray  # after the left-right check and speckle filter, before filling
     holes: np.ndarray  # bool: no disparity before filling (SGBM, left-right check or speckle filter)
     seconds: dict
+    searched: tuple[int, int]  # (min_disparity, num_disparities) SGBM searched, full-resolution pixels
 
 
 def compute_disparity(left: np.ndarray, right: np.ndarray, settings: DisparitySettings | None = None) -> np.ndarray:
@@ -140,6 +150,11 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
     guide = np.ascontiguousarray(left[:, :, 0] if left.ndim == 3 and left.shape[2] == 1 else left)  # colour kept
     left, right = _prepare(left, s), _prepare(right, s)
     lo, num = s.min_disparity, s.num_disparities
+    if s.search == "auto":
+        t = _tick(seconds, "prepare", t)
+        lo, num = scene_range(left, right, lo, num)
+        t = _tick(seconds, "scene_range", t)
+    searched = (lo, num)  # full-resolution pixels
     if s.binning == 2:
         left, right, guide = _bin2(left), _bin2(right), _bin2(guide)
         lo, num = lo // 2, max(16, int(np.ceil(num / 32.0)) * 16)
@@ -175,7 +190,35 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
         out, checked = _unbin2(out, full_h, full_w), _unbin2(checked, full_h, full_w)
         holes = ~np.isfinite(checked)
         _tick(seconds, "unbin", t)
-    return DisparityResult(out, checked, holes, seconds)
+    return DisparityResult(out, checked, holes, seconds, searched)
+
+
+SCENE_RANGE_SCALE = 4  # the range-finding pass matches a 1/4-size pair: 1/64 of the full search's work
+SCENE_RANGE_PERCENTILES = (0.5, 99.5)  # of its disparities; the ends are the pass's mismatches
+SCENE_RANGE_MARGIN = 8  # full-resolution px added on both sides (thin tips nearer than the 99.5th percentile)
+
+
+def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int) -> tuple[int, int]:
+    """(min_disparity, num_disparities) inside [lo, lo + num) that cover the pair's surfaces.
+
+    A bare SGBM (5 px blocks) of the pair shrunk to 1/4, its 0.5-99.5 percentiles widened by 8 px and
+    rounded up to a multiple of 16. With fewer than 100 matched pixels the given range is kept. Measured
+    (bench_canopy, 2560x2048 plots): it covered every surface's exact disparity, leaf tips included.
+    """
+    k = SCENE_RANGE_SCALE
+    small = [cv2.resize(i if i.ndim == 2 else cv2.cvtColor(i, cv2.COLOR_BGR2GRAY), None, fx=1 / k, fy=1 / k,
+                        interpolation=cv2.INTER_AREA) for i in (left, right)]
+    lo_k, hi_k = lo // k, int(np.ceil((lo + num) / k))
+    d = sgbm_disparity(*small, SgbmParams(lo_k, max(16, int(np.ceil((hi_k - lo_k) / 16)) * 16), 5, 10))
+    d = d[np.isfinite(d)]
+    if len(d) < 100:
+        return lo, num
+    d_lo, d_hi = np.percentile(d, SCENE_RANGE_PERCENTILES) * k
+    new_lo = max(lo, int(d_lo) - SCENE_RANGE_MARGIN)
+    new_num = max(16, int(np.ceil((d_hi + SCENE_RANGE_MARGIN - new_lo) / 16)) * 16)
+    if new_num >= num:
+        return lo, num
+    return min(new_lo, lo + num - new_num), new_num
 
 
 def _tick(seconds: dict, name: str, t0: float) -> float:
@@ -353,8 +396,9 @@ def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3
     colour = np.abs(flat_g[s0].astype(np.int16) - flat_g[where].astype(np.int16)[None])
     score = colour.mean(axis=2, dtype=np.float32) + np.float32(alpha) * dist
     if beta > 0:  # occluded runs (_occluded_runs): a nearer surface on the right, or an open end
-        occluded = ~(ok[0] & ok[1] & (d[1] - d[0] <= 1.0))
-        above = d - d.min(axis=0)[None]
+        with np.errstate(invalid="ignore"):  # inf - inf where a direction found nothing; masked by ok
+            occluded = ~(ok[0] & ok[1] & (d[1] - d[0] <= 1.0))
+            above = d - d.min(axis=0)[None]
         score += np.where(occluded[None] & ok, np.float32(beta) * above, np.float32(0))
     score[~ok] = np.inf
     best = np.argmin(score, axis=0)
@@ -497,4 +541,4 @@ def main(args) -> int:
 
 
 __all__ = ["DisparityResult", "DisparitySettings", "compute_disparity", "compute_disparity_details", "fill_holes",
-           "fill_holes_guided", "main", "read_image", "read_pfm", "write_pfm"]
+           "fill_holes_guided", "main", "read_image", "read_pfm", "scene_range", "write_pfm"]

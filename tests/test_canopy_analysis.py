@@ -127,3 +127,33 @@ def test_scan_then_analyze_from_the_command_line(tmp_path):
     truth = list(csv.DictReader(open(tmp_path / "d" / "truth.csv")))
     heights = [r for r in truth if r["trait"] == "canopy_height_p50"]
     assert len(heights) == 2 and all(float(r["abs_error"]) < 0.02 for r in heights)
+
+
+def test_pairs_that_do_not_match_are_skipped_and_a_log_of_noise_is_refused(pair, tmp_path):
+    import csv
+
+    from tests.test_cli import assert_one_line_error, phenorig
+
+    w, h = SIZE
+    noise = np.random.default_rng(0).integers(0, 256, (2, h, w, 3), dtype=np.uint8)
+    pair["rig"].calibration.save(tmp_path / "calib.json")
+
+    def log_of(pairs, name):
+        for side in ("left", "right"):
+            (tmp_path / name / side).mkdir(parents=True)
+        for k, (left, right) in enumerate(pairs):
+            for side, img in (("left", left), ("right", right)):
+                cv2.imwrite(str(tmp_path / name / side / f"{k}.png"), img[:, :, ::-1])
+        proc = phenorig("import", "--left", str(tmp_path / name / "left"), "--right", str(tmp_path / name / "right"),
+                        "--calib", str(tmp_path / "calib.json"), "--out", str(tmp_path / f"{name}.mcap"))
+        assert proc.returncode == 0, proc.stderr
+        return str(tmp_path / f"{name}.mcap")
+
+    proc = phenorig("analyze", log_of([noise], "noise"), "--out", str(tmp_path / "a"), "--no-rrd")
+    assert_one_line_error(proc, "noise.mcap", "none of its 1 pairs could be matched", "left-right check")
+    out = pair["out"]
+    proc = phenorig("analyze", log_of([noise, (out.left.image, out.right.image)], "mixed"), "--out",
+                    str(tmp_path / "b"), "--no-rrd")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 of 2 pairs skipped (pair_0000)" in proc.stderr
+    assert {r["sample"] for r in csv.DictReader(open(tmp_path / "b" / "traits.csv"))} == {"pair_0001"}

@@ -13,6 +13,7 @@ from analysis.disparity import (
     compute_disparity,
     compute_disparity_details,
     read_pfm,
+    scene_range,
     write_pfm,
 )
 from analysis.stereo import ImageSizeError
@@ -98,6 +99,30 @@ def test_min_disparity_offsets_the_search():
     left, right = shifted_pair(d)
     disp = compute_disparity(left, right, DisparitySettings(min_disparity=32, num_disparities=16))
     assert np.mean(np.abs(disp - d) <= 0.25) > 0.98
+
+
+def test_auto_search_narrows_the_range_to_the_scene():
+    left, right, gt = layered_pair()  # surfaces at 8 and 20 px
+    auto = compute_disparity_details(left, right, DisparitySettings(num_disparities=160))
+    given = compute_disparity_details(left, right, DisparitySettings(num_disparities=160, search="given"))
+    lo, num = auto.searched
+    assert given.searched == (0, 160)
+    assert lo <= 8 and lo + num > 20 and num <= 48  # both surfaces, not the 160 given
+    for res in (auto, given):
+        assert np.mean(np.abs(res.disparity - gt) > 1) < 0.01
+
+
+def test_auto_search_stays_inside_the_given_range():
+    left, right = shifted_pair(40)
+    res = compute_disparity_details(left, right, DisparitySettings(min_disparity=36, num_disparities=32))
+    lo, num = res.searched
+    assert lo >= 36 and lo + num <= 68 and num % 16 == 0
+    assert np.mean(np.abs(res.disparity - 40) <= 0.25) > 0.98
+
+
+def test_auto_search_keeps_the_given_range_when_the_images_do_not_correspond():
+    # two unrelated textures: the range pass's "matches" spread over the whole range, so nothing is cut
+    assert scene_range(texture(H, W, 1), texture(H, W, 2), 0, 64) == (0, 64)
 
 
 def test_bad_inputs_are_refused():

@@ -10,8 +10,11 @@ mask's pixels with a disparity *before* hole filling.
 
 Time: median of REPEATS runs after one warm-up, wall clock, on whatever else the
 machine is doing (the development machine has 2 cores shared with other jobs).
-The 1280x1024 pair is Middlebury venus scaled up (bicubic) to 1280x1024, matched
-over 128 disparities (its disparities, 9..58 px, fall inside).
+The 1280x1024 pair is Middlebury venus scaled up (bicubic) to 1280x1024, given
+128 disparities (its disparities, 9..58 px, fall inside). The refined matcher
+narrows that to the scene's range first (search="auto": 64 disparities here);
+its time is also reported over the whole given range (search="given"), and the
+bare call over both, so the two parts of the overhead can be told apart.
 
 Also: the simulator's demo plant (one rendered 1280x1024 view, rectified),
 scored against its exact disparity on plant pixels, for the refined matcher and
@@ -44,13 +47,13 @@ def median_seconds(f, repeats: int = REPEATS) -> float:
     return float(np.median(times))
 
 
-def bare_sgbm(left: np.ndarray, right: np.ndarray, num: int) -> np.ndarray:
+def bare_sgbm(left: np.ndarray, right: np.ndarray, num: int, lo: int = 0) -> np.ndarray:
     import cv2
 
     from analysis.stereo import SgbmParams, sgbm_disparity
 
     gray = [cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) for i in (left, right)]
-    return sgbm_disparity(*gray, SgbmParams(min_disparity=0, num_disparities=num))
+    return sgbm_disparity(*gray, SgbmParams(min_disparity=lo, num_disparities=num))
 
 
 def middlebury_scores(root, settings=None) -> dict:
@@ -183,12 +186,14 @@ def time_1280x1024(venus) -> list[dict]:
     from analysis.disparity import DisparitySettings, compute_disparity_details
 
     left, right = (cv2.resize(i, (1280, 1024), interpolation=cv2.INTER_CUBIC) for i in (venus.left, venus.right))
+    searched = compute_disparity_details(left, right, DisparitySettings(num_disparities=128)).searched
     variants = {
         "refined": DisparitySettings(num_disparities=128),
+        "refined_given_range": DisparitySettings(num_disparities=128, search="given"),
         "internal_lr_check": DisparitySettings(num_disparities=128, lr_check="internal"),
         "binned": DisparitySettings(num_disparities=128, binning=2),
     }
-    times: dict[str, list[float]] = {k: [] for k in ("bare", *variants)}
+    times: dict[str, list[float]] = {k: [] for k in ("bare", "bare_searched_range", *variants)}
     cpu: dict[str, list[float]] = {"bare": [], "refined": []}
     steps: list[dict] = []
     for i in range(REPEATS + 1):  # the first round is a warm-up
@@ -197,6 +202,10 @@ def time_1280x1024(venus) -> list[dict]:
         if i:
             times["bare"].append(time.perf_counter() - t0)
             cpu["bare"].append(time.process_time() - c0)
+        t0 = time.perf_counter()
+        bare_sgbm(left, right, searched[1], searched[0])
+        if i:
+            times["bare_searched_range"].append(time.perf_counter() - t0)
         for name, settings in variants.items():
             t0, c0 = time.perf_counter(), time.process_time()
             res = compute_disparity_details(left, right, settings)
@@ -217,10 +226,16 @@ def time_1280x1024(venus) -> list[dict]:
         fig("stereo_1280x1024_s_per_pair", med["refined"], unit),
         fig("stereo_1280x1024_bare_sgbm_s_per_pair", med["bare"], unit),
         fig("stereo_1280x1024_overhead_over_bare_sgbm", med["refined"] / med["bare"], "x (ratio of the medians)"),
+        fig("stereo_1280x1024_searched_disparities", searched[1], f"disparities from {searched[0]} (scene range)"),
+        fig("stereo_1280x1024_given_range_s_per_pair", med["refined_given_range"], unit + ", all 128 given disparities"),
+        fig("stereo_1280x1024_bare_sgbm_searched_range_s_per_pair", med["bare_searched_range"],
+            unit + ", the bare call over the range the refined matcher searched"),
+        fig("stereo_1280x1024_overhead_at_the_same_range", med["refined"] / med["bare_searched_range"],
+            "x (refined over the bare call searching the same disparities)"),
         fig("stereo_1280x1024_cpu_s_per_pair", float(np.median(cpu["refined"])), "CPU s, all threads (median of 5 runs)"),
         fig("stereo_1280x1024_bare_sgbm_cpu_s_per_pair", float(np.median(cpu["bare"])), "CPU s, all threads (median of 5 runs)"),
         fig("stereo_1280x1024_both_sgbm_calls_s", sgbm_two, unit + ", left and right SGBM inside the refined matcher"),
-        fig("stereo_1280x1024_post_processing_s", post, unit + ": check, speckle, fill, filter"),
+        fig("stereo_1280x1024_post_processing_s", post, unit + ": range pass, check, speckle, fill, filter"),
         fig("stereo_1280x1024_internal_lr_check_s_per_pair", med["internal_lr_check"], unit),
         fig("stereo_1280x1024_binned_s_per_pair", med["binned"], unit),
         fig("stereo_1280x1024_wmf_s_per_pair", t_wmf, "s (median of 3 runs)"),
