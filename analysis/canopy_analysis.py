@@ -104,11 +104,10 @@ class CanopyPairAnalyzer:
         return d, d
 
     def points_map(self, disp: np.ndarray) -> np.ndarray:
-        h, w = disp.shape
-        pts, (rows, cols) = cloud.reproject(disp, self.rect.Q)
-        out = np.full((h, w, 3), np.nan)
-        keep = cloud.depth_range_filter(pts, self.s.depth_min_m, self.s.depth_max_m)
-        out[rows[keep], cols[keep]] = pts[keep]
+        """HxWx3 rectified-camera points, NaN without a disparity or outside the depth interval."""
+        out = cloud.reproject_map(disp, self.rect.Q)
+        with np.errstate(invalid="ignore"):
+            out[~((out[..., 2] >= self.s.depth_min_m) & (out[..., 2] <= self.s.depth_max_m))] = np.nan
         return out
 
     # -- one pair

@@ -22,12 +22,7 @@ def reproject(disparity: np.ndarray, Q: np.ndarray, mask: np.ndarray | None = No
     given, and in front of the camera (Z > 0). Returns ``(points, (rows, cols))``
     so callers can pick the colour or label of each point.
     """
-    disparity = np.asarray(disparity)
-    if disparity.ndim != 2:
-        raise ValueError(f"disparity must be a 2D map, got shape {disparity.shape}")
-    Q = np.asarray(Q, dtype=np.float64)
-    if Q.shape != (4, 4):
-        raise ValueError(f"Q must be 4x4, got shape {Q.shape}")
+    disparity, Q = _check_map(disparity, Q)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(disparity) & (disparity > 0)
     if mask is not None:
@@ -35,12 +30,40 @@ def reproject(disparity: np.ndarray, Q: np.ndarray, mask: np.ndarray | None = No
             raise ValueError(f"mask shape {mask.shape} differs from disparity shape {disparity.shape}")
         valid &= mask.astype(bool)
     rows, cols = np.nonzero(valid)
-    d = disparity[rows, cols].astype(np.float64)
-    homog = np.stack([cols.astype(np.float64), rows.astype(np.float64), d, np.ones_like(d)], axis=1) @ Q.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        points = homog[:, :3] / homog[:, 3:4]
+    points = _apply_q(Q, cols.astype(np.float64), rows.astype(np.float64), disparity[rows, cols].astype(np.float64))
     front = np.isfinite(points).all(axis=1) & (points[:, 2] > 0)
     return points[front], (rows[front], cols[front])
+
+
+def reproject_map(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``reproject`` as an HxWx3 map of points, NaN where there is no point (for per-pixel steps)."""
+    disparity, Q = _check_map(disparity, Q)
+    h, w = disparity.shape
+    with np.errstate(invalid="ignore"):
+        d = np.where(np.isfinite(disparity) & (disparity > 0), disparity, np.nan).astype(np.float64)
+    points = _apply_q(Q, np.arange(w, dtype=np.float64)[None, :], np.arange(h, dtype=np.float64)[:, None], d)
+    points[~(points[..., 2] > 0)] = np.nan  # behind the camera, or no disparity
+    return points
+
+
+def _check_map(disparity, Q):
+    disparity = np.asarray(disparity)
+    if disparity.ndim != 2:
+        raise ValueError(f"disparity must be a 2D map, got shape {disparity.shape}")
+    Q = np.asarray(Q, dtype=np.float64)
+    if Q.shape != (4, 4):
+        raise ValueError(f"Q must be 4x4, got shape {Q.shape}")
+    return disparity, Q
+
+
+def _apply_q(Q: np.ndarray, col, row, d) -> np.ndarray:
+    """[X Y Z] / W of Q [col row d 1], one component at a time (a (N, 4) @ Q.T product is 10x slower)."""
+    def comp(i):
+        return Q[i, 0] * col + Q[i, 1] * row + Q[i, 2] * d + Q[i, 3]
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = 1.0 / comp(3)
+        return np.stack([comp(0) * w, comp(1) * w, comp(2) * w], axis=-1)
 
 
 def transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:

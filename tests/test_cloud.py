@@ -9,6 +9,7 @@ from analysis.cloud import (
     euclidean_clusters,
     fit_plane_ransac,
     reproject,
+    reproject_map,
     statistical_outlier_mask,
     transform,
     voxel_downsample,
@@ -41,6 +42,21 @@ def test_reproject_constant_disparity_is_a_fronto_parallel_plane(Q):
     np.testing.assert_allclose(points[:, 2], z, rtol=1e-12)
     np.testing.assert_allclose(points[:, 0], (cols - CX) * z / F, atol=1e-12)
     np.testing.assert_allclose(points[:, 1], (rows - CY) * z / F, atol=1e-12)
+
+
+def test_reproject_map_is_reproject_on_the_pixel_grid(Q):
+    a, b, c = 0.2, -0.1, 1.0
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    disparity = (BASELINE * (a * (x - CX) + b * (y - CY) + c * F)).astype(np.float32)
+    disparity[10, :] = np.nan
+    disparity[20, :5] = -1.0
+    points, (rows, cols) = reproject(disparity, Q)
+    grid = reproject_map(disparity, Q)
+    assert grid.shape == (H, W, 3)
+    hit = np.zeros((H, W), bool)
+    hit[rows, cols] = True
+    assert (np.isfinite(grid).all(axis=-1) == hit).all()  # NaN exactly where reproject gives no point
+    np.testing.assert_array_equal(grid[rows, cols], points)
 
 
 def test_reproject_planar_disparity_gives_the_plane_and_skips_invalid_pixels(Q):
