@@ -46,6 +46,8 @@ from pathlib import Path
 
 from protocol.errors import UserError
 
+from .pairpool import cores, limit_threads
+
 TRAIT_COLUMNS = ("sample", "trait", "value", "unit", "method")
 TRUTH_COLUMNS = ("sample", "trait", "measured", "truth", "abs_error", "rel_error")
 STATE_DIR = "batch-state"
@@ -124,11 +126,7 @@ def make_jobs(paths: Iterable[Path]) -> list[LogJob]:
 def _init_worker() -> None:
     """Pool worker set-up: one thread per library (the pool is the parallelism); Ctrl-C is the parent's job."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    import cv2
-
-    cv2.setNumThreads(1)
+    limit_threads()
 
 
 def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
@@ -151,7 +149,7 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
     try:
         from analysis.pipeline import analyze
 
-        result = analyze(log, out, rrd=False)
+        result = analyze(log, out, rrd=False, workers=1 if single_thread else None)
     except UserError as e:
         with contextlib.suppress(OSError):
             out.rmdir()  # nothing written: no empty folder left behind
@@ -425,7 +423,7 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
             todo.append(job)
     summary.skipped = len(records)
 
-    workers = workers or _cores()
+    workers = workers or cores()
     where = (f"on the Dask cluster at {scheduler}" if scheduler else
              f"with {_n(min(workers, len(todo)), 'worker')}")
     echo(f"batch: {_n(len(jobs), 'log')}, {summary.skipped} already done, {len(todo)} to analyse"
@@ -487,13 +485,6 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
 
 def _n(count: int, noun: str) -> str:
     return f"{count} {noun}{'' if count == 1 else 's'}"
-
-
-def _cores() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return os.cpu_count() or 1
 
 
 # ---------------------------------------------------------------------------------------------- outputs

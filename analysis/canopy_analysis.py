@@ -41,6 +41,7 @@ from .disparity import (
     scene_range,
 )
 from .logread import LogError
+from .pairpool import analysed_pairs
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 
@@ -257,10 +258,34 @@ def segmentation_accuracy(mask: np.ndarray, labels_raw: np.ndarray, rect: Rectif
     return segment.accuracy(mask, L.is_plant(rect.rectify_left_labels(labels_raw)))
 
 
-def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySettings | None = None) -> Result:
-    """Traits per pair of a canopy log into out/traits.csv (and truth.csv for simulated logs)."""
+class PairJob:
+    """One worker's canopy analysis of a pair (analysis.pairpool): the traits, the diagnostics and, for the
+    rrd, the view's images and a quarter of its points; only what analyze_log keeps crosses back."""
+
+    def __init__(self, calibration, settings: CanopySettings | None, rrd: bool):
+        self.rect = Rectifier.from_calibration(calibration)
+        self.analyzer = CanopyPairAnalyzer(self.rect, settings)
+        self.rrd = rrd
+
+    def __call__(self, pair, timings: dict) -> dict:
+        res = self.analyzer.analyze(pair.left, pair.right, timings)
+        diag = dict(res["diagnostics"])
+        if "left_labels" in pair.truth and "skipped" not in diag:
+            diag["segmentation_accuracy"] = segmentation_accuracy(res["mask"], pair.truth["left_labels"], self.rect)
+        view = None
+        if self.rrd:
+            P = self.analyzer.points_map(res["disparity"])[::4, ::4]
+            ok = np.isfinite(P[..., 2])
+            view = {"left": res["left"], "disparity": res["disparity"], "mask": res["mask"], "points": P[ok],
+                    "colors": res["left"][::4, ::4][ok]}
+        return {"traits": res["traits"], "diagnostics": diag, "view": view}
+
+
+def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySettings | None = None,
+                workers: int | None = None) -> Result:
+    """Traits per pair of a canopy log into out/traits.csv (and truth.csv for simulated logs); the pairs are
+    analysed on ``workers`` processes (default: every core; analysis.pairpool)."""
     rect = Rectifier.from_calibration(info.calibration)
-    analyzer = CanopyPairAnalyzer(rect, settings)
     timings: dict = {}
     measured, diags = [], []
     rec = None
@@ -269,8 +294,7 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
 
         rec = AnalysisRecording(Path(out) / "analysis.rrd", rect)
     n, skipped = 0, []
-    for pair in reader.pairs():
-        res = analyzer.analyze(pair.left, pair.right, timings)
+    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(), workers, timings):
         sample = f"pair_{n:04d}"
         for name, (value, unit, method) in res["traits"].items():
             if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
@@ -278,14 +302,9 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
         diag = dict(res["diagnostics"], sample=sample, sequence=pair.sequence)
         if "skipped" in diag:
             skipped.append((sample, diag["skipped"]))
-        if "left_labels" in pair.truth:
-            diag["segmentation_accuracy"] = segmentation_accuracy(res["mask"], pair.truth["left_labels"], rect)
         diags.append(diag)
         if rec:
-            P = analyzer.points_map(res["disparity"])[::4, ::4]
-            ok = np.isfinite(P[..., 2])
-            rec.log_view(n, pair, {"left": res["left"], "disparity": res["disparity"], "mask": res["mask"],
-                                   "points": P[ok], "colors": res["left"][::4, ::4][ok]})
+            rec.log_view(n, pair, res["view"])
         n += 1
     if n == 0:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from protocol import labels as L
+from protocol.errors import UserError
 
 from . import cloud, segment, traits
 from .logread import LogError, LogReader, StereoPair
@@ -325,6 +326,7 @@ KINDS = {
     "row": "analysis.row_analysis:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }
+PAIR_PARALLEL_KINDS = ("canopy", "seedling")  # their analyze_log takes workers=
 _SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 
 
@@ -347,8 +349,11 @@ def detect_kind(info) -> str:
 
 
 def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None = None, rrd: bool = True,
-            kind: str = "auto") -> Result:
-    """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth)."""
+            kind: str = "auto", workers: int | None = None) -> Result:
+    """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth).
+
+    ``workers``: processes for the kinds whose pairs are analysed one by one (canopy, seedling;
+    analysis.pairpool), default every core; 1 keeps everything in this process (batch's workers)."""
     import importlib
 
     reader = LogReader(log)
@@ -361,7 +366,8 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
     if kind == "turntable":
         return analyze_turntable(reader, info, out, rrd=rrd, settings=settings)
     module, func = KINDS[kind].split(":")
-    return getattr(importlib.import_module(module), func)(reader, info, out, rrd=rrd)
+    extra = {"workers": workers} if kind in PAIR_PARALLEL_KINDS else {}
+    return getattr(importlib.import_module(module), func)(reader, info, out, rrd=rrd, **extra)
 
 
 def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
@@ -515,6 +521,9 @@ def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict,
 
 def main(args) -> int:
     """`phenorig analyze LOG --out DIR`"""
-    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"))
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers must be at least 1, got {workers}")
+    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"), workers=workers)
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0

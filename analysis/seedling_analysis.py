@@ -53,6 +53,7 @@ from protocol import labels as L
 
 from . import cloud, leaf_shape, segment
 from .logread import LogError, LogReader, StereoPair
+from .pairpool import analysed_pairs
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier
 from .traits import Trait, write_traits_csv
@@ -585,12 +586,39 @@ def truth_by_sample(sim_truth: dict, sample: str) -> dict[str, dict[str, float]]
     return out
 
 
+class PairJob:
+    """One worker's seedling analysis of a pair (analysis.pairpool): its trait rows, diagnostics, leaf points
+    and, for the rrd, the view; only these cross back to analyze_log."""
+
+    def __init__(self, calibration, settings: SeedlingSettings | None, rrd: bool):
+        self.rect = Rectifier.from_calibration(calibration)
+        self.analyzer = SeedlingAnalyzer(self.rect, settings)
+        self.rrd = rrd
+
+    def __call__(self, pair, timings: dict) -> dict:
+        view = self.analyzer.process(pair, timings)
+        sample = f"pair_{pair.sequence:04d}"
+        rows, d = pair_traits(view, self.analyzer, sample, leaf_names(view, pair, self.rect))
+        seg = None
+        if "left_labels" in pair.truth:
+            lab = self.rect.rectify_left_labels(pair.truth["left_labels"])
+            seg = segment.accuracy(view["mask"], L.is_plant(lab))
+        pts = [self.analyzer.to_world(lf["points"]) for lf in view["leaves"]]
+        cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]
+        points = np.concatenate(pts) if pts else np.zeros((0, 3))
+        colours = np.concatenate(cols) if cols else np.zeros((0, 3), np.uint8)
+        if self.rrd:
+            view["points"], view["colors"] = points[::4], colours[::4]
+        return {"sample": sample, "rows": rows, "reference": d.get("reference"), "segmentation_accuracy": seg,
+                "points": points, "colours": colours, "view": view if self.rrd else None}
+
+
 def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
-                settings: SeedlingSettings | None = None) -> Result:
-    """`phenorig analyze` of a seedling log (analysis/pipeline.py dispatches here)."""
+                settings: SeedlingSettings | None = None, workers: int | None = None) -> Result:
+    """`phenorig analyze` of a seedling log (analysis/pipeline.py dispatches here); the pairs are analysed on
+    ``workers`` processes (default: every core; analysis.pairpool)."""
     out = Path(out)
     rect = Rectifier.from_calibration(info.calibration)
-    analyzer = SeedlingAnalyzer(rect, settings)
     timings: dict = {}
     rec = None
     if rrd:
@@ -600,28 +628,18 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
     measured, truth, diag = [], {}, {"segmentation_accuracy": [], "reference": []}
     clouds, colours = [], []
     n = 0
-    for pair in reader.pairs():
-        view = analyzer.process(pair, timings)
-        sample = f"pair_{pair.sequence:04d}"
-        names = leaf_names(view, pair, rect)
-        rows, d = pair_traits(view, analyzer, sample, names)
-        measured += rows
-        diag["reference"].append(d.get("reference"))
+    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(), workers, timings):
+        measured += res["rows"]
+        diag["reference"].append(res["reference"])
         if info.sim_truth is not None:
-            truth.update(truth_by_sample(info.sim_truth, sample))
-        if "left_labels" in pair.truth:
-            lab = rect.rectify_left_labels(pair.truth["left_labels"])
-            diag["segmentation_accuracy"].append(segment.accuracy(view["mask"], L.is_plant(lab)))
-        pts = [analyzer.to_world(lf["points"]) for lf in view["leaves"]]
-        cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]
-        if pts:
-            clouds.append(np.concatenate(pts))
-            colours.append(np.concatenate(cols))
-            view["points"], view["colors"] = clouds[-1][::4], colours[-1][::4]
-        else:
-            view["points"], view["colors"] = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+            truth.update(truth_by_sample(info.sim_truth, res["sample"]))
+        if res["segmentation_accuracy"] is not None:
+            diag["segmentation_accuracy"].append(res["segmentation_accuracy"])
+        if len(res["points"]):
+            clouds.append(res["points"])
+            colours.append(res["colours"])
         if rec:
-            rec.log_view(n, pair, view)
+            rec.log_view(n, pair, res["view"])
         n += 1
     if n == 0:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")

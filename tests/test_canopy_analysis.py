@@ -127,6 +127,11 @@ def test_scan_then_analyze_from_the_command_line(tmp_path):
     truth = list(csv.DictReader(open(tmp_path / "d" / "truth.csv")))
     heights = [r for r in truth if r["trait"] == "canopy_height_p50"]
     assert len(heights) == 2 and all(float(r["abs_error"]) < 0.02 for r in heights)
+    # the pairs went through a pool of worker processes (the default); in this process alone, the same table
+    one = subprocess.run(run + ["analyze", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "one"), "--no-rrd",
+                                "--workers", "1"], capture_output=True, text=True, timeout=600)
+    assert one.returncode == 0, one.stderr
+    assert (tmp_path / "one" / "traits.csv").read_text() == (tmp_path / "d" / "traits.csv").read_text()
 
 
 def test_pairs_that_do_not_match_are_skipped_and_a_log_of_noise_is_refused(pair, tmp_path):

@@ -33,6 +33,11 @@ def test_analyze_missing_log(tmp_path):
     assert_one_line_error(proc, "nope.mcap", "no such log file")
 
 
+def test_analyze_needs_at_least_one_worker(tmp_path):
+    proc = phenorig("analyze", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "o"), "--workers", "0")
+    assert_one_line_error(proc, "--workers must be at least 1, got 0")
+
+
 def test_analyze_log_without_pairs(tmp_path):
     from tests.test_log_roundtrip import write_log
 

@@ -1,0 +1,85 @@
+"""One log's stereo pairs analysed on every core, in log order.
+
+The per-pair steps of the canopy and seedling analyses are numpy, OpenCV and
+scikit-learn code that runs on one core for most of a pair's time, and pairs
+do not depend on each other; so ``analysed_pairs`` hands them to worker
+processes, each of which builds its analyser once. Processes are spawned, not
+forked: a fork of a parent with OpenCV's or OpenBLAS's threads running can
+deadlock. At most ``workers + 1`` pairs are in flight, so memory stays bounded
+however long the log, and results come back in the log's order.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+
+_job = None  # the worker's analyser: factory(*args), built once per process
+
+
+def cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def limit_threads() -> None:
+    """One thread per library in a worker process: the pool is the parallelism."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _start(factory: Callable, args: tuple) -> None:
+    global _job
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    limit_threads()
+    _job = factory(*args)
+
+
+def _run(pair):
+    timings: dict = {}
+    return _job(pair, timings), timings
+
+
+def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int | None,
+                   timings: dict) -> Iterator[tuple[object, object]]:
+    """(pair, factory(*args)(pair, step_timings)) for each pair, in order; step timings merged into ``timings``.
+
+    ``factory`` and its ``args`` must pickle (a module-level class or function). With ``workers``
+    1 (or None on a one-core machine) everything runs in this process, without a pool.
+    """
+    workers = cores() if workers is None else workers
+    if workers <= 1:
+        job = factory(*args)
+        for pair in pairs:
+            yield pair, job(pair, timings)
+        return
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
+                               initargs=(factory, args))
+    pending: deque[tuple[object, Future]] = deque()
+    try:
+        for pair in pairs:
+            pending.append((pair, pool.submit(_run, pair)))
+            if len(pending) > workers:
+                yield _collect(pending.popleft(), timings)
+        while pending:
+            yield _collect(pending.popleft(), timings)
+    finally:
+        pool.shutdown(wait=not pending, cancel_futures=True)  # stopped early (error, Ctrl-C): do not wait
+
+
+def _collect(item: tuple[object, Future], timings: dict) -> tuple[object, object]:
+    pair, future = item
+    result, steps = future.result()
+    for name, values in steps.items():
+        timings.setdefault(name, []).extend(values)
+    return pair, result

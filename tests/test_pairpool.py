@@ -1,0 +1,51 @@
+"""analysis.pairpool: a log's pairs through spawned worker processes, in order, bounded, errors carried back."""
+
+import os
+
+import pytest
+
+from analysis.pairpool import analysed_pairs
+from protocol.errors import UserError
+
+
+class Squarer:
+    """A stand-in analyser: built once per worker, records which process did each pair."""
+
+    def __init__(self, offset: int):
+        self.offset = offset
+
+    def __call__(self, pair, timings: dict):
+        if pair == 13:
+            raise UserError("pair 13 is unlucky")
+        timings.setdefault("square", []).append(0.001)
+        return pair * pair + self.offset, os.getpid()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_results_come_back_in_order_with_the_timings(workers):
+    timings: dict = {}
+    out = list(analysed_pairs(Squarer, (5,), iter(range(12)), workers, timings))
+    assert [p for p, _ in out] == list(range(12))
+    assert [r[0] for _, r in out] == [k * k + 5 for k in range(12)]
+    assert len(timings["square"]) == 12  # every worker's step times merged
+    pids = {r[1] for _, r in out}
+    assert (os.getpid() in pids) == (workers == 1)  # with a pool, nothing runs in this process
+
+
+def test_pairs_are_pulled_only_as_workers_free_up():
+    pulled = []
+
+    def pairs():
+        for k in range(100):
+            pulled.append(k)
+            yield k
+
+    gen = analysed_pairs(Squarer, (0,), pairs(), 2, {})
+    assert next(gen)[0] == 0
+    assert len(pulled) <= 4  # workers + 1 in flight, plus the one being handed over
+    gen.close()
+
+
+def test_an_error_in_a_worker_reaches_the_caller():
+    with pytest.raises(UserError, match="pair 13 is unlucky"):
+        list(analysed_pairs(Squarer, (0,), iter(range(20)), 2, {}))
