@@ -202,8 +202,9 @@ def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int) -> tuple
     """(min_disparity, num_disparities) inside [lo, lo + num) that cover the pair's surfaces.
 
     A bare SGBM (5 px blocks) of the pair shrunk to 1/4, its 0.5-99.5 percentiles widened by 8 px and
-    rounded up to a multiple of 16. With fewer than 100 matched pixels the given range is kept. Measured
-    (bench_canopy, 2560x2048 plots): it covered every surface's exact disparity, leaf tips included.
+    rounded up to a multiple of 16. With fewer than 100 matched pixels the given range is kept. On the
+    canopy bench's 1280x1024 tuning plots 100-103 it kept 48 of the depth interval's 256 disparities and
+    still covered every surface's exact disparity, leaf tips included (highest 86-89 px, range ends 92-99).
     """
     k = SCENE_RANGE_SCALE
     small = [cv2.resize(i if i.ndim == 2 else cv2.cvtColor(i, cv2.COLOR_BGR2GRAY), None, fx=1 / k, fy=1 / k,

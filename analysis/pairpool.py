@@ -17,6 +17,9 @@ import signal
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from protocol.errors import UserError
 
 _job = None  # the worker's analyser: factory(*args), built once per process
 
@@ -77,9 +80,18 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
         pool.shutdown(wait=not pending, cancel_futures=True)  # stopped early (error, Ctrl-C): do not wait
 
 
+class WorkerDied(UserError):
+    """A worker process ended without a result (killed, out of memory, a crash in native code): one line
+    for the operator, who can rerun in one process to see the cause."""
+
+
 def _collect(item: tuple[object, Future], timings: dict) -> tuple[object, object]:
     pair, future = item
-    result, steps = future.result()
+    try:
+        result, steps = future.result()
+    except BrokenProcessPool:
+        raise WorkerDied(f"a worker process died analysing pair {getattr(pair, 'sequence', '?')} (killed or out of "
+                         "memory?); rerun with --workers 1 to see its error") from None
     for name, values in steps.items():
         timings.setdefault(name, []).extend(values)
     return pair, result

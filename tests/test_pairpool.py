@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from analysis.pairpool import analysed_pairs
+from analysis.pairpool import WorkerDied, analysed_pairs
 from protocol.errors import UserError
 
 
@@ -17,6 +17,8 @@ class Squarer:
     def __call__(self, pair, timings: dict):
         if pair == 13:
             raise UserError("pair 13 is unlucky")
+        if pair == 17:
+            os._exit(3)  # as if killed: no result, no exception
         timings.setdefault("square", []).append(0.001)
         return pair * pair + self.offset, os.getpid()
 
@@ -49,3 +51,8 @@ def test_pairs_are_pulled_only_as_workers_free_up():
 def test_an_error_in_a_worker_reaches_the_caller():
     with pytest.raises(UserError, match="pair 13 is unlucky"):
         list(analysed_pairs(Squarer, (0,), iter(range(20)), 2, {}))
+
+
+def test_a_worker_that_dies_is_named_not_hung():
+    with pytest.raises(WorkerDied, match="died analysing pair"):
+        list(analysed_pairs(Squarer, (0,), iter(range(14, 30)), 2, {}))
