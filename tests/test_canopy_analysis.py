@@ -4,12 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from analysis import canopy
 from analysis.canopy_analysis import CanopyPairAnalyzer, segmentation_accuracy
 from analysis.stereo import Rectifier
 from hil_sim import canopy as C
 from hil_sim.render import AMBIENT_DN_PER_S, StereoRenderer
-from protocol import labels as L
 
 SIZE = (640, 512)
 
@@ -29,7 +27,7 @@ def pair():
 
 def true_disparity(p):
     """The renderer's exact depth turned into rectified-left disparity (depth along the rectified axis)."""
-    rect, rig, out = p["rect"], p["rig"], p["out"]
+    rect, out = p["rect"], p["out"]
     (m1, m2), _ = rect.maps
     depth = cv2.remap(out.left.depth, m1, m2, cv2.INTER_NEAREST)
     w, h = SIZE
