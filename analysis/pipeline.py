@@ -326,7 +326,7 @@ KINDS = {
     "row": "analysis.row_analysis:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }
-PAIR_PARALLEL_KINDS = ("canopy", "seedling")  # their analyze_log takes workers=
+PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling")  # their analyze_log takes workers=
 _SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 
 
@@ -352,7 +352,7 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
             kind: str = "auto", workers: int | None = None) -> Result:
     """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth).
 
-    ``workers``: processes for the kinds whose pairs are analysed one by one (canopy, seedling;
+    ``workers``: processes for the kinds whose pairs are analysed one by one (canopy, row, seedling;
     analysis.pairpool), default every core; 1 keeps everything in this process (batch's workers)."""
     import importlib
 

@@ -79,6 +79,7 @@ from protocol import topics
 
 from . import cloud, row, segment
 from .logread import LogError, LogReader, StereoPair
+from .pairpool import analysed_pairs
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 from .traits import Trait, write_traits_csv
@@ -797,15 +798,27 @@ class _Track:
     views: list = field(default_factory=list)  # (pair index, plant index)
 
 
+class RowPairJob:
+    """One worker's RowPairProcessor (analysis.pairpool), with the pass's per-pair truth for the keypoints."""
+
+    def __init__(self, calibration, settings: RowSettings, keypoints: KeypointSource, pair_truths: dict):
+        self.proc = RowPairProcessor(Rectifier.from_calibration(calibration), settings, keypoints)
+        self.pair_truths = pair_truths
+
+    def __call__(self, pair, timings: dict) -> PairResult:
+        return self.proc.process(pair, self.pair_truths.get(pair.sequence), timings)
+
+
 def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: RowSettings | None = None,
-                keypoints: KeypointSource | None = None) -> Result:
+                keypoints: KeypointSource | None = None, workers: int | None = None) -> Result:
     """Traits per plant (plant_NN) and per leaf (plant_NN/leaf_MM) of a side-view pass; truth.csv from the
-    simulator's per-pair truth when the log has it."""
+    simulator's per-pair truth when the log has it. The pairs are processed on ``workers`` processes
+    (default: every core; analysis.pairpool), then tracked and selected here."""
     settings = settings or RowSettings()
     keypoints = keypoints if keypoints is not None else AnnotationKeypoints()
     rect = Rectifier.from_calibration(info.calibration)
     try:
-        proc = RowPairProcessor(rect, settings, keypoints)
+        RowPairProcessor(rect, settings, keypoints)  # a settings error here, in one line, not in a worker
     except ValueError as e:
         raise LogError(f"{reader.path}: {e}") from None
     try:
@@ -815,8 +828,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     timings: dict = {}
     results, offsets = [], []
     rec = _Recording(out / "analysis.rrd") if rrd else None
-    for pair in reader.pairs():
-        r = proc.process(pair, pair_truths.get(pair.sequence), timings)
+    job = (info.calibration, settings, keypoints, pair_truths)
+    for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(), workers, timings):
         results.append(r)
         offsets.append(float(records.get(pair.sequence, {}).get("distance_m", 0.0)))
         if rec:

@@ -61,7 +61,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling"),
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
-                       help="processes for per-pair analyses (canopy, seedling; default: one per core)")
+                       help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
     elif name == "console":
         p.add_argument("--rig", default="127.0.0.1:7400", help="the rig logger's endpoint HOST[:PORT] (default 127.0.0.1:7400)")
         p.add_argument("--token", default=None, help="token for the rig's endpoint and for the page off loopback "

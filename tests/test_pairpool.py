@@ -56,3 +56,27 @@ def test_an_error_in_a_worker_reaches_the_caller():
 def test_a_worker_that_dies_is_named_not_hung():
     with pytest.raises(WorkerDied, match="died analysing pair"):
         list(analysed_pairs(Squarer, (0,), iter(range(14, 30)), 2, {}))
+
+
+@pytest.mark.slow
+def test_a_field_pass_gives_the_same_table_on_one_or_two_processes(tmp_path):
+    import csv
+
+    from analysis.pipeline import analyze
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+
+    cfg = config.load(config.builtin("sim-field")).with_values(sim={"width": 640, "height": 512, "n_plants": 30},
+                                                               plan={"pairs": 4})
+    with Rig(cfg) as rig:
+        run_scan(rig, tmp_path / "field.mcap")
+    tables = []
+    for workers in (1, 2):
+        analyze(tmp_path / "field.mcap", tmp_path / f"out{workers}", rrd=False, workers=workers)
+        with open(tmp_path / f"out{workers}" / "traits.csv") as f:
+            tables.append(list(csv.DictReader(f)))
+    one, two = tables
+    assert [(r["sample"], r["trait"]) for r in one] == [(r["sample"], r["trait"]) for r in two] and one
+    for a, b in zip(one, two):  # OpenCV's float32 steps may differ in the last digits with its thread count
+        assert float(a["value"]) == pytest.approx(float(b["value"]), rel=1e-5, abs=1e-9)
