@@ -2,8 +2,11 @@
 at each pair's instant, over several scene seeds, beside the papers' figures; time per step.
 
 Each seed is a full `phenorig scan --config device/configs/sim-field.toml` (12 pairs, 1280x1024, 0.2 m apart
-at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze`. Environment knobs for a
-quick look: PHENORIG_BENCH_ROW_SEEDS (default 10), PHENORIG_BENCH_ROW_SIZE (default 1280x1024).
+at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze`. Environment knobs:
+PHENORIG_BENCH_ROW_SEEDS (how many seeds, default 10), PHENORIG_BENCH_ROW_SEED0 (the first seed, default 0: the scored seeds are 0-9; the analysis's parameters and methods
+are chosen on the tuning seeds 100-109, PHENORIG_BENCH_ROW_SEED0=100), PHENORIG_BENCH_ROW_SIZE (default 1280x1024).
+The pairs' instants come from the trigger's wall clock, so the truth (and the figures) move a little between runs
+of the same code: compare variants of the analysis on the same recorded logs.
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
 
 
 def run() -> list[dict]:
-    seeds = range(int(os.environ.get("PHENORIG_BENCH_ROW_SEEDS", "10")))
+    seed0 = int(os.environ.get("PHENORIG_BENCH_ROW_SEED0", "0"))
+    seeds = range(seed0, seed0 + int(os.environ.get("PHENORIG_BENCH_ROW_SEEDS", "10")))
     width, height = (int(v) for v in os.environ.get("PHENORIG_BENCH_ROW_SIZE", "1280x1024").split("x"))
     errs: dict[str, list[float]] = {}
     steps: dict[str, list[float]] = {}
@@ -112,7 +116,8 @@ def run() -> list[dict]:
     figs.append(fig("row_plant_height_sway_pct", 100 * np.mean(sway), "%",
                     note="true height's mean abs deviation over the pairs that see a plant (wind): the floor of a "
                          "height combined over pairs against the truth at one pair's instant"))
-    figs += [fig("row_seeds", n, "1"), fig("row_pairs_per_pass", np.mean(pairs), "1", note="of 12 triggered"),
+    figs += [fig("row_seeds", n, "1"), fig("row_first_seed", seed0, "1", note="seeds 0-9 scored, 100-109 for tuning"),
+             fig("row_pairs_per_pass", np.mean(pairs), "1", note="of 12 triggered"),
              fig("row_drops_per_pass", np.mean(drops), "1", note="pairs the simulated cameras did not deliver in time"),
              fig("row_plants_per_pass", np.mean(plants), "1"),
              fig("row_leaves_per_pass", np.mean(leaves), "1"),
