@@ -33,12 +33,18 @@ def cores() -> int:
 
 
 def limit_threads() -> None:
-    """One thread per library in a worker process: the pool is the parallelism."""
+    """One thread per library in a worker process: the pool is the parallelism.
+
+    The BLAS limit goes through threadpoolctl, since numpy is loaded (its OpenBLAS threads started) before
+    an initializer runs: unpickling the worker's job imports it, so the environment variables come too late.
+    Two workers with two OpenBLAS threads each made the seedlings' surface fits 3x slower."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+        os.environ[var] = "1"  # for libraries loaded after this
     import cv2
+    from threadpoolctl import threadpool_limits
 
     cv2.setNumThreads(1)
+    threadpool_limits(1)
 
 
 def _start(factory: Callable, args: tuple) -> None:
@@ -76,6 +82,9 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
                 yield _collect(pending.popleft(), timings)
         while pending:
             yield _collect(pending.popleft(), timings)
+    except BrokenProcessPool:  # found when handing over the next pair, before a result named the pair
+        raise WorkerDied("a worker process died (killed or out of memory?); rerun with --workers 1 to see "
+                         "its error") from None
     finally:
         pool.shutdown(wait=not pending, cancel_futures=True)  # stopped early (error, Ctrl-C): do not wait
 
