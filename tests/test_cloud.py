@@ -44,12 +44,23 @@ def test_reproject_constant_disparity_is_a_fronto_parallel_plane(Q):
     np.testing.assert_allclose(points[:, 1], (rows - CY) * z / F, atol=1e-12)
 
 
-def test_reproject_map_is_reproject_on_the_pixel_grid(Q):
-    a, b, c = 0.2, -0.1, 1.0
+PLANE = (0.2, -0.1, 1.0)
+
+
+def planar_disparity():
+    """The plane a X + b Y + c Z = 1 (PLANE) has disparity B (a (x - cx) + b (y - cy) + c f); a row without
+    disparity, a few negative and zero ones."""
+    a, b, c = PLANE
     y, x = np.mgrid[0:H, 0:W].astype(np.float64)
     disparity = (BASELINE * (a * (x - CX) + b * (y - CY) + c * F)).astype(np.float32)
     disparity[10, :] = np.nan
     disparity[20, :5] = -1.0
+    disparity[30, :7] = 0.0
+    return disparity
+
+
+def test_reproject_map_is_reproject_on_the_pixel_grid(Q):
+    disparity = planar_disparity()
     points, (rows, cols) = reproject(disparity, Q)
     grid = reproject_map(disparity, Q)
     assert grid.shape == (H, W, 3)
@@ -60,20 +71,14 @@ def test_reproject_map_is_reproject_on_the_pixel_grid(Q):
 
 
 def test_reproject_planar_disparity_gives_the_plane_and_skips_invalid_pixels(Q):
-    # the plane a X + b Y + c Z = 1 has disparity B (a (x - cx) + b (y - cy) + c f)
-    a, b, c = 0.2, -0.1, 1.0
-    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
-    disparity = (BASELINE * (a * (x - CX) + b * (y - CY) + c * F)).astype(np.float32)
-    disparity[10, :] = np.nan
-    disparity[20, :5] = -1.0
-    disparity[30, :7] = 0.0
+    disparity = planar_disparity()
     mask = np.ones((H, W), bool)
     mask[:, 600:] = False
     points, (rows, cols) = reproject(disparity, Q, mask)
 
     assert len(points) == 479 * 600 - 5 - 7
     assert not np.any(rows == 10) and not np.any(cols >= 600)
-    np.testing.assert_allclose(points @ [a, b, c], 1.0, atol=1e-9)
+    np.testing.assert_allclose(points @ PLANE, 1.0, atol=1e-9)
     reference = cv2.reprojectImageTo3D(disparity, Q)[rows, cols]
     np.testing.assert_allclose(points, reference, rtol=1e-5, atol=1e-6)
 
