@@ -1,16 +1,18 @@
 """One log's stereo pairs analysed on every core, in log order.
 
-The per-pair steps of the canopy and seedling analyses are numpy, OpenCV and
-scikit-learn code that runs on one core for most of a pair's time, and pairs
-do not depend on each other; so ``analysed_pairs`` hands them to worker
+The per-pair steps of the canopy, row and seedling analyses are numpy, OpenCV
+and scikit-learn code that runs on one core for most of a pair's time, and
+pairs do not depend on each other; so ``analysed_pairs`` hands them to worker
 processes, each of which builds its analyser once. Processes are spawned, not
 forked: a fork of a parent with OpenCV's or OpenBLAS's threads running can
 deadlock. At most ``workers + 1`` pairs are in flight, so memory stays bounded
-however long the log, and results come back in the log's order.
+however long the log, and results come back in the log's order. A log of one
+pair is analysed in this process: a pool's start-up would cost more than it.
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
 import signal
@@ -59,15 +61,23 @@ def _run(pair):
     return _job(pair, timings), timings
 
 
+class WorkerDied(UserError):
+    """A worker process ended without a result (killed, out of memory, a crash in native code): one line
+    for the operator, who can rerun in one process to see the cause."""
+
+
 def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int | None,
                    timings: dict) -> Iterator[tuple[object, object]]:
     """(pair, factory(*args)(pair, step_timings)) for each pair, in order; step timings merged into ``timings``.
 
     ``factory`` and its ``args`` must pickle (a module-level class or function). With ``workers``
-    1 (or None on a one-core machine) everything runs in this process, without a pool.
+    1 (or None on a one-core machine), or a single pair, everything runs in this process, without a pool.
     """
     workers = cores() if workers is None else workers
-    if workers <= 1:
+    pairs = iter(pairs)
+    ahead = list(itertools.islice(pairs, 2))
+    pairs = itertools.chain(ahead, pairs)
+    if workers <= 1 or len(ahead) < 2:
         job = factory(*args)
         for pair in pairs:
             yield pair, job(pair, timings)
@@ -87,11 +97,6 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
                          "its error") from None
     finally:
         pool.shutdown(wait=not pending, cancel_futures=True)  # stopped early (error, Ctrl-C): do not wait
-
-
-class WorkerDied(UserError):
-    """A worker process ended without a result (killed, out of memory, a crash in native code): one line
-    for the operator, who can rerun in one process to see the cause."""
 
 
 def _collect(item: tuple[object, Future], timings: dict) -> tuple[object, object]:

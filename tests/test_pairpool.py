@@ -34,6 +34,12 @@ def test_results_come_back_in_order_with_the_timings(workers):
     assert (os.getpid() in pids) == (workers == 1)  # with a pool, nothing runs in this process
 
 
+def test_a_single_pair_is_analysed_here_without_a_pool():
+    out = list(analysed_pairs(Squarer, (1,), iter([3]), 2, {}))
+    assert out == [(3, (10, os.getpid()))]
+    assert list(analysed_pairs(Squarer, (1,), iter([]), 2, {})) == []
+
+
 def test_pairs_are_pulled_only_as_workers_free_up():
     pulled = []
 
