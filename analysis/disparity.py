@@ -533,8 +533,10 @@ def main(args) -> int:
     except OSError as e:
         raise DisparityFileError(f"{out}: cannot write ({e.strerror})") from None
     valid = float(np.isfinite(disp).mean())
+    lo, n = res.searched
     print(f"wrote {out}: {w}x{h} float32 disparity, {100 * valid:.1f} % of pixels valid, "
-          f"range {args.min_disparity}..{args.min_disparity + num - 1} px, {seconds:.2f} s", file=sys.stdout)
+          f"range {args.min_disparity}..{args.min_disparity + num - 1} px (searched {lo}..{lo + n - 1}, the "
+          f"scene's), {seconds:.2f} s", file=sys.stdout)
     if matched < LOW_MATCH_FRACTION:
         print(f"phenorig disparity: warning: only {100 * matched:.0f} % of pixels passed the left-right check; "
               "is it a rectified pair, left image first, with its disparities inside the range?", file=sys.stderr)

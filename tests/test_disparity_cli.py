@@ -1,5 +1,6 @@
 """The refined matcher on synthetic pairs of known disparity, PFM files, and `phenorig disparity` end to end."""
 
+import re
 import subprocess
 import sys
 
@@ -207,6 +208,8 @@ def test_cli_default_range_is_a_quarter_of_the_width(pair_files, tmp_path):
     proc = phenorig(left, right, "--out", tmp_path / "d.pfm")
     assert proc.returncode == 0, proc.stderr
     assert "0..79 px" in proc.stdout
+    searched = re.search(r"searched (\d+)\.\.(\d+)", proc.stdout)  # the scene's range, inside: the box is at 20 px
+    assert searched and 0 <= int(searched[1]) <= 8 and 20 < int(searched[2]) < 79
     assert np.mean(np.abs(read_pfm(tmp_path / "d.pfm") - gt) > 1) < 0.01
 
 
