@@ -50,6 +50,8 @@ from .stereo import Rectifier, SgbmParams, sgbm_disparity
 class CanopySettings:
     depth_min_m: float = 0.3  # what the disparity search covers before the range is found
     depth_max_m: float = 4.0
+    range_percentiles: tuple = (0.5, 99.5)  # the disparity search inside that: scene_range's, checked on the
+    range_margin_px: int = 8  # tuning plots against their exact disparity (leaf tips included)
     disparity: str = "refined"  # "refined" (analysis.disparity.compute_disparity) or "sgbm" (paper 000's SGBM)
     block_size: int = 5
     uniqueness: int = 5  # paper 000
@@ -97,10 +99,12 @@ class CanopyPairAnalyzer:
         search only the plot's disparities (analysis.disparity.scene_range) inside the depth interval's."""
         lo, num = self.rect.disparity_range(self.s.depth_min_m, self.s.depth_max_m)
         if self.s.disparity == "refined":
-            r = compute_disparity_details(left, right, DisparitySettings(min_disparity=lo, num_disparities=num))
+            r = compute_disparity_details(left, right, DisparitySettings(
+                min_disparity=lo, num_disparities=num, search_percentiles=self.s.range_percentiles,
+                search_margin=self.s.range_margin_px))
             return r.disparity, r.checked
         gl, gr = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (left, right))
-        lo, num = scene_range(gl, gr, lo, num)
+        lo, num = scene_range(gl, gr, lo, num, self.s.range_percentiles, self.s.range_margin_px)
         d = sgbm_disparity(gl, gr, SgbmParams(lo, num, self.s.block_size, self.s.uniqueness))
         return d, d
 

@@ -17,8 +17,8 @@ Usage (what analysis/pipeline.py needs)::
 Steps (defaults; each measured on the tuning views, figures in tests/bench/bench_stereo.py):
 
 1. gray conversion; the given range narrowed to the disparities the scene has
-   (``scene_range``: a bare SGBM of the pair at 1/4 size, 0.5-99.5 percentiles
-   plus 8 px; ``search="given"`` keeps it whole). A rig's range comes from a
+   (``scene_range``: a bare SGBM of the pair at 1/4 size, 0.1-99.9 percentiles
+   plus 16 px; ``search="given"`` keeps it whole). A rig's range comes from a
    generous depth interval and SGBM's time is proportional to it;
 2. optional 2x2 mean binning (paper 000 matched its 1 m field pairs binned);
    both images padded by the search range on the left (and
@@ -87,6 +87,8 @@ class DisparitySettings:
     # "given": the whole given range. A rig's range comes from a generous depth interval, so auto is usually
     # several times narrower, and SGBM's time is proportional to the disparities searched
     search: str = "auto"
+    search_percentiles: tuple = (0.1, 99.9)  # scene_range: of the 1/4-size pass's disparities ...
+    search_margin: int = 16  # ... widened by this many full-size px (8 missed cones' far wall: 5.5 px, seen as 18)
     # "full" (second SGBM of the mirrored pair), "internal" (SGBM's disp12MaxDiff), "none". OpenCV's internal
     # check takes the right view's disparities from the left view's own costs; in OpenCV 5.1 its maps at 1 px
     # are the same as with it off (-1) (measured on Middlebury cones), so "full" is the real check.
@@ -152,7 +154,7 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
     lo, num = s.min_disparity, s.num_disparities
     if s.search == "auto":
         t = _tick(seconds, "prepare", t)
-        lo, num = scene_range(left, right, lo, num)
+        lo, num = scene_range(left, right, lo, num, s.search_percentiles, s.search_margin)
         t = _tick(seconds, "scene_range", t)
     searched = (lo, num)  # full-resolution pixels
     if s.binning == 2:
@@ -194,17 +196,20 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
 
 
 SCENE_RANGE_SCALE = 4  # the range-finding pass matches a 1/4-size pair: 1/64 of the full search's work
-SCENE_RANGE_PERCENTILES = (0.5, 99.5)  # of its disparities; the ends are the pass's mismatches
-SCENE_RANGE_MARGIN = 8  # full-resolution px added on both sides (thin tips nearer than the 99.5th percentile)
 
 
-def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int) -> tuple[int, int]:
+def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int, percentiles=(0.1, 99.9),
+                margin: int = 16) -> tuple[int, int]:
     """(min_disparity, num_disparities) inside [lo, lo + num) that cover the pair's surfaces.
 
-    A bare SGBM (5 px blocks) of the pair shrunk to 1/4, its 0.5-99.5 percentiles widened by 8 px and
-    rounded up to a multiple of 16. With fewer than 100 matched pixels the given range is kept. On the
-    canopy bench's 1280x1024 tuning plots 100-103 it kept 48 of the depth interval's 256 disparities and
-    still covered every surface's exact disparity, leaf tips included (highest 86-89 px, range ends 92-99).
+    A bare SGBM (5 px blocks) of the pair shrunk to 1/4, the ``percentiles`` of its disparities (the
+    ends are its mismatches) widened by ``margin`` full-size px and rounded up to a multiple of 16. With
+    fewer than 100 matched pixels the given range is kept. The 1/4-size pass misplaces small, thin or
+    far surfaces by a few of its pixels: on Middlebury cones given 128 disparities, the 0.5-99.5
+    percentiles plus 8 px started the range at 10 px, above the far wall's 5.5 px (bad pixels 3.07 ->
+    3.13 %); the defaults cover all four scenes. The canopy keeps 0.5-99.5 plus 8: on its 1280x1024
+    tuning plots 100-103 that covered every surface's exact disparity, leaf tips included (highest
+    86-89 px, range ends 92-99), in 48 of the depth interval's 256 disparities.
     """
     k = SCENE_RANGE_SCALE
     small = [cv2.resize(i if i.ndim == 2 else cv2.cvtColor(i, cv2.COLOR_BGR2GRAY), None, fx=1 / k, fy=1 / k,
@@ -214,9 +219,9 @@ def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int) -> tuple
     d = d[np.isfinite(d)]
     if len(d) < 100:
         return lo, num
-    d_lo, d_hi = np.percentile(d, SCENE_RANGE_PERCENTILES) * k
-    new_lo = max(lo, int(d_lo) - SCENE_RANGE_MARGIN)
-    new_num = max(16, int(np.ceil((d_hi + SCENE_RANGE_MARGIN - new_lo) / 16)) * 16)
+    d_lo, d_hi = np.percentile(d, percentiles) * k
+    new_lo = max(lo, int(d_lo) - margin)
+    new_num = max(16, int(np.ceil((d_hi + margin - new_lo) / 16)) * 16)
     if new_num >= num:
         return lo, num
     return min(new_lo, lo + num - new_num), new_num
