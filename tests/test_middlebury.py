@@ -53,6 +53,18 @@ def test_refined_matcher_scores_its_bench_figure(scores, name):
 
 
 @needs_data
+@pytest.mark.parametrize("name", ["cones", "teddy"])
+def test_a_generous_given_range_is_narrowed_without_cutting_the_scene(scores, name):
+    # given 128 disparities (twice the evaluation range), the scene range must still reach the far wall
+    sc = load_scene(ROOT, name)
+    res = compute_disparity_details(sc.left, sc.right, DisparitySettings(num_disparities=128))
+    gt = sc.gt[sc.nonocc]
+    lo, num = res.searched
+    assert lo <= gt.min() and lo + num > gt.max() and num < 128
+    assert evaluate(res.disparity, sc)["bad_dense_percent"] <= scores[name][0]["bad_dense_percent"] + 0.02
+
+
+@needs_data
 @pytest.mark.parametrize("name", list(SCENES))
 def test_weighted_median_option_scores_its_bench_figure(name):
     sc = load_scene(ROOT, name)
