@@ -12,7 +12,7 @@ Time: median of REPEATS runs after one warm-up, wall clock, on whatever else the
 machine is doing (the development machine has 2 cores shared with other jobs).
 The 1280x1024 pair is Middlebury venus scaled up (bicubic) to 1280x1024, given
 128 disparities (its disparities, 9..58 px, fall inside). The refined matcher
-narrows that to the scene's range first (search="auto": 64 disparities here);
+narrows that to the scene's range first (search="auto": 80 disparities here);
 its time is also reported over the whole given range (search="given"), and the
 bare call over both, so the two parts of the overhead can be told apart.
 
