@@ -21,7 +21,9 @@ Per pair (paper 001's preprocessing, in its order): rectify, SGBM, reproject
 into the head's frame (the calibration's ``world_from_left``: x along travel,
 z up, y from the camera path to the row); background row removed by horizontal
 distance (paper 001: Z < 2.0 m, the midpoint between the front and the first
-background row; here ``background_cut_m``); 1 cm voxel grid; RANSAC ground
+background row; here ``background_cut_m``); plant-coloured pixels only (the
+HSV window and 5x5 median of ``segment.plant_mask``, with the blades seen
+edge-on, 1-2 px wide, that the median removes given back); 1 cm voxel grid; RANSAC ground
 plane (normal within 20 deg of vertical, 3 cm inliers) removed; statistical
 outliers (50 neighbours, 1 sigma; rejected voxels that continue the kept
 cloud voxel by voxel, thin leaf tips, are grown back); Euclidean clusters (5 cm, at least 400
@@ -38,7 +40,12 @@ cut from its stem by a nearer leaf); so each measured leaf is also followed
 from its straight part through the voxels in its vertical plane
 (``row.trace_leaf``, over gaps up to 6 cm), the voxels it runs through are
 given to its plant (for its height only: a strayed path must not grow its
-hull), and the plant's height is the highest of its view heights
+hull). Then each plant's top blade (the highest voxel, or a piece of the
+cloud no stem reached) is followed down both ways in its vertical plane: the
+tip hangs free, the other way comes down onto a stem line at a collar (with
+the cloud going on down the stem there, not in the air above a shorter
+plant), and that plant owns the blade (``claim_tops``). The plant's height
+is the highest of its view heights
 and of its leaves' tops (each leaf's upper median over the pairs that followed
 it). The wind moves a top by about 3 % between pairs, so the height is
 compared with the truth of the pair its value came from (the truth at the
@@ -115,6 +122,11 @@ class RowSettings:
     trace_slab_m: float = 0.04  # ... through voxels this near its vertical plane
     trace_max_gap_m: float = 0.06  # ... over hidden stretches this long
     trace_claim_m: float = 0.012  # voxels this near a followed midrib are the leaf's plant's, for its height (0: none)
+    trace_tops: bool = True  # each plant's top blade followed down both ways; the stem one way comes down onto owns it
+    top_end_stem_m: float = 0.03  # ... a way that comes this near a stem line (horizontally) has met that stem
+    top_min_drop_m: float = 0.08  # ... after coming down at least this far from the top
+    top_collar_min_share: float = 0.3  # ... at a collar at least this share of the top's height (not the stem's foot)
+    top_unassigned: bool = True  # ... also from pieces of the cloud no stem reached (a blade's base hidden)
     track_tolerance_m: float = 0.06  # a stem this close along the row to one seen in another pair is the same plant
     image_margin_px: int = 4  # a plant touching the image border (or SGBM's empty left band) is not whole
     mesh_step_px: int = 2
@@ -128,6 +140,7 @@ class RowSettings:
     midrib_max_miss_m: float = 0.01  # and its line passes this close to C's viewing ray
     default_stem_radius_px: float = 12.0  # when the plant's stem was not measured
     colour_mask: bool = True  # plant pixels must be plant-coloured (analysis.segment's HSV window)
+    colour_keep_thin: bool = True  # ... with the thin blades and stem edges its 5x5 median removes given back
     min_intensity: float = 12.0  # pixels darker than this (5x5 mean, grey levels) are unlit background: no points
     leaf_merge_m: float = 0.01  # measurements of one plant's collars closer than this in height are one leaf
     views_skip_highest: int = 1  # plant height and width over a plant's whole views: skip this many extreme views
@@ -571,7 +584,8 @@ class RowPairProcessor:
         t = _tick(timings, "disparity", t)
         disp[cv2.blur(gl, (5, 5)) < self.s.min_intensity] = np.nan  # the unlit sky matches its noise
         P = self.points_image(disp)
-        colour = segment.plant_mask(left) if self.s.colour_mask and left.ndim == 3 else None
+        colour = (segment.plant_mask(left, keep_thin=self.s.colour_keep_thin)
+                  if self.s.colour_mask and left.ndim == 3 else None)
         try:
             pre = self.preprocess(P, seed=pair.sequence, diag=diag, colour_mask=colour)
         except ValueError as e:  # no ground in view (an empty or black pair): nothing to measure here
@@ -627,6 +641,8 @@ class RowPairProcessor:
                 if path is not None and len(path) > 1:
                     near = np.unique(np.concatenate(tree.query_ball_point(path[1:], self.s.trace_claim_m))).astype(int)
                     vox_top[near] = k
+        if self.s.trace_tops and stems:
+            claim_tops(V, ground, stems, vox_top, self.s)
         pix_plant = vox_plant[pix_vox]
         t = _tick(timings, "plants", t)
         plants = []
@@ -686,6 +702,77 @@ class RowPairProcessor:
         d = [float(row.ray_line_distance(self.origin, ray[None], ln.point, ln.direction)[0]) for ln in stems]
         k = int(np.argmin(d))
         return k if d[k] < 0.04 else None
+
+
+def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], vox_top: np.ndarray,
+               s: RowSettings) -> None:
+    """Give each plant's top blade (in place, in ``vox_top``: plant of each voxel, -1 none) to the plant whose
+    stem it comes from.
+
+    The top is the arch of a blade that often stands over a neighbour's stem, where shortest paths through
+    the cloud hand it to the neighbour. From the highest voxel the blade is followed down both ways in its
+    vertical plane (``row.trace_leaf``): one end is the tip, hanging free; the other comes down onto its
+    stem at a collar. When exactly one way meets a stem line (below the top, with the cloud going on down
+    the stem there: ``_stem_below``), that plant owns the voxels along both ways. Plants are settled highest
+    top first; a plant whose top was taken away is looked at again with its next highest voxel."""
+    hgt = ground.height(V)
+    tree = cKDTree(V)
+    done = np.zeros(len(V), bool)  # voxels of blades already followed
+    settled: set[int] = set()
+    for _ in range(3 * len(stems) + 5):
+        cand = np.flatnonzero(((vox_top >= 0) | s.top_unassigned) & ~done & ~np.isin(vox_top, list(settled)))
+        if not len(cand):
+            return
+        top = cand[np.argmax(hgt[cand])]
+        k = int(vox_top[top])
+        owner, blade = _top_owner(V, hgt, tree, top, ground, stems, s)
+        blade = blade[~done[blade]]
+        done[blade] = True
+        if owner is None:
+            if k >= 0:
+                settled.add(k)
+            continue
+        vox_top[blade] = owner
+        settled.add(owner)
+
+
+def _top_owner(V, hgt, tree, top: int, ground: row.GroundPlane, stems, s: RowSettings) -> tuple[int | None, np.ndarray]:
+    """(the one stem the blade through voxel ``top`` comes down onto, or None; the blade's voxels)."""
+    up = ground.normal
+    near = V[tree.query_ball_point(V[top], 0.04)]
+    flat = near - np.outer((near - V[top]) @ up, up)  # the blade's horizontal direction at its arch
+    if len(flat) < 5:
+        return None, np.array([top])
+    _, sv, vt = np.linalg.svd(flat - flat.mean(axis=0), full_matrices=False)
+    along = vt[0] - (vt[0] @ up) * up
+    if sv[0] < 0.01 or np.linalg.norm(along) < 0.5:  # no horizontal extent: a stem's end, not a blade's arch
+        return None, np.array([top])
+    along /= np.linalg.norm(along)
+    lateral = np.cross(up, along)
+    paths = [row.trace_leaf(V, V[top], sign * along, lateral, slab=s.trace_slab_m, max_gap=s.trace_max_gap_m)
+             for sign in (1.0, -1.0)]
+    owners = set()
+    for path in paths:  # the first stem line the blade comes down onto (it may run on over crossing leaves)
+        h = ground.height(path)
+        for q in np.flatnonzero((hgt[top] - h >= s.top_min_drop_m) & (h >= s.top_collar_min_share * hgt[top])):
+            hits = [j for j, ln in enumerate(stems)
+                    if np.linalg.norm((path[q] - stem_point_at(ln, ground, float(h[q])))[:2]) < s.top_end_stem_m
+                    and _stem_below(V, hgt, ln, ground, float(h[q]), s.top_end_stem_m)]
+            if hits:
+                owners.add(hits[0])
+                break
+    blade = np.unique(np.concatenate([*tree.query_ball_point(np.vstack(paths), s.trace_claim_m), [top]]))
+    return (owners.pop() if len(owners) == 1 else None), blade.astype(int)
+
+
+def _stem_below(V, hgt, ln: row.Line3D, ground: row.GroundPlane, h: float, radius: float) -> bool:
+    """Whether the cloud goes on down the stem line below height h (a collar), not empty air over a lower plant."""
+    band = np.flatnonzero((hgt > h - 0.10) & (hgt < h - 0.02))
+    if not len(band):
+        return False
+    off = V[band] - stem_point_at(ln, ground, 0.0)
+    radial = off - np.outer(off @ ln.direction, ln.direction)
+    return int((np.linalg.norm(radial, axis=1) < radius).sum()) >= 5
 
 
 def stem_point_at(stem: row.Line3D, ground: row.GroundPlane, height: float) -> np.ndarray:
@@ -932,7 +1019,7 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             values = dict(pv.traits)
             views = [results[j].plants[q] for _, j, q in whole]
             # candidates (height, pair, plant in that pair): the views' tops; and, as a top standing over a neighbour
-            # is reached by following its leaf, not by paths from the stem, each leaf's top: the (lower) median
+            # is reached by following its leaf, not by paths from the stem, each leaf's top: the (upper) median
             # over the pairs that followed it (one may stray onto a crossing blade)
             hv = sorted(((results[j].plants[q].traits["plant_height"], j, q) for _, j, q in whole), reverse=True)
             cands = [hv[min(s.views_skip_highest, (len(hv) - 1) // 3)]]  # as _extreme

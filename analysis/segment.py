@@ -17,13 +17,27 @@ MIN_SATURATION = 60
 MIN_VALUE = 25
 
 
-def plant_mask(rgb: np.ndarray) -> np.ndarray:
-    """Boolean mask of plant (green) pixels of an RGB uint8 image."""
+def plant_mask(rgb: np.ndarray, keep_thin: bool = False) -> np.ndarray:
+    """Boolean mask of plant (green) pixels of an RGB uint8 image: the HSV window, then a 5x5 median.
+
+    keep_thin: give back every window pixel connected to what the median kept (restore_connected). The
+    median removes speckle, but also a blade seen edge-on (1-2 px wide) and the corners of a stem's edge."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
-    m = (h >= HUE_RANGE[0]) & (h <= HUE_RANGE[1]) & (s >= MIN_SATURATION) & (v >= MIN_VALUE)
-    m = cv2.medianBlur(m.astype(np.uint8) * 255, 5)
-    return m > 0
+    raw = (h >= HUE_RANGE[0]) & (h <= HUE_RANGE[1]) & (s >= MIN_SATURATION) & (v >= MIN_VALUE)
+    m = cv2.medianBlur(raw.astype(np.uint8) * 255, 5) > 0
+    return restore_connected(raw, m) if keep_thin else m
+
+
+def restore_connected(raw: np.ndarray, filtered: np.ndarray) -> np.ndarray:
+    """The pixels of ``raw`` whose 8-connected component in ``raw`` keeps at least one pixel in ``filtered``
+    (a median-filtered ``raw``): isolated speckle stays out, thin parts of kept shapes come back, and the
+    holes the median filled stay holes (they are not plant-coloured)."""
+    n, comp = cv2.connectedComponents(raw.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[comp[filtered & raw]] = True
+    keep[0] = False
+    return keep[comp]
 
 
 def accuracy(mask: np.ndarray, truth: np.ndarray) -> float:

@@ -268,3 +268,39 @@ def test_an_echo_stem_beside_a_plant_in_one_pair_is_not_a_plant():
     tracks = _track_plants(results, offsets, 0.06)
     assert [round(t.x_row, 3) for t in tracks] == [0.5, 0.6]
     assert [len(t.views) for t in tracks] == [6, 5]
+
+
+def _arching_blade_scene():
+    """Two stems 20 cm apart (A at x=0 up to 0.45 m, B at x=0.2 up to 0.40 m) and one 4 cm wide blade of A's:
+    from its collar on A at 0.40 m it rises over B's stem to its arch at x=0.25, z=0.65 and droops to its tip."""
+    ys = np.arange(0.53, 0.575, 0.01)
+    stem_a = np.array([(0.0, 0.55, z) for z in np.arange(0.0, 0.455, 0.01)])
+    stem_b = np.array([(0.2, 0.55, z) for z in np.arange(0.0, 0.405, 0.01)])
+    x = np.arange(0.01, 0.40, 0.01)
+    z = 0.40 + 2.0 * x - 4.0 * x * x
+    blade = np.array([(xi, y, zi) for xi, zi in zip(x, z) for y in ys])
+    V = np.vstack([stem_a, stem_b, blade])
+    owner = np.r_[np.zeros(len(stem_a), int), np.ones(len(stem_b), int), np.zeros(len(blade), int)]
+    up = np.array([0.0, 0.0, 1.0])
+    stems = [row.Line3D(np.array([0.0, 0.55, 0.1]), up, np.ones(1, bool), 1.0),
+             row.Line3D(np.array([0.2, 0.55, 0.1]), up, np.ones(1, bool), 1.0)]
+    return V, owner, stems, row.GroundPlane(up, 0.0)
+
+
+def test_a_top_blade_given_to_the_neighbour_goes_back_to_the_stem_it_comes_down_onto():
+    """Shortest paths gave A's arch (over B's stem) to B: followed down from the top, one end of the blade comes
+    down onto A's stem at its collar, the other hangs free; B's stem line passes under the arch, but no cloud
+    goes on down it there (B is shorter), so it is not the blade's stem."""
+    from analysis.row_analysis import RowSettings, claim_tops
+
+    V, owner, stems, ground = _arching_blade_scene()
+    vox_top = owner.copy()
+    on_blade = V[:, 0] > 0.005
+    vox_top[on_blade & (V[:, 2] > 0.5)] = 1  # the arch handed to B
+    claim_tops(V, ground, stems, vox_top, RowSettings())
+    assert V[vox_top == 0, 2].max() == pytest.approx(0.65, abs=0.005)
+    assert V[vox_top == 1, 2].max() == pytest.approx(0.40, abs=0.005)  # B keeps its own stem only
+    # right from the start: nothing moves
+    right = owner.copy()
+    claim_tops(V, ground, stems, right, RowSettings())
+    assert (right == owner).all()

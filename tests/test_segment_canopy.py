@@ -109,6 +109,20 @@ def test_plant_mask_still_works_for_existing_callers():
     assert m.dtype == bool and m[:, :8].all() and not m[:, 12:].any()
 
 
+def test_keep_thin_gives_back_a_blade_seen_edge_on_but_not_speckle():
+    """The 5x5 median removes a 2 px wide blade leaving a leaf and a lone green pixel alike; keep_thin gives
+    back what is connected to a shape the median kept, so only the blade comes back."""
+    green, soil = (40, 140, 30), (120, 90, 70)
+    img = np.full((40, 60, 3), soil, np.uint8)
+    img[10:30, 5:20] = green  # a leaf seen flat
+    img[19:21, 20:50] = green  # its blade seen edge-on, 2 px wide
+    img[35, 55] = green  # speckle
+    plain, thin = segment.plant_mask(img), segment.plant_mask(img, keep_thin=True)
+    assert not plain[19:21, 25:50].any() and thin[19:21, 20:50].all()
+    assert not thin[35, 55] and not plain[35, 55]
+    assert thin[10:30, 5:20].all() and not thin[:, 52:].any()
+
+
 def test_the_median_filter_closes_narrow_soil_gaps_which_the_unfiltered_mask_keeps():
     """Why the gap fraction is counted on the unfiltered SVM mask: a 5x5 median fills soil gaps under 3 px."""
     from analysis import segment
