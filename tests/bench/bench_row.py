@@ -6,7 +6,9 @@ at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze
 PHENORIG_BENCH_ROW_SEEDS (how many seeds, default 10), PHENORIG_BENCH_ROW_SEED0 (the first seed, default 0: the scored seeds are 0-9; the analysis's parameters and methods
 are chosen on the tuning seeds 100-109, PHENORIG_BENCH_ROW_SEED0=100), PHENORIG_BENCH_ROW_SIZE (default 1280x1024).
 The pairs' instants come from the trigger's wall clock, so the truth (and the figures) move a little between runs
-of the same code: compare variants of the analysis on the same recorded logs.
+of the same code: compare variants of the analysis on the same recorded logs. PHENORIG_BENCH_ROW_LOGS=DIR keeps each
+seed's log as DIR/seed_<n>.mcap and analyses a log already there again instead of scanning anew (the scan time is
+then not reported).
 """
 
 from __future__ import annotations
@@ -35,21 +37,31 @@ def fig(name, value, unit, command=CMD, note=None) -> dict:
     return d
 
 
-def scan_and_analyze(seed: int, width: int, height: int, out: Path):
+def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | None = None):
+    """(result, (pairs, drops), scan s or NaN when ``log`` already existed, analysis s, height sway)."""
     from analysis.pipeline import analyze
+    from analysis.row_analysis import read_pass_records
     from device import config
     from device.rig import Rig
     from device.scan import run_scan
 
-    # The simulated vehicle waits at the row's start until the distance pass begins (device/sim_rig.py), so the
-    # config's 12 plants (2.2 m of row) fill the 12 pairs' 2.4 m.
-    cfg = config.load(config.builtin("sim-field")).with_values(sim={"seed": seed, "width": width, "height": height})
+    log = log or out / "field.mcap"
     t0 = time.monotonic()
-    with Rig(cfg) as rig:
-        summary = run_scan(rig, out / "field.mcap")
+    scan_s = float("nan")
+    if not log.exists():
+        # The simulated vehicle waits at the row's start until the distance pass begins (device/sim_rig.py), so
+        # the config's 12 plants (2.2 m of row) fill the 12 pairs' 2.4 m.
+        cfg = config.load(config.builtin("sim-field")).with_values(sim={"seed": seed, "width": width, "height": height})
+        with Rig(cfg) as rig:
+            run_scan(rig, out / "field.mcap")
+        if log != out / "field.mcap":
+            (out / "field.mcap").replace(log)
+        scan_s = time.monotonic() - t0
+    records, _ = read_pass_records(log)
+    drops = sum(1 for r in records.values() if r.get("dropped"))
     t1 = time.monotonic()
-    result = analyze(out / "field.mcap", out / "analysis", rrd=False)
-    return result, summary, t1 - t0, time.monotonic() - t1, height_sway(out / "field.mcap")
+    result = analyze(log, out / "analysis", rrd=False)
+    return result, (len(records) - drops, drops), scan_s, time.monotonic() - t1, height_sway(log)
 
 
 def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
@@ -74,15 +86,19 @@ def run() -> list[dict]:
     errs: dict[str, list[float]] = {}
     steps: dict[str, list[float]] = {}
     scan_s, analysis_s, plants, leaves, pairs, drops, sway, chosen = [], [], [], [], [], [], [], []
+    keep = os.environ.get("PHENORIG_BENCH_ROW_LOGS")
+    if keep:
+        Path(keep).mkdir(parents=True, exist_ok=True)
     for seed in seeds:
         with tempfile.TemporaryDirectory() as d:
-            result, summary, ts, ta, sway_seed = scan_and_analyze(seed, width, height, Path(d))
+            log = Path(keep) / f"seed_{seed}.mcap" if keep else None
+            result, (n_pairs, n_drops), ts, ta, sway_seed = scan_and_analyze(seed, width, height, Path(d), log)
         sway.extend(sway_seed)
         at_chosen = result.diagnostics.get("plant_height_truth_at_chosen_pair", {})
         chosen.extend((t.value, at_chosen[t.sample]) for t in result.traits
                       if t.trait == "plant_height" and t.sample in at_chosen)
-        pairs.append(summary.pairs)
-        drops.append(summary.drops)
+        pairs.append(n_pairs)
+        drops.append(n_drops)
         scan_s.append(ts)
         analysis_s.append(ta)
         for r in result.truth_rows:
@@ -121,7 +137,8 @@ def run() -> list[dict]:
              fig("row_drops_per_pass", np.mean(drops), "1", note="pairs the simulated cameras did not deliver in time"),
              fig("row_plants_per_pass", np.mean(plants), "1"),
              fig("row_leaves_per_pass", np.mean(leaves), "1"),
-             fig("row_scan_s_per_pass", np.median(scan_s), "s", note=f"12 pairs at {width}x{height}, simulator"),
+             *([fig("row_scan_s_per_pass", np.nanmedian(scan_s), "s", note=f"12 pairs at {width}x{height}, simulator")]
+               if np.isfinite(scan_s).any() else []),
              fig("row_analysis_s_per_pass", np.median(analysis_s), "s", note=f"12 pairs at {width}x{height}")]
     for k, v in steps.items():
         figs.append(fig(f"row_{k}_s_per_pair" if k != "select" else "row_select_s_per_pass", np.median(v), "s"))
