@@ -14,6 +14,7 @@ then not reported).
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -55,7 +56,7 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | 
         with Rig(cfg) as rig:
             run_scan(rig, out / "field.mcap")
         if log != out / "field.mcap":
-            (out / "field.mcap").replace(log)
+            shutil.move(out / "field.mcap", log)  # DIR may be on another file system
         scan_s = time.monotonic() - t0
     records, _ = read_pass_records(log)
     drops = sum(1 for r in records.values() if r.get("dropped"))
