@@ -198,8 +198,9 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
 SCENE_RANGE_SCALE = 4  # the range-finding pass matches a 1/4-size pair: 1/64 of the full search's work
 
 
-def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int, percentiles=(0.1, 99.9),
-                margin: int = 16) -> tuple[int, int]:
+def scene_range(left: np.ndarray, right: np.ndarray, lo: int, num: int,
+                percentiles=DisparitySettings.search_percentiles,
+                margin: int = DisparitySettings.search_margin) -> tuple[int, int]:
     """(min_disparity, num_disparities) inside [lo, lo + num) that cover the pair's surfaces.
 
     A bare SGBM (5 px blocks) of the pair shrunk to 1/4, the ``percentiles`` of its disparities (the

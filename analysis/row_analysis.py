@@ -635,14 +635,14 @@ class RowPairProcessor:
                 extra.append((v[v >= 0], k))
         vox_plant = self.assign_plants(V, ground, stems, extra)
         vox_top = vox_plant.copy()  # for the plants' heights only: a followed leaf may stray, its hull would grow
+        tree = cKDTree(V)
         if self.s.trace_claim_m > 0:  # the voxels a followed leaf runs through are its plant's
-            tree = cKDTree(V)
             for k, _, _, path in measured:
                 if path is not None and len(path) > 1:
                     near = np.unique(np.concatenate(tree.query_ball_point(path[1:], self.s.trace_claim_m))).astype(int)
                     vox_top[near] = k
         if self.s.trace_tops and stems:
-            claim_tops(V, ground, stems, vox_top, self.s)
+            claim_tops(V, ground, stems, vox_top, self.s, tree)
         pix_plant = vox_plant[pix_vox]
         t = _tick(timings, "plants", t)
         plants = []
@@ -705,7 +705,7 @@ class RowPairProcessor:
 
 
 def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], vox_top: np.ndarray,
-               s: RowSettings) -> None:
+               s: RowSettings, tree: cKDTree | None = None) -> None:
     """Give each plant's top blade (in place, in ``vox_top``: plant of each voxel, -1 none) to the plant whose
     stem it comes from.
 
@@ -714,9 +714,10 @@ def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], 
     vertical plane (``row.trace_leaf``): one end is the tip, hanging free; the other comes down onto its
     stem at a collar. When exactly one way meets a stem line (below the top, with the cloud going on down
     the stem there: ``_stem_below``), that plant owns the voxels along both ways. Plants are settled highest
-    top first; a plant whose top was taken away is looked at again with its next highest voxel."""
+    top first; a plant whose top was taken away is looked at again with its next highest voxel. ``tree``: a
+    cKDTree of V, if the caller has one."""
     hgt = ground.height(V)
-    tree = cKDTree(V)
+    tree = tree if tree is not None else cKDTree(V)
     done = np.zeros(len(V), bool)  # voxels of blades already followed
     settled: set[int] = set()
     for _ in range(3 * len(stems) + 5):
