@@ -104,6 +104,8 @@ class RowSettings:
     sor_std_ratio: float = 1.0  # paper 001
     sor_regrow_m: float = 0.018  # outlier-rejected voxels this close to a kept one come back (a 1 cm grid's diagonal)
     sor_regrow_steps: int = 12  # ... repeatedly: a thin leaf tip is sparse, not stray; a floating stray stays out
+    sor_piece_voxels: int = 20  # rejected pieces (linked at sor_regrow_m) of this many voxels come back loose (0: none)
+    sor_piece_gap_m: float = 0.06  # ... when this near a kept cluster: a blade whose middle is hidden, not a stray
     cluster_tolerance_m: float = 0.05  # paper 001
     min_cluster_voxels: int = 400  # paper 001
     stem_band_m: tuple = (0.04, 0.30)  # heights where stems are looked for
@@ -123,10 +125,12 @@ class RowSettings:
     trace_max_gap_m: float = 0.06  # ... over hidden stretches this long
     trace_claim_m: float = 0.012  # voxels this near a followed midrib are the leaf's plant's, for its height (0: none)
     trace_tops: bool = True  # each plant's top blade followed down both ways; the stem one way comes down onto owns it
-    top_end_stem_m: float = 0.03  # ... a way that comes this near a stem line (horizontally) has met that stem
+    top_end_stem_m: float = 0.035  # ... a way that comes this near a stem line (horizontally) has met that stem
     top_min_drop_m: float = 0.08  # ... after coming down at least this far from the top
     top_collar_min_share: float = 0.3  # ... at a collar at least this share of the top's height (not the stem's foot)
     top_unassigned: bool = True  # ... also from pieces of the cloud no stem reached (a blade's base hidden)
+    top_loose_gap_m: float = 0.20  # ... a loose piece's blade followed over hidden stretches this long
+    top_max_blades_per_plant: int = 4  # ... and no more than this many blades followed per plant in the pair
     track_tolerance_m: float = 0.06  # a stem this close along the row to one seen in another pair is the same plant
     image_margin_px: int = 4  # a plant touching the image border (or SGBM's empty left band) is not whole
     mesh_step_px: int = 2
@@ -311,7 +315,9 @@ class RowPairProcessor:
 
     def preprocess(self, P: np.ndarray, seed: int = 0, diag: dict | None = None, colour_mask: np.ndarray | None = None):
         """Paper 001's chain on the points image: (flat pixel indices kept, their voxel, voxel centroids,
-        ground plane). Voxels are those left after ground, outliers and small clusters are removed.
+        ground plane, loose voxels). Voxels are those left after ground, outliers and small clusters are
+        removed, and the loose ones: pieces the outlier filter rejected that come back for plant heights
+        only (``rejected_pieces``; none when ``sor_piece_voxels`` is 0).
 
         colour_mask (HxW, plant-coloured pixels): when given, only those pixels can be plant. SGBM's
         border bleeding gives soil and sky pixels next to a leaf the leaf's disparity; colour tells them apart.
@@ -332,13 +338,16 @@ class RowPairProcessor:
             above &= colour_mask.reshape(-1)[idx]
         idx, pts = idx[above], pts[above]
         if len(pts) == 0:
-            return idx, np.zeros(0, np.int64), np.zeros((0, 3)), ground
+            return idx, np.zeros(0, np.int64), np.zeros((0, 3)), ground, np.zeros(0, bool)
         vox_of, V = voxelize(pts, s.voxel_m)
         keep_v = regrow(V, cloud.statistical_outlier_mask(V, s.sor_neighbours, s.sor_std_ratio), s.sor_regrow_m,
                         s.sor_regrow_steps)
         sel = np.flatnonzero(keep_v)
         labels = cloud.euclidean_clusters(V[sel], s.cluster_tolerance_m, min_size=s.min_cluster_voxels)
         keep_v[sel[labels < 0]] = False
+        loose = (rejected_pieces(V, keep_v, s.sor_regrow_m, s.sor_piece_voxels, s.sor_piece_gap_m)
+                 if s.sor_piece_voxels > 0 else np.zeros(len(V), bool))
+        keep_v |= loose
         if diag is not None:
             diag.update(points=int(keep.sum()), voxels=len(Vall), ground_voxels=int(inl.sum()), plant_voxels=int(keep_v.sum()))
         # renumber the kept voxels 0..k-1
@@ -346,7 +355,7 @@ class RowPairProcessor:
         new[keep_v] = np.arange(int(keep_v.sum()))
         pix_vox = new[vox_of]
         ok = pix_vox >= 0
-        return idx[ok], pix_vox[ok], V[keep_v], ground
+        return idx[ok], pix_vox[ok], V[keep_v], ground, loose[keep_v]
 
     def find_stems(self, pts: np.ndarray, ground: row.GroundPlane) -> list[row.Line3D]:
         """Stems: horizontal cells whose points fill most 1 cm levels of the low band, each refined to a
@@ -396,10 +405,19 @@ class RowPairProcessor:
         return merged
 
     def assign_plants(self, V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D],
-                      extra_seeds: list | None = None) -> np.ndarray:
+                      extra_seeds: list | None = None, loose: np.ndarray | None = None) -> np.ndarray:
         """Plant (index into stems) of each voxel: the stem it reaches by the shortest path through the
         cloud; -1 for voxels no stem reaches. extra_seeds: (voxel indices, plant) known to be that plant's
-        (a measured leaf's midrib leaving its stem): paths start there too."""
+        (a measured leaf's midrib leaving its stem): paths start there too. ``loose`` voxels (a blade piece
+        apart from its plant) get -1 and carry no path: a path over one would link two plants' leaves."""
+        if loose is not None and loose.any():
+            sub = np.flatnonzero(~loose)
+            inner = np.full(len(V), -1)
+            inner[sub] = np.arange(len(sub))
+            extra = [(inner[np.asarray(v, np.int64)], k) for v, k in extra_seeds or []]
+            out = np.full(len(V), -1)
+            out[sub] = self.assign_plants(V[sub], ground, stems, [(v[v >= 0], k) for v, k in extra])
+            return out
         s = self.s
         out = np.full(len(V), -1)
         if not stems or len(V) == 0:
@@ -600,9 +618,9 @@ class RowPairProcessor:
         if isinstance(pre, str):
             diag["skipped"] = pre
             return PairResult(pair.sequence, [], [], diag)
-        pix, pix_vox, V, ground = pre
+        pix, pix_vox, V, ground, loose = pre
         t = time.perf_counter()
-        stems = self.find_stems(P.reshape(-1, 3)[pix], ground)
+        stems = self.find_stems(P.reshape(-1, 3)[pix[~loose[pix_vox]]], ground)
         radii = [self.stem_radius(colour, P, ground, stem) for stem in stems]
         t = _tick(timings, "stems", t)
         # the leaves first: each measured midrib leaves its own plant's stem, so it seeds that plant's voxels
@@ -633,7 +651,7 @@ class RowPairProcessor:
             for k, _, res, path in measured:
                 v = vox_of_pixel[res[3]]
                 extra.append((v[v >= 0], k))
-        vox_plant = self.assign_plants(V, ground, stems, extra)
+        vox_plant = self.assign_plants(V, ground, stems, extra, loose)
         vox_top = vox_plant.copy()  # for the plants' heights only: a followed leaf may stray, its hull would grow
         tree = cKDTree(V)
         if self.s.trace_claim_m > 0:  # the voxels a followed leaf runs through are its plant's
@@ -642,7 +660,7 @@ class RowPairProcessor:
                     near = np.unique(np.concatenate(tree.query_ball_point(path[1:], self.s.trace_claim_m))).astype(int)
                     vox_top[near] = k
         if self.s.trace_tops and stems:
-            claim_tops(V, ground, stems, vox_top, self.s, tree)
+            claim_tops(V, ground, stems, vox_top, self.s, tree, loose)
         pix_plant = vox_plant[pix_vox]
         t = _tick(timings, "plants", t)
         plants = []
@@ -705,7 +723,7 @@ class RowPairProcessor:
 
 
 def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], vox_top: np.ndarray,
-               s: RowSettings, tree: cKDTree | None = None) -> None:
+               s: RowSettings, tree: cKDTree | None = None, loose: np.ndarray | None = None) -> None:
     """Give each plant's top blade (in place, in ``vox_top``: plant of each voxel, -1 none) to the plant whose
     stem it comes from.
 
@@ -714,20 +732,27 @@ def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], 
     vertical plane (``row.trace_leaf``): one end is the tip, hanging free; the other comes down onto its
     stem at a collar. When exactly one way meets a stem line (below the top, with the cloud going on down
     the stem there: ``_stem_below``), that plant owns the voxels along both ways. Plants are settled highest
-    top first; a plant whose top was taken away is looked at again with its next highest voxel. ``tree``: a
-    cKDTree of V, if the caller has one."""
+    top first; a plant whose top was taken away is looked at again with its next highest voxel. A ``loose``
+    top (a piece the outlier filter rejected, apart from its plant because the blade's middle is hidden) is
+    followed over longer hidden stretches (``top_loose_gap_m``), and only the piece is claimed: its way
+    crosses space where other plants' leaves may be. ``tree``: a cKDTree of V, if the caller has one."""
     hgt = ground.height(V)
     tree = tree if tree is not None else cKDTree(V)
     done = np.zeros(len(V), bool)  # voxels of blades already followed
     settled: set[int] = set()
-    for _ in range(3 * len(stems) + 5):
+    for _ in range(s.top_max_blades_per_plant * len(stems)):
+        if len(settled) == len(stems):
+            return
         cand = np.flatnonzero(((vox_top >= 0) | s.top_unassigned) & ~done & ~np.isin(vox_top, list(settled)))
         if not len(cand):
             return
         top = cand[np.argmax(hgt[cand])]
         k = int(vox_top[top])
-        owner, blade = _top_owner(V, hgt, tree, top, ground, stems, s)
+        owner, blade = _top_owner(V, hgt, tree, top, ground, stems, s,
+                                  s.top_loose_gap_m if loose is not None and loose[top] else s.trace_max_gap_m)
         blade = blade[~done[blade]]
+        if loose is not None and loose[top]:  # its way to the stem crossed hidden space: claim the piece only
+            blade = blade[loose[blade]]
         done[blade] = True
         if owner is None:
             if k >= 0:
@@ -737,7 +762,8 @@ def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], 
         settled.add(owner)
 
 
-def _top_owner(V, hgt, tree, top: int, ground: row.GroundPlane, stems, s: RowSettings) -> tuple[int | None, np.ndarray]:
+def _top_owner(V, hgt, tree, top: int, ground: row.GroundPlane, stems, s: RowSettings,
+               max_gap: float) -> tuple[int | None, np.ndarray]:
     """(the one stem the blade through voxel ``top`` comes down onto, or None; the blade's voxels)."""
     up = ground.normal
     near = V[tree.query_ball_point(V[top], 0.04)]
@@ -750,7 +776,7 @@ def _top_owner(V, hgt, tree, top: int, ground: row.GroundPlane, stems, s: RowSet
         return None, np.array([top])
     along /= np.linalg.norm(along)
     lateral = np.cross(up, along)
-    paths = [row.trace_leaf(V, V[top], sign * along, lateral, slab=s.trace_slab_m, max_gap=s.trace_max_gap_m)
+    paths = [row.trace_leaf(V, V[top], sign * along, lateral, slab=s.trace_slab_m, max_gap=max_gap)
              for sign in (1.0, -1.0)]
     owners = set()
     for path in paths:  # the first stem line the blade comes down onto (it may run on over crossing leaves)
@@ -815,6 +841,28 @@ def regrow(V: np.ndarray, keep: np.ndarray, radius: float, steps: int) -> np.nda
             break
         keep[out[back]] = True
     return keep
+
+
+def rejected_pieces(V: np.ndarray, keep: np.ndarray, link: float, min_voxels: int, gap: float) -> np.ndarray:
+    """Rejected voxels in pieces (linked at ``link``) of at least ``min_voxels`` that come within ``gap``
+    of a kept voxel.
+
+    A leaf's top stretch whose middle hides behind another blade is a chain of voxels the outlier filter
+    rejects whole (its 50 neighbours reach far along the chain) and regrow cannot reach across the gap.
+    SGBM's strays come in small clumps; a long chain next to the plant is leaf.
+    """
+    out = np.flatnonzero(~keep)
+    back = np.zeros(len(V), bool)
+    if not len(out) or not keep.any():
+        return back
+    comp = cloud.euclidean_clusters(V[out], link, min_size=min_voxels)
+    cand = comp >= 0
+    if not cand.any():
+        return back
+    d, _ = cKDTree(V[keep]).query(V[out[cand]], distance_upper_bound=gap)
+    near = np.unique(comp[cand][np.isfinite(d)])
+    back[out[np.isin(comp, near)]] = True
+    return back
 
 
 def voxel_normals(V: np.ndarray, k: int = 12) -> np.ndarray:

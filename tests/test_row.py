@@ -304,3 +304,53 @@ def test_a_top_blade_given_to_the_neighbour_goes_back_to_the_stem_it_comes_down_
     right = owner.copy()
     claim_tops(V, ground, stems, right, RowSettings())
     assert (right == owner).all()
+
+
+def test_rejected_pieces_bring_back_a_long_chain_beside_the_plant_not_strays_or_far_ones():
+    """A blade's top stretch beyond a hidden middle (a chain the outlier filter rejects whole, 5 cm from the
+    plant) comes back; a clump of strays as near, and a chain 10 cm away, stay out."""
+    from analysis.row_analysis import rejected_pieces
+
+    plant = box_points((0.0, 0.0, 0.0), (0.2, 0.02, 0.3), n=21)[:, :3]
+    chain = np.stack([np.full(25, 0.25), np.full(25, 0.01), 0.30 + 0.01 * np.arange(25)], -1)  # 5 cm off, 25 long
+    clump = np.array([[0.1, 0.07, 0.15], [0.11, 0.07, 0.15], [0.1, 0.08, 0.16]])
+    far = np.stack([np.full(25, -0.10), np.full(25, 0.01), 0.10 + 0.01 * np.arange(25)], -1)
+    V = np.vstack([plant, chain, clump, far])
+    keep = np.r_[np.ones(len(plant), bool), np.zeros(len(V) - len(plant), bool)]
+    back = rejected_pieces(V, keep, 0.018, 20, 0.06)
+    n0 = len(plant)
+    assert back[n0:n0 + 25].all()
+    assert not back[n0 + 25:].any() and not back[:n0].any()
+    assert not rejected_pieces(V, keep, 0.018, 30, 0.06).any()  # the chain is shorter than 30 voxels
+
+
+def test_a_loose_top_piece_goes_to_the_stem_its_blade_comes_down_onto_across_the_hidden_middle():
+    """A's blade rises straight from its collar (x=0, z=0.40), then curves over B's stem to its arch at
+    x=0.37, z=0.67; from x=0.06 to 0.16 it is hidden (behind a nearer leaf), so its top is a loose piece.
+    Followed across the hidden stretch it comes down onto A's stem; only the piece is claimed."""
+    from analysis.row_analysis import RowSettings, claim_tops
+
+    ys = np.arange(0.54, 0.565, 0.01)
+    up = np.array([0.0, 0.0, 1.0])
+    stem_a = np.array([(0.0, 0.55, z) for z in np.arange(0.0, 0.455, 0.01)])
+    stem_b = np.array([(0.2, 0.55, z) for z in np.arange(0.0, 0.505, 0.01)])
+    x = np.r_[np.arange(0.01, 0.06, 0.01), np.arange(0.17, 0.455, 0.01)]
+    z = np.where(x <= 0.17, 0.40 + x, 0.57 + (x - 0.17) - 2.5 * (x - 0.17) ** 2)
+    blade = np.array([(xi, y, zi) for xi, zi in zip(x, z) for y in ys])
+    crossing = np.array([(0.08, y, 0.48) for y in ys])  # a bit of B's leaf where A's hidden blade runs
+    V = np.vstack([stem_a, stem_b, crossing, blade])
+    owner = np.r_[np.zeros(len(stem_a), int), np.ones(len(stem_b) + len(crossing), int), np.zeros(len(blade), int)]
+    owner[len(V) - len(blade) + np.flatnonzero(np.repeat(x > 0.1, len(ys)))] = -1
+    loose = owner < 0
+    stems = [row.Line3D(np.array([0.0, 0.55, 0.1]), up, np.ones(1, bool), 1.0),
+             row.Line3D(np.array([0.2, 0.55, 0.1]), up, np.ones(1, bool), 1.0)]
+    ground = row.GroundPlane(up, 0.0)
+    vox_top = owner.copy()
+    claim_tops(V, ground, stems, vox_top, RowSettings(), loose=loose)
+    assert V[vox_top == 0, 2].max() == pytest.approx(0.67, abs=0.005)
+    assert (vox_top[~loose] == owner[~loose]).all()  # B keeps its leaf, though the way crosses it
+    assert (vox_top[loose] == 0).all()
+    # over the ordinary 6 cm gaps no stem is reached: the piece stays nobody's
+    short = owner.copy()
+    claim_tops(V, ground, stems, short, RowSettings(top_loose_gap_m=0.06), loose=loose)
+    assert (short[loose] == -1).all()

@@ -43,7 +43,7 @@ def view():
 @pytest.fixture(scope="module")
 def pre(view):
     proc = view["proc"]
-    pix, pix_vox, V, ground = proc.preprocess(view["P"], 1, colour_mask=view["colour"])
+    pix, pix_vox, V, ground, _ = proc.preprocess(view["P"], 1, colour_mask=view["colour"])
     stems = proc.find_stems(view["P"].reshape(-1, 3)[pix], ground)
     return pix, pix_vox, V, ground, stems
 
