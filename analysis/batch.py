@@ -46,7 +46,7 @@ from pathlib import Path
 
 from protocol.errors import UserError
 
-from .pairpool import cores, limit_threads
+from .pairpool import cores, init_worker
 
 TRAIT_COLUMNS = ("sample", "trait", "value", "unit", "method")
 TRUTH_COLUMNS = ("sample", "trait", "measured", "truth", "abs_error", "rel_error")
@@ -122,12 +122,6 @@ def make_jobs(paths: Iterable[Path]) -> list[LogJob]:
 
 
 # ---------------------------------------------------------------------------------------------- worker side
-
-def _init_worker() -> None:
-    """Pool worker set-up: one thread per library (the pool is the parallelism); Ctrl-C is the parent's job."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    limit_threads()
-
 
 def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
     """Analyse one log into out_dir and return its record; a failure is a record too (with its one-line reason).
@@ -307,7 +301,7 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task) -
     from concurrent.futures.process import BrokenProcessPool
 
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker)
+                               initializer=init_worker)
     broken: list[LogJob] = []
     try:
         pending = {pool.submit(task, str(j.path), str(out / LOGS_DIR / j.name)): j for j in jobs}

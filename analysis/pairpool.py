@@ -49,10 +49,15 @@ def limit_threads() -> None:
     threadpool_limits(1)
 
 
+def init_worker() -> None:
+    """Pool worker set-up: one thread per library (the pool is the parallelism); Ctrl-C is the parent's job."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    limit_threads()
+
+
 def _start(factory: Callable, args: tuple) -> None:
     global _job
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    limit_threads()
+    init_worker()
     _job = factory(*args)
 
 

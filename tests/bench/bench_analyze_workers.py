@@ -47,9 +47,9 @@ def table_difference(a: Path, b: Path) -> str:
     its thread count, one per worker against all cores in one process), or what differs in the rows."""
     import csv
 
-    ra, rb = (list(csv.DictReader(open(p))) for p in (a, b))
     if a.read_text() == b.read_text():
         return "identical"
+    ra, rb = (list(csv.DictReader(p.read_text().splitlines())) for p in (a, b))
     if [(r["sample"], r["trait"]) for r in ra] != [(r["sample"], r["trait"]) for r in rb]:
         return "DIFFERENT rows"
     rel = max(abs(float(x["value"]) - float(y["value"])) / max(abs(float(x["value"])), 1e-12) for x, y in zip(ra, rb))
