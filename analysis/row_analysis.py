@@ -349,7 +349,8 @@ class RowPairProcessor:
                  if s.sor_piece_voxels > 0 else np.zeros(len(V), bool))
         keep_v |= loose
         if diag is not None:
-            diag.update(points=int(keep.sum()), voxels=len(Vall), ground_voxels=int(inl.sum()), plant_voxels=int(keep_v.sum()))
+            diag.update(points=int(keep.sum()), voxels=len(Vall), ground_voxels=int(inl.sum()),
+                        plant_voxels=int(keep_v.sum()), loose_voxels=int(loose.sum()))
         # renumber the kept voxels 0..k-1
         new = np.full(len(V), -1)
         new[keep_v] = np.arange(int(keep_v.sum()))
