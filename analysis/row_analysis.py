@@ -44,7 +44,10 @@ hull). Then each plant's top blade (the highest voxel, or a piece of the
 cloud no stem reached) is followed down both ways in its vertical plane: the
 tip hangs free, the other way comes down onto a stem line at a collar (with
 the cloud going on down the stem there, not in the air above a shorter
-plant), and that plant owns the blade (``claim_tops``). The plant's height
+plant), and that plant owns the blade (``claim_tops``). A blade's top stretch
+that the outlier filter rejected whole, because the blade's middle is hidden,
+comes back as loose voxels for this only (``rejected_pieces``), followed across
+longer hidden stretches to its stem. The plant's height
 is the highest of its view heights
 and of its leaves' tops (each leaf's upper median over the pairs that followed
 it). The wind moves a top by about 3 % between pairs, so the height is
@@ -749,10 +752,11 @@ def claim_tops(V: np.ndarray, ground: row.GroundPlane, stems: list[row.Line3D], 
             return
         top = cand[np.argmax(hgt[cand])]
         k = int(vox_top[top])
+        top_is_loose = loose is not None and bool(loose[top])
         owner, blade = _top_owner(V, hgt, tree, top, ground, stems, s,
-                                  s.top_loose_gap_m if loose is not None and loose[top] else s.trace_max_gap_m)
+                                  s.top_loose_gap_m if top_is_loose else s.trace_max_gap_m)
         blade = blade[~done[blade]]
-        if loose is not None and loose[top]:  # its way to the stem crossed hidden space: claim the piece only
+        if top_is_loose:  # its way to the stem crossed hidden space: claim the piece only
             blade = blade[loose[blade]]
         done[blade] = True
         if owner is None:

@@ -270,6 +270,13 @@ def test_an_echo_stem_beside_a_plant_in_one_pair_is_not_a_plant():
     assert [len(t.views) for t in tracks] == [6, 5]
 
 
+def _two_stems():
+    """Vertical stem lines of A at x=0 and B at x=0.2 (y=0.55), and the ground z=0."""
+    up = np.array([0.0, 0.0, 1.0])
+    stems = [row.Line3D(np.array([x, 0.55, 0.1]), up, np.ones(1, bool), 1.0) for x in (0.0, 0.2)]
+    return stems, row.GroundPlane(up, 0.0)
+
+
 def _arching_blade_scene():
     """Two stems 20 cm apart (A at x=0 up to 0.45 m, B at x=0.2 up to 0.40 m) and one 4 cm wide blade of A's:
     from its collar on A at 0.40 m it rises over B's stem to its arch at x=0.25, z=0.65 and droops to its tip."""
@@ -281,10 +288,7 @@ def _arching_blade_scene():
     blade = np.array([(xi, y, zi) for xi, zi in zip(x, z) for y in ys])
     V = np.vstack([stem_a, stem_b, blade])
     owner = np.r_[np.zeros(len(stem_a), int), np.ones(len(stem_b), int), np.zeros(len(blade), int)]
-    up = np.array([0.0, 0.0, 1.0])
-    stems = [row.Line3D(np.array([0.0, 0.55, 0.1]), up, np.ones(1, bool), 1.0),
-             row.Line3D(np.array([0.2, 0.55, 0.1]), up, np.ones(1, bool), 1.0)]
-    return V, owner, stems, row.GroundPlane(up, 0.0)
+    return V, owner, *_two_stems()
 
 
 def test_a_top_blade_given_to_the_neighbour_goes_back_to_the_stem_it_comes_down_onto():
@@ -331,7 +335,6 @@ def test_a_loose_top_piece_goes_to_the_stem_its_blade_comes_down_onto_across_the
     from analysis.row_analysis import RowSettings, claim_tops
 
     ys = np.arange(0.54, 0.565, 0.01)
-    up = np.array([0.0, 0.0, 1.0])
     stem_a = np.array([(0.0, 0.55, z) for z in np.arange(0.0, 0.455, 0.01)])
     stem_b = np.array([(0.2, 0.55, z) for z in np.arange(0.0, 0.505, 0.01)])
     x = np.r_[np.arange(0.01, 0.06, 0.01), np.arange(0.17, 0.455, 0.01)]
@@ -342,9 +345,7 @@ def test_a_loose_top_piece_goes_to_the_stem_its_blade_comes_down_onto_across_the
     owner = np.r_[np.zeros(len(stem_a), int), np.ones(len(stem_b) + len(crossing), int), np.zeros(len(blade), int)]
     owner[len(V) - len(blade) + np.flatnonzero(np.repeat(x > 0.1, len(ys)))] = -1
     loose = owner < 0
-    stems = [row.Line3D(np.array([0.0, 0.55, 0.1]), up, np.ones(1, bool), 1.0),
-             row.Line3D(np.array([0.2, 0.55, 0.1]), up, np.ones(1, bool), 1.0)]
-    ground = row.GroundPlane(up, 0.0)
+    stems, ground = _two_stems()
     vox_top = owner.copy()
     claim_tops(V, ground, stems, vox_top, RowSettings(), loose=loose)
     assert V[vox_top == 0, 2].max() == pytest.approx(0.67, abs=0.005)
