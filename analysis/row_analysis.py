@@ -7,7 +7,8 @@ image too), except what one side view cannot see whole: the top and the
 edges across the row do not depend on where along the row the head was, so
 height and width combine all the pairs that see the plant whole (a top hidden
 behind leaves in one view shows in another; the single most extreme view is
-skipped, it may hold a neighbour's leaf); the hull volume is that of the
+skipped, it may hold a neighbour's leaf), and the height also the pairs that
+cut the plant only at the image's sides, well below its top; the hull volume is that of the
 plant's points from all those pairs, each moved so its stem meets the chosen
 view's stem (the stem does not sway: a per-pair rigid correction finer than
 the odometry), and the surface area is the chosen view's mesh area scaled by
@@ -136,6 +137,8 @@ class RowSettings:
     top_max_blades_per_plant: int = 4  # ... and no more than this many blades followed per plant in the pair
     track_tolerance_m: float = 0.06  # a stem this close along the row to one seen in another pair is the same plant
     image_margin_px: int = 4  # a plant touching the image border (or SGBM's empty left band) is not whole
+    height_above_cut_m: float = 0.05  # a plant cut only by the image's sides still gives its height, if its top is
+    # this far above every cut pixel (negative: only whole views give heights)
     mesh_step_px: int = 2
     mesh_max_stretch: float = 4.0  # a mesh edge longer than this many pixel footprints spans a depth jump
     mls_neighbours: int = 24
@@ -468,7 +471,9 @@ class RowPairProcessor:
         if radius is None:
             radius = self.stem_radius(colour, P, ground, stem)
         if not whole:  # never the view a plant's traits come from; its stem still serves its leaves
-            return {}, radius or 0.0, whole, float(abs(u_mid[0] - self.cx))
+            top = height_cut_at_sides(ground.height(pts), rows, cols, self.valid_from_col + m, w - 1 - m, m,
+                                      s.height_above_cut_m)
+            return ({} if top is None else {"plant_height": top}), radius or 0.0, whole, float(abs(u_mid[0] - self.cx))
         foot = _foot(stem, ground)
         hull_pts = np.vstack([pts, foot])  # the stem stands on the ground (its lowest 3 cm went with it)
         traits = {
@@ -676,7 +681,7 @@ class RowPairProcessor:
                 plants.append(None)
                 continue
             tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem, radii[k])
-            if whole and self.s.trace_claim_m > 0:
+            if "plant_height" in tr and self.s.trace_claim_m > 0:
                 top_pix = pix[vox_top[pix_vox] == k]
                 if len(top_pix) > 11:
                     tr["plant_height"] = row.plant_height(P.reshape(-1, 3)[top_pix], ground)
@@ -795,6 +800,23 @@ def _top_owner(V, hgt, tree, top: int, ground: row.GroundPlane, stems, s: RowSet
                 break
     blade = np.unique(np.concatenate([*tree.query_ball_point(np.vstack(paths), s.trace_claim_m), [top]]))
     return (owners.pop() if len(owners) == 1 else None), blade.astype(int)
+
+
+def height_cut_at_sides(hgt: np.ndarray, rows: np.ndarray, cols: np.ndarray, first_col: int, last_col: int,
+                        top_row: int, above_cut_m: float) -> float | None:
+    """A plant's height (5 extreme points skipped, as row.plant_height) from a view that cuts it only at the
+    image's sides (columns at or beyond first_col / last_col), when its top stands more than above_cut_m over
+    every cut pixel: a blade leaving the side would have to climb that far out of view to be higher. None if
+    the image's top edge (rows at or above top_row) cuts it, or its top is nearer the cut (or above_cut_m < 0).
+
+    Off-centre views see a plant's top from other sides; most of them cut off a leaf at the side, and
+    without them a top hidden in the one or two whole views was lost (tuning seeds 100-109: plant height
+    MAPE 2.85 -> 2.39 %)."""
+    if above_cut_m < 0 or rows.min() <= top_row:
+        return None
+    cut = (cols <= first_col) | (cols >= last_col)
+    top = row.trimmed_range(hgt, 5)[1]
+    return top if not cut.any() or top - hgt[cut].max() > above_cut_m else None
 
 
 def _stem_below(V, hgt, ln: row.Line3D, ground: row.GroundPlane, h: float, radius: float) -> bool:
@@ -1026,7 +1048,8 @@ def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -
 
 PLANT_METHODS = {
     "plant_height": ("m", ("paper 001 PPH: top of the plant's points above the RANSAC ground plane (5 extreme points "
-                           "skipped) in each pair that sees the plant whole; the highest of those views after skipping "
+                           "skipped) in each pair that sees the plant whole or cuts it only at the image's sides, over "
+                           "5 cm below its top; the highest of those views after skipping "
                            "the highest one (with 4 or more views); raised to the highest of its measured leaves' tops, "
                            "each leaf followed from its straight part through the cloud in its vertical plane (median "
                            "over the pairs that followed it)")),
@@ -1075,7 +1098,8 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             # candidates (height, pair, plant in that pair): the views' tops; and, as a top standing over a neighbour
             # is reached by following its leaf, not by paths from the stem, each leaf's top: the (upper) median
             # over the pairs that followed it (one may stray onto a crossing blade)
-            hv = sorted(((results[j].plants[q].traits["plant_height"], j, q) for _, j, q in whole), reverse=True)
+            hv = sorted(((results[j].plants[q].traits["plant_height"], j, q) for j, q in tr.views
+                         if "plant_height" in results[j].plants[q].traits), reverse=True)
             cands = [hv[min(s.views_skip_highest, (len(hv) - 1) // 3)]]  # as _extreme
             for g in groups:
                 t = sorted((lf.top, j, lf.plant) for lf, j in g if np.isfinite(lf.top))

@@ -197,6 +197,27 @@ def test_views_combine_to_the_highest_but_one_with_enough_views():
     assert _extreme([0.5, 0.9, 0.6, 0.7], 1) == 0.7  # 4 views: one neighbour's leaf in one view does not count
     assert _extreme([0.5, 0.9, 0.6, 0.7], 0) == 0.9
 
+def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its_top():
+    """A plant in a 100 px wide image: a stem column and a blade rising from it to 0.60 m at column 50. A
+    blade leaving the image's side low down still shows the top; one leaving near the top might climb out of
+    view, and a plant cut by the top edge has no top at all."""
+    from analysis.row_analysis import height_cut_at_sides
+
+    rows = np.arange(40, 100)
+    cols = np.full(60, 50)
+    hgt = np.linspace(0.60, 0.0, 60)  # image row 40 is the top
+    cut_at = lambda r, h: (np.append(rows, r), np.append(cols, 99), np.append(hgt, h))  # noqa: E731
+    args = (4, 95, 4, 0.05)
+    assert height_cut_at_sides(hgt, rows, cols, *args) == pytest.approx(hgt[5])  # not cut: 5 extremes skipped
+    r, c, h = cut_at(80, 0.20)
+    assert height_cut_at_sides(h, r, c, *args) == pytest.approx(hgt[5])
+    r, c, h = cut_at(48, 0.52)  # cut 3 cm below the top
+    assert height_cut_at_sides(h, r, c, *args) is None
+    assert height_cut_at_sides(h, r, c, 4, 95, 4, 0.01) is not None
+    assert height_cut_at_sides(hgt, rows - 38, cols, *args) is None  # the top edge cuts it
+    r, c, h = cut_at(80, 0.20)
+    assert height_cut_at_sides(h, r, c, 4, 95, 4, -1.0) is None  # off
+
 
 def test_views_of_one_plant_merge_on_its_stem():
     """Two pairs see the two halves of a box-shaped plant from head positions 0.2 m apart (and 1 cm off in y, as
