@@ -206,7 +206,10 @@ def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its
     rows = np.arange(40, 100)
     cols = np.full(60, 50)
     hgt = np.linspace(0.60, 0.0, 60)  # image row 40 is the top
-    cut_at = lambda r, h: (np.append(rows, r), np.append(cols, 99), np.append(hgt, h))  # noqa: E731
+
+    def cut_at(r, h):  # one more pixel, at the image's right side, at row r and height h
+        return np.append(rows, r), np.append(cols, 99), np.append(hgt, h)
+
     args = (4, 95, 4, 0.05)
     assert height_cut_at_sides(hgt, rows, cols, *args) == pytest.approx(hgt[5])  # not cut: 5 extremes skipped
     r, c, h = cut_at(80, 0.20)
