@@ -8,11 +8,11 @@ edges across the row do not depend on where along the row the head was, so
 height and width combine all the pairs that see the plant whole (a top hidden
 behind leaves in one view shows in another; the single most extreme view is
 skipped, it may hold a neighbour's leaf), and the height also the pairs that
-cut the plant only at the image's sides, well below its top; the hull volume is that of the
-plant's points from all those pairs, each moved so its stem meets the chosen
-view's stem (the stem does not sway: a per-pair rigid correction finer than
-the odometry), and the surface area is the chosen view's mesh area scaled by
-the share of 1 cm voxels the other views add. The leaves sway between pairs
+cut the plant only at the image's sides, well below its top; the hull volume
+is that of the plant's points from all those pairs, each moved so its stem
+meets the chosen view's stem (the stem does not sway: a per-pair rigid
+correction finer than the odometry), and the surface area is the chosen
+view's mesh area scaled by the share of 1 cm voxels the other views add. The leaves sway between pairs
 (0.13 s apart at 1.5 m/s), so merged views blur them a little: the leaf traits
 stay per view. The odometry (good to centimetres, coarser than a stem) is used
 to recognise the same plant in different pairs (stem position along the row =
@@ -262,7 +262,7 @@ class PlantView:
     x_head: float  # stem position along travel in the head's frame at this pair (m)
     centring_px: float  # |stem column - image centre|
     whole: bool  # nowhere touching the image border or SGBM's empty band
-    traits: dict  # trait -> value (SI)
+    traits: dict  # trait -> value (SI); a view that is not whole gives plant_height at most
     stem_radius: float
     stem_line: row.Line3D
     across_m: tuple | None = None  # (nearest, farthest) extent across the row of its points (trimmed), whole views

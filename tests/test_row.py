@@ -197,6 +197,7 @@ def test_views_combine_to_the_highest_but_one_with_enough_views():
     assert _extreme([0.5, 0.9, 0.6, 0.7], 1) == 0.7  # 4 views: one neighbour's leaf in one view does not count
     assert _extreme([0.5, 0.9, 0.6, 0.7], 0) == 0.9
 
+
 def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its_top():
     """A plant in a 100 px wide image: a stem column and a blade rising from it to 0.60 m at column 50. A
     blade leaving the image's side low down still shows the top; one leaving near the top might climb out of
