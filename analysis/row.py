@@ -172,11 +172,15 @@ def fit_line_ransac(points: np.ndarray, threshold: float = 0.005, iterations: in
         raise ValueError("a line needs at least 2 distinct points")
     i, d = i[ok], d[ok] / norm[ok, None]
     best, best_count = None, -1
-    batch = max(1, 2_000_000 // n)
+    batch = max(1, 4_000_000 // n)
+    sq_p = np.einsum("ij,ij->i", p, p)
     for s in range(0, len(i), batch):
-        r = p[None, :, :] - p[i[s:s + batch], None, :]
-        dist = np.linalg.norm(np.cross(r, d[s:s + batch, None, :]), axis=2)
-        counts = (dist <= threshold).sum(axis=1)
+        # squared distance of every point to every hypothesis line through p_i along d (unit):
+        # |p - p_i|^2 - ((p - p_i) . d)^2, from matrix products rather than a (batch x n x 3) cross product
+        pi, di = p[i[s:s + batch]], d[s:s + batch]
+        along = di @ p.T - np.einsum("ij,ij->i", pi, di)[:, None]
+        dist2 = sq_p[None, :] - 2.0 * (pi @ p.T) + np.einsum("ij,ij->i", pi, pi)[:, None] - along * along
+        counts = (dist2 <= threshold * threshold).sum(axis=1)
         k = int(np.argmax(counts))
         if counts[k] > best_count:
             best_count, best = int(counts[k]), (p[i[s + k]], d[s + k])
