@@ -179,7 +179,7 @@ def fit_line_ransac(points: np.ndarray, threshold: float = 0.005, iterations: in
         # |p - p_i|^2 - ((p - p_i) . d)^2, from matrix products rather than a (batch x n x 3) cross product
         pi, di = p[i[s:s + batch]], d[s:s + batch]
         along = di @ p.T - np.einsum("ij,ij->i", pi, di)[:, None]
-        dist2 = sq_p[None, :] - 2.0 * (pi @ p.T) + np.einsum("ij,ij->i", pi, pi)[:, None] - along * along
+        dist2 = sq_p[None, :] - 2.0 * (pi @ p.T) + sq_p[i[s:s + batch], None] - along * along
         counts = (dist2 <= threshold * threshold).sum(axis=1)
         k = int(np.argmax(counts))
         if counts[k] > best_count:

@@ -12,9 +12,9 @@ cut the plant only at the image's sides, well below its top; the hull volume
 is that of the plant's points from all those pairs, each moved so its stem
 meets the chosen view's stem (the stem does not sway: a per-pair rigid
 correction finer than the odometry), and the surface area is the chosen
-view's mesh area scaled by the share of 1 cm voxels the other views add. The leaves sway between pairs
-(0.13 s apart at 1.5 m/s), so merged views blur them a little: the leaf traits
-stay per view. The odometry (good to centimetres, coarser than a stem) is used
+view's mesh area scaled by the share of 1 cm voxels the other views add. The
+leaves sway between pairs (0.13 s apart at 1.5 m/s), so merged views blur
+them a little: the leaf traits stay per view. The odometry (good to centimetres, coarser than a stem) is used
 to recognise the same plant in different pairs (stem position along the row =
 position in the head's frame + the pair's ``distance_m``).
 

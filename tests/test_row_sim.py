@@ -43,8 +43,8 @@ def view():
 @pytest.fixture(scope="module")
 def pre(view):
     proc = view["proc"]
-    pix, pix_vox, V, ground, _ = proc.preprocess(view["P"], 1, colour_mask=view["colour"])
-    stems = proc.find_stems(view["P"].reshape(-1, 3)[pix], ground)
+    pix, pix_vox, V, ground, loose = proc.preprocess(view["P"], 1, colour_mask=view["colour"])
+    stems = proc.find_stems(view["P"].reshape(-1, 3)[pix[~loose[pix_vox]]], ground)  # as process() does
     return pix, pix_vox, V, ground, stems
 
 
