@@ -49,9 +49,10 @@ plant), and that plant owns the blade (``claim_tops``). A blade's top stretch
 that the outlier filter rejected whole, because the blade's middle is hidden,
 comes back as loose voxels for this only (``rejected_pieces``), followed across
 longer hidden stretches to its stem. The plant's height
-is the highest of its view heights
+is the highest of its view heights (the highest view skipped with 4 or more)
 and of its leaves' tops (each leaf's upper median over the pairs that followed
-it). The wind moves a top by about 3 % between pairs, so the height is
+it), a leaf's top counting only up to 20 % above the views' height (higher,
+its path strayed onto a neighbour's blade). The wind moves a top by about 3 % between pairs, so the height is
 compared with the truth of the pair its value came from (the truth at the
 chosen pair is kept in the diagnostics); the other plant traits keep the
 chosen pair's truth. A second "stem" beside a plant's in one or two pairs (a
@@ -154,6 +155,8 @@ class RowSettings:
     min_intensity: float = 12.0  # pixels darker than this (5x5 mean, grey levels) are unlit background: no points
     leaf_merge_m: float = 0.01  # measurements of one plant's collars closer than this in height are one leaf
     views_skip_highest: int = 1  # plant height and width over a plant's whole views: skip this many extreme views
+    leaf_top_max_rise: float = 0.20  # a followed leaf's top raises a plant's height at most this share over its
+    # views' height (higher, the path strayed onto a neighbour's blade); negative: no limit
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one
 
@@ -1052,7 +1055,7 @@ PLANT_METHODS = {
                            "5 cm below its top; the highest of those views after skipping "
                            "the highest one (with 4 or more views); raised to the highest of its measured leaves' tops, "
                            "each leaf followed from its straight part through the cloud in its vertical plane (median "
-                           "over the pairs that followed it)")),
+                           "over the pairs that followed it), by at most 20 %")),
     "plant_width": ("m", ("paper 001 PPW: extent across the row (horizontal, perpendicular to travel) of the plant's "
                           "points (5 extreme points skipped), nearest and farthest edge each over the pairs that see "
                           "the plant whole (the most extreme view skipped with 4 or more); one side seen")),
@@ -1095,17 +1098,14 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             pv = results[i].plants[k]
             values = dict(pv.traits)
             views = [results[j].plants[q] for _, j, q in whole]
-            # candidates (height, pair, plant in that pair): the views' tops; and, as a top standing over a neighbour
-            # is reached by following its leaf, not by paths from the stem, each leaf's top: the (upper) median
-            # over the pairs that followed it (one may stray onto a crossing blade)
-            hv = sorted(((results[j].plants[q].traits["plant_height"], j, q) for j, q in tr.views
-                         if "plant_height" in results[j].plants[q].traits), reverse=True)
-            cands = [hv[min(s.views_skip_highest, (len(hv) - 1) // 3)]]  # as _extreme
-            for g in groups:
-                t = sorted((lf.top, j, lf.plant) for lf, j in g if np.isfinite(lf.top))
-                if t:
-                    cands.append(t[len(t) // 2])
-            values["plant_height"], hj, hq = max(cands)
+            # (height, pair, plant in that pair) of the views; and, as a top standing over a neighbour is reached by
+            # following its leaf, not by paths from the stem, each leaf's top: the (upper) median over the pairs
+            # that followed it (one may stray onto a crossing blade)
+            hv = [(results[j].plants[q].traits["plant_height"], j, q) for j, q in tr.views
+                  if "plant_height" in results[j].plants[q].traits]
+            tops = [sorted((lf.top, j, lf.plant) for lf, j in g if np.isfinite(lf.top)) for g in groups]
+            values["plant_height"], hj, hq = height_over_views(hv, [t[len(t) // 2] for t in tops if t],
+                                                               s.views_skip_highest, s.leaf_top_max_rise)
             radii = [results[j].plants[q].stem_radius for j, q in tr.views if results[j].plants[q].stem_radius > 0]
             if "stem_diameter" in values and radii:  # the stem does not sway: every pair that measured it counts
                 values["stem_diameter"] = 2 * float(np.median(radii))
@@ -1161,6 +1161,22 @@ def _merged_points(results, whole, ref: PlantView, i: int, k: int) -> tuple[np.n
         if (j, q) == (i, k):
             own = pts[-1]
     return (np.concatenate(pts) if pts else np.zeros((0, 3))), own
+
+
+def height_over_views(views: list[tuple], leaf_tops: list[tuple], skip: int, max_rise: float) -> tuple:
+    """The plant's height as (value, pair, plant in that pair), from its views' and its leaves' (value, pair,
+    plant): the highest view after skipping ``skip`` as ``_extreme``, raised to the highest leaf top at most
+    ``max_rise`` (a share; negative: no limit) above it.
+
+    A followed leaf reaches a top that no view's paths from the stem do, but one rising far over the views'
+    height has strayed onto a neighbour's blade. On recorded passes of seeds 100-119 and 200-219 (435 plants),
+    20 % changed 3 plants, from +31-42 % to -1..+6 % (plant height MAPE 2.86 -> 2.53 and 2.69 -> 2.58 %); 10 %
+    also dropped real tops rising 10-19 % (2.42 and 2.81 %).
+    """
+    v = sorted(views, reverse=True)
+    best = v[min(skip, (len(v) - 1) // 3)]
+    limit = math.inf if max_rise < 0 else best[0] * (1 + max_rise)
+    return max([best] + [t for t in leaf_tops if t[0] <= limit])
 
 
 def _extreme(values: list[float], skip: int) -> float:

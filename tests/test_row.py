@@ -198,6 +198,17 @@ def test_views_combine_to_the_highest_but_one_with_enough_views():
     assert _extreme([0.5, 0.9, 0.6, 0.7], 0) == 0.9
 
 
+def test_a_leaf_top_raises_the_height_over_the_views_but_not_far():
+    from analysis.row_analysis import height_over_views
+
+    views = [(0.60, 0, 0), (0.58, 1, 0), (0.75, 2, 1), (0.50, 3, 0)]  # pair 2's view has a neighbour's leaf
+    assert height_over_views(views, [], 1, 0.2) == (0.60, 0, 0)
+    assert height_over_views(views, [(0.70, 1, 0)], 1, 0.2) == (0.70, 1, 0)  # a top the views' paths missed
+    assert height_over_views(views, [(0.80, 3, 0), (0.62, 1, 0)], 1, 0.2) == (0.62, 1, 0)  # 0.80: a strayed path
+    assert height_over_views(views, [(0.80, 3, 0)], 1, -1.0) == (0.80, 3, 0)  # no limit
+    assert height_over_views(views[:2], [(0.55, 1, 0)], 1, 0.2) == (0.60, 0, 0)  # 2 views: the highest
+
+
 def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its_top():
     """A plant in a 100 px wide image: a stem column and a blade rising from it to 0.60 m at column 50. A
     blade leaving the image's side low down still shows the top; one leaving near the top might climb out of
