@@ -179,3 +179,10 @@ def test_scan_then_analyze_a_field_pass(tmp_path):
     errors = [r["abs_error"] for r in angle]
     assert len(angle) >= 5 and np.median(errors) < 5.0 and np.mean(errors) < 12.0
     assert (tmp_path / "out" / "truth.csv").exists() and (tmp_path / "out" / "cloud.ply").exists()
+    # the offline re-selection (tests/bench/row_reselect.py) gives what analyze gave, from its cached pairs too
+    from analysis.row_analysis import RowSettings
+    from tests.bench.row_reselect import pair_results, truth_rows
+
+    for _ in range(2):
+        again = truth_rows(*pair_results(tmp_path / "field.mcap", tmp_path / "cache"), RowSettings())
+        assert again == result.truth_rows

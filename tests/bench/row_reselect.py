@@ -1,0 +1,118 @@
+"""The row analysis's tracking and selection on recorded passes, in seconds: each pass's pairs are processed once
+and kept, so variants of the settings that act after the pairs (RowSettings' track_tolerance_m, leaf_merge_m,
+views_skip_highest, leaf_top_max_rise) are compared on the same pair results instead of on new recordings, whose
+pairs' positions and instants differ (the row bench's figures move by about 0.6 point between recordings).
+
+  .venv/bin/python -m tests.bench.row_reselect LOGS --seeds 100-119 [--set leaf_top_max_rise=-1 ...] [--cache DIR]
+
+LOGS holds seed_<n>.mcap (bench_row keeps them with PHENORIG_BENCH_ROW_LOGS=LOGS). The cache (default
+LOGS/pairs-cache) holds the pair results of the code and default settings that made them: delete it after changing
+how a pair is processed. ``--set`` acts on tracking and selection only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def pair_results(log: Path, cache: Path) -> tuple[list, list, dict]:
+    """(pair results, odometry offsets, per-pair truth) of one recorded pass, processed once and then read back."""
+    from analysis import row_analysis as ra
+    from analysis.logread import LogReader
+    from analysis.pairpool import analysed_pairs
+
+    kept = cache / (log.stem + ".pkl")
+    if kept.exists():
+        with open(kept, "rb") as f:
+            return pickle.load(f)
+    reader = LogReader(log)
+    records, truths = ra.read_pass_records(log)
+    job = (reader.info().calibration, ra.RowSettings(), ra.AnnotationKeypoints(), truths)
+    results, offsets = [], []
+    for pair, r in analysed_pairs(ra.RowPairJob, job, reader.pairs(), None, {}):
+        results.append(r)
+        offsets.append(float(records.get(pair.sequence, {}).get("distance_m", 0.0)))
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(kept, "wb") as f:
+        pickle.dump((results, offsets, truths), f)
+    return results, offsets, truths
+
+
+def truth_rows(results, offsets, truths, settings) -> list[dict]:
+    """Measured against truth, per sample and trait, as `phenorig analyze` would write truth.csv."""
+    from analysis import row_analysis as ra
+    from analysis.results import truth_rows as pair_up
+
+    tracks = ra._track_plants(results, offsets, settings.track_tolerance_m)
+    measured, truth, _ = ra._select(results, tracks, truths, "", settings)
+    return pair_up(measured, truth)
+
+
+def summary(rows: list[dict]) -> dict[str, float]:
+    """The row bench's headline errors: plant height MAPE (%), leaf angle MAE (deg), node height and stem diameter
+    MAE (mm)."""
+    by: dict[str, list] = {}
+    for r in rows:
+        by.setdefault(r["trait"], []).append((r["measured"], r["truth"]))
+    out = {}
+    for trait, key, scale in (("plant_height", "plant_height_mape_pct", None), ("leaf_angle", "leaf_angle_mae_deg", 1),
+                              ("node_height", "node_height_mae_mm", 1000), ("stem_diameter", "stem_diameter_mae_mm", 1000)):
+        if trait in by:
+            m, t = np.array(by[trait]).T
+            out[key] = float(100 * np.mean(np.abs(m - t) / t) if scale is None else scale * np.mean(np.abs(m - t)))
+    out["plants"] = len(by.get("plant_height", []))
+    return out
+
+
+def seed_list(text: str) -> list[int]:
+    """'100-119' or '0,3,5-7'."""
+    seeds = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        seeds += list(range(int(a), int(b or a) + 1))
+    return seeds
+
+
+def settings_with(pairs: list[str]):
+    from analysis.row_analysis import RowSettings
+
+    s = RowSettings()
+    fields = {f.name: f for f in dataclasses.fields(s)}
+    values = {}
+    for item in pairs:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            raise SystemExit(f"row_reselect: RowSettings has no setting {name!r}")
+        values[name] = type(getattr(s, name))(value) if not isinstance(getattr(s, name), bool) else value == "true"
+    return dataclasses.replace(s, **values)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.bench.row_reselect", description=__doc__.split("\n\n")[0])
+    ap.add_argument("logs", type=Path)
+    ap.add_argument("--seeds", required=True, type=seed_list)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--cache", type=Path)
+    args = ap.parse_args(argv)
+    settings = settings_with(args.set)
+    cache = args.cache or args.logs / "pairs-cache"
+    rows = []
+    for seed in args.seeds:
+        log = args.logs / f"seed_{seed}.mcap"
+        if not log.exists():
+            raise SystemExit(f"row_reselect: no {log}")
+        seed_rows = truth_rows(*pair_results(log, cache), settings)
+        rows += seed_rows
+        print(f"seed {seed}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary(seed_rows).items()), flush=True)
+    print("all: " + ", ".join(f"{k} {v:.4g}" for k, v in summary(rows).items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
