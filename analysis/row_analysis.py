@@ -48,15 +48,15 @@ the cloud going on down the stem there, not in the air above a shorter
 plant), and that plant owns the blade (``claim_tops``). A blade's top stretch
 that the outlier filter rejected whole, because the blade's middle is hidden,
 comes back as loose voxels for this only (``rejected_pieces``), followed across
-longer hidden stretches to its stem. The plant's height
-is the highest of its view heights (the highest view skipped with 4 or more)
-and of its leaves' tops (each leaf's upper median over the pairs that followed
-it), a leaf's top counting only up to 20 % above the views' height (higher,
-its path strayed onto a neighbour's blade). The wind moves a top by about 3 % between pairs, so the height is
-compared with the truth of the pair its value came from (the truth at the
-chosen pair is kept in the diagnostics); the other plant traits keep the
-chosen pair's truth. A second "stem" beside a plant's in one or two pairs (a
-leaf's upright base) is dropped as an echo of that plant.
+longer hidden stretches to its stem. The plant's height is the highest of its
+view heights (the highest view skipped with 4 or more) and of its leaves' tops
+(each leaf's upper median over the pairs that followed it), a leaf's top
+counting only up to 20 % above the views' height (higher, its path strayed
+onto a neighbour's blade). The wind moves a top by about 3 % between pairs, so
+the height is compared with the truth of the pair its value came from (the
+truth at the chosen pair is kept in the diagnostics); the other plant traits
+keep the chosen pair's truth. A second "stem" beside a plant's in one or two
+pairs (a leaf's upright base) is dropped as an echo of that plant.
 
 Leaves (paper 002): C-M-S keypoint triplets in the rectified left image come
 from a ``KeypointSource``. The one here, ``AnnotationKeypoints``, is the

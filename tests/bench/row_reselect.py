@@ -83,13 +83,17 @@ def settings_with(pairs: list[str]):
     from analysis.row_analysis import RowSettings
 
     s = RowSettings()
-    fields = {f.name: f for f in dataclasses.fields(s)}
+    names = {f.name for f in dataclasses.fields(s)}
     values = {}
     for item in pairs:
         name, _, value = item.partition("=")
-        if name not in fields:
+        if name not in names:
             raise SystemExit(f"row_reselect: RowSettings has no setting {name!r}")
-        values[name] = type(getattr(s, name))(value) if not isinstance(getattr(s, name), bool) else value == "true"
+        default = getattr(s, name)
+        try:
+            values[name] = value == "true" if isinstance(default, bool) else type(default)(value)
+        except ValueError:
+            raise SystemExit(f"row_reselect: {name} takes a {type(default).__name__}, not {value!r}") from None
     return dataclasses.replace(s, **values)
 
 
