@@ -59,6 +59,16 @@ def plant_height(points: np.ndarray, ground: GroundPlane, ignore_extremes: int =
     return trimmed_range(ground.height(points), ignore_extremes)[1]
 
 
+def top_point(points: np.ndarray, ground: GroundPlane, ignore_extremes: int = 5) -> np.ndarray:
+    """The point at the plant's top as ``plant_height`` measures it (the highest after the ``ignore_extremes``
+    highest)."""
+    h = ground.height(points)
+    if len(h) <= ignore_extremes:
+        raise ValueError(f"need more than {ignore_extremes} points, got {len(h)}")
+    k = len(h) - 1 - int(ignore_extremes)
+    return np.asarray(points, float)[np.argpartition(h, k)[k]]
+
+
 def plant_width(points: np.ndarray, ground: GroundPlane, along=(1.0, 0.0, 0.0), ignore_extremes: int = 5) -> float:
     """Extent across the row (paper 001's PPW = Z_max - Z_min, Z from the camera to the row)."""
     lo, hi = trimmed_range(np.asarray(points, float) @ ground.across(along), ignore_extremes)

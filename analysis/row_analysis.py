@@ -49,7 +49,8 @@ plant), and that plant owns the blade (``claim_tops``). A blade's top stretch
 that the outlier filter rejected whole, because the blade's middle is hidden,
 comes back as loose voxels for this only (``rejected_pieces``), followed across
 longer hidden stretches to its stem. The plant's height is the highest of its
-view heights (the highest view skipped with 4 or more) and of its leaves' tops
+view heights (of the views whose top is 10 cm or more out from the stem along
+the row, if any; the highest view skipped with 4 or more) and of its leaves' tops
 (each leaf's upper median over the pairs that followed it), a leaf's top
 counting only up to 20 % above the views' height (higher, its path strayed
 onto a neighbour's blade). The wind moves a top by about 3 % between pairs, so
@@ -157,6 +158,8 @@ class RowSettings:
     views_skip_highest: int = 1  # plant height and width over a plant's whole views: skip this many extreme views
     leaf_top_max_rise: float = 0.20  # a followed leaf's top raises a plant's height at most this share over its
     # views' height (higher, the path strayed onto a neighbour's blade); negative: no limit
+    top_min_from_stem_m: float = 0.10  # a view whose top is nearer its stem than this along the row gives the
+    # plant's height only if every view's is (the top is a leaf's arch out to the side); 0: every view counts
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one
 
@@ -269,6 +272,7 @@ class PlantView:
     stem_radius: float
     stem_line: row.Line3D
     across_m: tuple | None = None  # (nearest, farthest) extent across the row of its points (trimmed), whole views
+    top_from_stem_m: float = math.nan  # along the row, from the stem to the top its plant_height was measured at
 
 
 @dataclass
@@ -684,13 +688,18 @@ class RowPairProcessor:
                 plants.append(None)
                 continue
             tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem, radii[k])
-            if "plant_height" in tr and self.s.trace_claim_m > 0:
-                top_pix = pix[vox_top[pix_vox] == k]
-                if len(top_pix) > 11:
-                    tr["plant_height"] = row.plant_height(P.reshape(-1, 3)[top_pix], ground)
+            x_stem = float(stem_point_at(stem, ground, 0.1)[0])
+            top_from_stem = math.nan
+            if "plant_height" in tr:
+                top_pix = pix[vox_top[pix_vox] == k] if self.s.trace_claim_m > 0 else own
+                if len(top_pix) <= 11:
+                    top_pix = own
+                top_pts = P.reshape(-1, 3)[top_pix]
+                if top_pix is not own:
+                    tr["plant_height"] = row.plant_height(top_pts, ground)
+                top_from_stem = abs(float(row.top_point(top_pts, ground)[0]) - x_stem)
             across = row.trimmed_range(P.reshape(-1, 3)[own] @ ground.across(), 5) if whole else None
-            plants.append(PlantView(float(stem_point_at(stem, ground, 0.1)[0]), centring, whole, tr, radius, stem,
-                                    across))
+            plants.append(PlantView(x_stem, centring, whole, tr, radius, stem, across, top_from_stem))
         t = _tick(timings, "plant_traits", t)
         leaves = []
         for k, trip, (angle, collar, scores, mid_pix), path in measured:
@@ -1052,7 +1061,8 @@ def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -
 PLANT_METHODS = {
     "plant_height": ("m", ("paper 001 PPH: top of the plant's points above the RANSAC ground plane (5 extreme points "
                            "skipped) in each pair that sees the plant whole or cuts it only at the image's sides, over "
-                           "5 cm below its top; the highest of those views after skipping "
+                           "5 cm below its top; of the views whose top is 10 cm or more from the stem along the row "
+                           "(all if none is), the highest after skipping "
                            "the highest one (with 4 or more views); raised to the highest of its measured leaves' tops, "
                            "each leaf followed from its straight part through the cloud in its vertical plane (median "
                            "over the pairs that followed it), by at most 20 %")),
@@ -1101,11 +1111,10 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             # (height, pair, plant in that pair) of the views; and, as a top standing over a neighbour is reached by
             # following its leaf, not by paths from the stem, each leaf's top: the (upper) median over the pairs
             # that followed it (one may stray onto a crossing blade)
-            hv = [(results[j].plants[q].traits["plant_height"], j, q) for j, q in tr.views
-                  if "plant_height" in results[j].plants[q].traits]
+            hv = [(results[j].plants[q].traits["plant_height"], j, q, results[j].plants[q].top_from_stem_m)
+                  for j, q in tr.views if "plant_height" in results[j].plants[q].traits]
             tops = [sorted((lf.top, j, lf.plant) for lf, j in g if np.isfinite(lf.top)) for g in groups]
-            values["plant_height"], hj, hq = height_over_views(hv, [t[len(t) // 2] for t in tops if t],
-                                                               s.views_skip_highest, s.leaf_top_max_rise)
+            values["plant_height"], hj, hq = height_over_views(hv, [t[len(t) // 2] for t in tops if t], s)
             radii = [results[j].plants[q].stem_radius for j, q in tr.views if results[j].plants[q].stem_radius > 0]
             if "stem_diameter" in values and radii:  # the stem does not sway: every pair that measured it counts
                 values["stem_diameter"] = 2 * float(np.median(radii))
@@ -1163,19 +1172,24 @@ def _merged_points(results, whole, ref: PlantView, i: int, k: int) -> tuple[np.n
     return (np.concatenate(pts) if pts else np.zeros((0, 3))), own
 
 
-def height_over_views(views: list[tuple], leaf_tops: list[tuple], skip: int, max_rise: float) -> tuple:
-    """The plant's height as (value, pair, plant in that pair), from its views' and its leaves' (value, pair,
-    plant): the highest view after skipping ``skip`` as ``_extreme``, raised to the highest leaf top at most
-    ``max_rise`` (a share; negative: no limit) above it.
+def height_over_views(views: list[tuple], leaf_tops: list[tuple], s: RowSettings) -> tuple:
+    """The plant's height as (value, pair, plant in that pair), from its views' (value, pair, plant, top's
+    distance from the stem along the row) and its leaves' tops (value, pair, plant).
 
-    A followed leaf reaches a top that no view's paths from the stem do, but one rising far over the views'
+    The views whose top is at least ``top_min_from_stem_m`` out from the stem count (all of them if none is):
+    a maize plant's top is the arch of a leaf out to the side, and a view whose top is over the stem has lost
+    it behind a nearer leaf, or has a neighbour's leaf crossing above. Of those, the highest after skipping
+    ``views_skip_highest`` as ``_extreme``, raised to the highest leaf top at most ``leaf_top_max_rise`` above
+    it: a followed leaf reaches a top that no view's paths from the stem do, but one rising far over the views'
     height has strayed onto a neighbour's blade. On recorded passes of seeds 100-119 and 200-219 (435 plants),
-    20 % changed 3 plants, from +31-42 % to -1..+6 % (plant height MAPE 2.86 -> 2.53 and 2.69 -> 2.58 %); 10 %
-    also dropped real tops rising 10-19 % (2.42 and 2.81 %).
+    the leaf-top limit at 20 % changed 3 plants, from +31-42 % to -1..+6 % (plant height MAPE 2.86 -> 2.53 and
+    2.69 -> 2.58 %; 10 % also dropped real tops rising 10-19 %); then the views' tops at 10 cm from the stem
+    2.53 -> 2.32 and 2.58 -> 2.21 % (3-8 cm: 2.33-2.54 and 2.16-2.51 %).
     """
-    v = sorted(views, reverse=True)
-    best = v[min(skip, (len(v) - 1) // 3)]
-    limit = math.inf if max_rise < 0 else best[0] * (1 + max_rise)
+    away = [v for v in views if not v[3] < s.top_min_from_stem_m] or views
+    v = sorted(away, reverse=True)
+    best = v[min(s.views_skip_highest, (len(v) - 1) // 3)][:3]
+    limit = math.inf if s.leaf_top_max_rise < 0 else best[0] * (1 + s.leaf_top_max_rise)
     return max([best] + [t for t in leaf_tops if t[0] <= limit])
 
 

@@ -199,14 +199,37 @@ def test_views_combine_to_the_highest_but_one_with_enough_views():
 
 
 def test_a_leaf_top_raises_the_height_over_the_views_but_not_far():
-    from analysis.row_analysis import height_over_views
+    from analysis.row_analysis import RowSettings, height_over_views
 
-    views = [(0.60, 0, 0), (0.58, 1, 0), (0.75, 2, 1), (0.50, 3, 0)]  # pair 2's view has a neighbour's leaf
-    assert height_over_views(views, [], 1, 0.2) == (0.60, 0, 0)
-    assert height_over_views(views, [(0.70, 1, 0)], 1, 0.2) == (0.70, 1, 0)  # a top the views' paths missed
-    assert height_over_views(views, [(0.80, 3, 0), (0.62, 1, 0)], 1, 0.2) == (0.62, 1, 0)  # 0.80: a strayed path
-    assert height_over_views(views, [(0.80, 3, 0)], 1, -1.0) == (0.80, 3, 0)  # no limit
-    assert height_over_views(views[:2], [(0.55, 1, 0)], 1, 0.2) == (0.60, 0, 0)  # 2 views: the highest
+    s = RowSettings(leaf_top_max_rise=0.2, top_min_from_stem_m=0.1, views_skip_highest=1)
+    # (height, pair, plant, top's distance from the stem): pair 2's view has a neighbour's leaf
+    views = [(0.60, 0, 0, 0.2), (0.58, 1, 0, 0.3), (0.75, 2, 1, 0.25), (0.50, 3, 0, 0.2)]
+    assert height_over_views(views, [], s) == (0.60, 0, 0)
+    assert height_over_views(views, [(0.70, 1, 0)], s) == (0.70, 1, 0)  # a top the views' paths missed
+    assert height_over_views(views, [(0.80, 3, 0), (0.62, 1, 0)], s) == (0.62, 1, 0)  # 0.80: a strayed path
+    no_limit = RowSettings(leaf_top_max_rise=-1.0, top_min_from_stem_m=0.1)
+    assert height_over_views(views, [(0.80, 3, 0)], no_limit) == (0.80, 3, 0)
+    assert height_over_views(views[:2], [(0.55, 1, 0)], s) == (0.60, 0, 0)  # 2 views: the highest
+
+
+def test_a_view_whose_top_is_over_the_stem_gives_no_height_unless_all_do():
+    from analysis.row_analysis import RowSettings, height_over_views
+
+    s = RowSettings(top_min_from_stem_m=0.1)
+    over_stem = [(0.72, 0, 0, 0.03), (0.55, 1, 0, 0.0)]  # a neighbour's leaf over the stem; the whorl
+    assert height_over_views(over_stem + [(0.64, 2, 0, 0.2)], [], s) == (0.64, 2, 0)
+    assert height_over_views(over_stem, [], s) == (0.72, 0, 0)  # every view's top is over the stem
+    assert height_over_views(over_stem + [(0.64, 2, 0, math.nan)], [], s) == (0.64, 2, 0)  # unknown: it counts
+    assert height_over_views(over_stem, [], RowSettings(top_min_from_stem_m=0.0)) == (0.72, 0, 0)
+
+
+def test_the_top_point_is_where_the_height_is_measured():
+    ground = row.GroundPlane(np.array([0.0, 0.0, 1.0]), 0.0)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([-0.3, 0.4, 0.0], [0.3, 0.6, 0.7], (500, 3))
+    top = row.top_point(pts, ground)
+    assert ground.height(top[None])[0] == pytest.approx(row.plant_height(pts, ground))
+    assert sum(pts[:, 2] > top[2]) == 5
 
 
 def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its_top():
