@@ -1012,8 +1012,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     if not results:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
     t = time.perf_counter()
-    tracks = _track_plants(results, offsets, settings.track_tolerance_m)
-    measured, truth, height_at_chosen = _select(results, tracks, pair_truths, keypoints.method, settings)
+    tracks, measured, truth, height_at_chosen = select_pass(results, offsets, pair_truths, keypoints.method, settings)
     _tick(timings, "select", t)
     if not measured:
         raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
@@ -1033,6 +1032,14 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     if rec:
         rec.close()
     return result
+
+
+def select_pass(results: list[PairResult], offsets: list[float], pair_truths: dict, kp_method: str,
+                settings: RowSettings):
+    """(tracks, trait rows, truth, true height at each plant's chosen pair) of a pass's pair results: the plants
+    tracked along the row, then each one's traits chosen over its views (also tests/bench/row_reselect.py)."""
+    tracks = _track_plants(results, offsets, settings.track_tolerance_m)
+    return (tracks, *_select(results, tracks, pair_truths, kp_method, settings))
 
 
 def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -> list[_Track]:

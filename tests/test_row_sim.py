@@ -174,8 +174,9 @@ def test_scan_then_analyze_a_field_pass(tmp_path):
     assert any("/leaf_" in r["sample"] for r in rows)
     angle = [r for r in result.truth_rows if r["trait"] == "leaf_angle"]
     # At 640x512, with 32-48 leaves, the figures move between runs (the trigger instants, and so the views and the
-    # wind's phase, differ): over 22 runs here (10 without wind) the median error was 1.8-3.2 deg and the mean 2.7-8.2 deg; one CI run
-    # had a median of 4.06. The margins catch a broken measurement (tens of degrees), not a drift: bench_row does.
+    # wind's phase, differ): over 22 runs here (10 without wind) the median error was 1.8-3.2 deg and the mean
+    # 2.7-8.2 deg; one CI run had a median of 4.06. The margins catch a broken measurement (tens of degrees), not a
+    # drift: bench_row does.
     errors = [r["abs_error"] for r in angle]
     assert len(angle) >= 5 and np.median(errors) < 5.0 and np.mean(errors) < 12.0
     assert (tmp_path / "out" / "truth.csv").exists() and (tmp_path / "out" / "cloud.ply").exists()

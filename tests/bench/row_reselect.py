@@ -49,8 +49,7 @@ def truth_rows(results, offsets, truths, settings) -> list[dict]:
     from analysis import row_analysis as ra
     from analysis.results import truth_rows as pair_up
 
-    tracks = ra._track_plants(results, offsets, settings.track_tolerance_m)
-    measured, truth, _ = ra._select(results, tracks, truths, "", settings)
+    _, measured, truth, _ = ra.select_pass(results, offsets, truths, "", settings)
     return pair_up(measured, truth)
 
 
