@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.errors import UserError
+
 
 def pair_results(log: Path, cache: Path) -> tuple[list, list, dict]:
     """(pair results, odometry offsets, per-pair truth) of one recorded pass, processed once and then read back."""
@@ -32,8 +34,9 @@ def pair_results(log: Path, cache: Path) -> tuple[list, list, dict]:
         with open(kept, "rb") as f:
             return pickle.load(f)
     reader = LogReader(log)
+    calibration = reader.info().calibration  # a LogError (one line) for a file that is not a readable log
     records, truths = ra.read_pass_records(log)
-    job = (reader.info().calibration, ra.RowSettings(), ra.AnnotationKeypoints(), truths)
+    job = (calibration, ra.RowSettings(), ra.AnnotationKeypoints(), truths)
     results, offsets = [], []
     for pair, r in analysed_pairs(ra.RowPairJob, job, reader.pairs(), None, {}):
         results.append(r)
@@ -110,7 +113,10 @@ def main(argv=None) -> int:
         log = args.logs / f"seed_{seed}.mcap"
         if not log.exists():
             raise SystemExit(f"row_reselect: no {log}")
-        seed_rows = truth_rows(*pair_results(log, cache), settings)
+        try:
+            seed_rows = truth_rows(*pair_results(log, cache), settings)
+        except UserError as e:
+            raise SystemExit(f"row_reselect: {e}") from None
         rows += seed_rows
         print(f"seed {seed}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary(seed_rows).items()), flush=True)
     print("all: " + ", ".join(f"{k} {v:.4g}" for k, v in summary(rows).items()))
