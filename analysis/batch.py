@@ -275,8 +275,11 @@ def _run_in_process(jobs: list[LogJob], out: Path, done: Done) -> None:
         done(job, analyse_one(str(job.path), str(out / LOGS_DIR / job.name), single_thread=False))
 
 
-def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None) -> None:
-    """A pool of spawned processes (no fork of a threaded parent); interrupted, its workers are terminated.
+def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None,
+              stop: threading.Event | None = None) -> None:
+    """A pool of spawned processes (no fork of a threaded parent); stopped, its workers are terminated.
+
+    ``stop`` set (by `_interrupts`) raises KeyboardInterrupt between results, not inside the pool's code.
 
     A worker that dies (killed, out of memory) breaks the pool and fails every job in it. The jobs
     that can have been running then are the first workers + 1 unfinished ones in submission order
@@ -286,15 +289,16 @@ def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None
     task = task or analyse_one
     queue = list(jobs)
     while queue:
-        broken = _pool_round(queue, out, workers, done, task)
+        broken = _pool_round(queue, out, workers, done, task, stop)
         suspects, queue = broken[:workers + 1], broken[workers + 1:]
         for job in suspects:
-            if _pool_round([job], out, 1, done, task):
+            if _pool_round([job], out, 1, done, task, stop):
                 done(job, {"ok": False, "reason": f"{job.path}: the worker process died while analysing it "
                            "(killed, or out of memory?)", "seconds": 0.0})
 
 
-def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task) -> list[LogJob]:
+def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
+                stop: threading.Event | None) -> list[LogJob]:
     """Run jobs in one pool; the jobs lost to a broken pool, in submission order."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -306,7 +310,8 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task) -
     try:
         pending = {pool.submit(task, str(j.path), str(out / LOGS_DIR / j.name)): j for j in jobs}
         while pending:
-            finished, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            _stop_if_asked(stop)
+            finished, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for fut in finished:
                 job = pending.pop(fut)
                 try:
@@ -334,7 +339,7 @@ def _terminate(pool) -> None:
             p.join(5)
 
 
-def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done) -> None:
+def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: threading.Event) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -350,13 +355,20 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done) -> None:
             fut = client.submit(analyse_one, str(j.path), str(out / LOGS_DIR / j.name),
                                 key=f"phenorig-batch-{run}-{j.name}", pure=False, retries=0)
             futures[fut] = j
-        for fut in as_completed(list(futures)):
-            job = futures[fut]
-            try:
-                record = fut.result()
-            except Exception as e:  # e.g. KilledWorker: the log brought its workers down
-                record = {"ok": False, "reason": _one_line(f"{job.path}: {type(e).__name__}: {e}"), "seconds": 0.0}
-            done(job, record)
+        pending = as_completed(list(futures))
+        while not pending.is_empty():
+            _stop_if_asked(stop)
+            ready = pending.next_batch(block=False)
+            if not ready:
+                stop.wait(0.2)
+            for fut in ready:
+                job = futures[fut]
+                try:
+                    record = fut.result()
+                except Exception as e:  # e.g. KilledWorker: the log brought its workers down
+                    record = {"ok": False, "reason": _one_line(f"{job.path}: {type(e).__name__}: {e}"),
+                              "seconds": 0.0}
+                done(job, record)
     finally:
         with contextlib.suppress(Exception):
             client.cancel(list(futures), force=True)
@@ -364,20 +376,37 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done) -> None:
 
 
 @contextlib.contextmanager
-def _sigterm_interrupts():
-    """SIGTERM behaves like Ctrl-C: finished logs keep their records, the work in flight is dropped."""
+def _interrupts(deferred: bool):
+    """Ctrl-C and SIGTERM stop the batch: finished logs keep their records, the work in flight is dropped.
+
+    Analysing in this process, either signal raises KeyboardInterrupt at once. With a pool or a cluster
+    (``deferred``) it only sets the event yielded here, which the wait loop checks between results: raised
+    inside concurrent.futures.wait(), the exception can leave a future's lock held, and the pool's manager
+    thread then blocks on it for ever, so the interpreter never exits (seen on CI).
+    """
+    stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield stop
         return
 
-    def handler(signum, frame):
+    def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, handler)
+    def note(signum, frame):
+        stop.set()
+
+    handlers = {signal.SIGTERM: note, signal.SIGINT: note} if deferred else {signal.SIGTERM: interrupt}
+    old = {sig: signal.signal(sig, handler) for sig, handler in handlers.items()}
     try:
-        yield
+        yield stop
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _stop_if_asked(stop: threading.Event | None) -> None:
+    if stop is not None and stop.is_set():
+        raise KeyboardInterrupt
 
 
 def _say(text: str) -> None:
@@ -444,16 +473,17 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
         elif not record["ok"]:
             bar.write(f"  {line}", file=sys.stderr)
 
+    in_process = not scheduler and (workers == 1 or len(todo) == 1)
     try:
-        with _sigterm_interrupts():
+        with _interrupts(deferred=not in_process) as stop:
             if not todo:
                 pass
             elif scheduler:
-                _run_dask(todo, out, scheduler, done)
-            elif workers == 1 or len(todo) == 1:
+                _run_dask(todo, out, scheduler, done, stop)
+            elif in_process:
                 _run_in_process(todo, out, done)
             else:
-                _run_pool(todo, out, min(workers, len(todo)), done)
+                _run_pool(todo, out, min(workers, len(todo)), done, stop=stop)
     except KeyboardInterrupt:
         bar.close()
         n = len(records)

@@ -6,6 +6,7 @@ a truncated log and a log without pairs are made once per session; the
 reference batch of them runs once through the real command line.
 """
 
+import contextlib
 import csv
 import json
 import os
@@ -13,6 +14,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -227,19 +229,25 @@ def _interrupt_after_next_record(args, state, signalled, how):
 COPIES = 4
 
 
+def _copies(logs, folder):
+    """COPIES of each good log under folder, so a batch of them is still busy when a log is finished;
+    {copy: its source}."""
+    sources = {}
+    for i in range(COPIES):
+        for src in logs["good"]:
+            copy = folder / f"{src.parent.name}{i}" / "scan.mcap"
+            copy.parent.mkdir(parents=True)
+            shutil.copy(src, copy)
+            sources[str(copy)] = str(src)
+    return sources
+
+
 @pytest.mark.slow
 def test_an_interrupted_batch_resumes_to_the_same_table(logs, reference, tmp_path):
     """SIGTERM after the first finished log, Ctrl-C after the next, then a rerun finishes the rest."""
     ref_out, _ = reference
     ref_rows = table(ref_out / "results.csv")
-    # eight logs (copies of the two scans), so the batch is still busy when a log is finished
-    sources = {}
-    for i in range(COPIES):
-        for src in logs["good"]:
-            copy = tmp_path / "logs" / f"{src.parent.name}{i}" / "scan.mcap"
-            copy.parent.mkdir(parents=True)
-            shutil.copy(src, copy)
-            sources[str(copy)] = str(src)
+    sources = _copies(logs, tmp_path / "logs")
     out = tmp_path / "out"
     state = out / "batch-state"
     args = [sys.executable, "-m", "host.cli", "batch", str(tmp_path / "logs"), "--out", str(out), "--workers", "2"]
@@ -268,6 +276,53 @@ def test_an_interrupted_batch_resumes_to_the_same_table(logs, reference, tmp_pat
     for copy, src in sources.items():
         assert_same_table([{**r, "log": src} for r in rows if r["log"] == copy],
                           [r for r in ref_rows if r["log"] == src])
+
+
+def _signal_at_first_log(sig):
+    """A batch echo that signals this process when the first finished log is reported, from inside the
+    batch's own result handling: where the CI hang began (a KeyboardInterrupt raised inside
+    concurrent.futures.wait() left a future's lock held, and the pool's manager thread waited on it at exit)."""
+    lines = []
+
+    def echo(line):
+        lines.append(line)
+        if line.startswith("  [1/"):
+            os.kill(os.getpid(), sig)
+            lines.append("went on after the signal")
+    return echo, lines
+
+
+def _executor_threads():
+    from concurrent.futures.process import _ExecutorManagerThread
+    return [t for t in threading.enumerate() if isinstance(t, _ExecutorManagerThread)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where", ["in process", "pool", "dask"])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_stops_the_batch_between_logs(logs, tmp_path, where, sig):
+    """In one process the signal interrupts at once; with a pool or a cluster it is noted, and the work
+    is stopped (the pool's workers terminated and its threads ended) at the next turn of the wait loop."""
+    echo, lines = _signal_at_first_log(sig)
+    out = tmp_path / "out"
+    with contextlib.ExitStack() as stack:
+        kw = {"workers": 1 if where == "in process" else 2}
+        if where == "dask":
+            distributed = pytest.importorskip("distributed")
+            kw["scheduler"] = stack.enter_context(distributed.LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                silence_logs=40)).scheduler_address
+        with pytest.raises(KeyboardInterrupt):
+            run_batch(list(_copies(logs, tmp_path / "logs")), out, echo=echo, **kw)
+    assert ("went on after the signal" in lines) == (where != "in process")
+    assert any("interrupted with" in line for line in lines)
+    records = list((out / "batch-state").glob("*.json"))
+    assert 1 <= len(records) < 2 * COPIES and not list((out / "batch-state").glob("*.tmp"))
+    for t in _executor_threads():
+        t.join(10)
+    assert not _executor_threads()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the batch's handlers are gone
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 @pytest.mark.slow
