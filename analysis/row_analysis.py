@@ -160,6 +160,8 @@ class RowSettings:
     # views' height (higher, the path strayed onto a neighbour's blade); negative: no limit
     top_min_from_stem_m: float = 0.10  # a view whose top is nearer its stem than this along the row gives the
     # plant's height only if every view's is (the top is a leaf's arch out to the side); 0: every view counts
+    leaf_top_min_node: float = 0.4  # a followed leaf's top counts only if its collar is at least this share of the
+    # views' height up the stem (a low leaf's path that reaches the top has strayed); 0: every leaf counts
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one
 
@@ -1072,7 +1074,8 @@ PLANT_METHODS = {
                            "(all if none is), the highest after skipping "
                            "the highest one (with 4 or more views); raised to the highest of its measured leaves' tops, "
                            "each leaf followed from its straight part through the cloud in its vertical plane (median "
-                           "over the pairs that followed it), by at most 20 %")),
+                           "over the pairs that followed it), by at most 20 %, of the leaves whose collar is at least "
+                           "40 % of that height up the stem")),
     "plant_width": ("m", ("paper 001 PPW: extent across the row (horizontal, perpendicular to travel) of the plant's "
                           "points (5 extreme points skipped), nearest and farthest edge each over the pairs that see "
                           "the plant whole (the most extreme view skipped with 4 or more); one side seen")),
@@ -1120,7 +1123,7 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             # that followed it (one may stray onto a crossing blade)
             hv = [(results[j].plants[q].traits["plant_height"], j, q, results[j].plants[q].top_from_stem_m)
                   for j, q in tr.views if "plant_height" in results[j].plants[q].traits]
-            tops = [sorted((lf.top, j, lf.plant) for lf, j in g if np.isfinite(lf.top)) for g in groups]
+            tops = [sorted((lf.top, j, lf.plant, lf.node_height) for lf, j in g if np.isfinite(lf.top)) for g in groups]
             values["plant_height"], hj, hq = height_over_views(hv, [t[len(t) // 2] for t in tops if t], s)
             radii = [results[j].plants[q].stem_radius for j, q in tr.views if results[j].plants[q].stem_radius > 0]
             if "stem_diameter" in values and radii:  # the stem does not sway: every pair that measured it counts
@@ -1181,7 +1184,7 @@ def _merged_points(results, whole, ref: PlantView, i: int, k: int) -> tuple[np.n
 
 def height_over_views(views: list[tuple], leaf_tops: list[tuple], s: RowSettings) -> tuple:
     """The plant's height as (value, pair, plant in that pair), from its views' (value, pair, plant, top's
-    distance from the stem along the row) and its leaves' tops (value, pair, plant).
+    distance from the stem along the row) and its leaves' tops (value, pair, plant[, collar height]).
 
     The views whose top is at least ``top_min_from_stem_m`` out from the stem count (all of them if none is):
     a maize plant's top is the arch of a leaf out to the side, and a view whose top is over the stem has lost
@@ -1192,12 +1195,18 @@ def height_over_views(views: list[tuple], leaf_tops: list[tuple], s: RowSettings
     the leaf-top limit at 20 % changed 3 plants, from +31-42 % to -1..+6 % (plant height MAPE 2.86 -> 2.53 and
     2.69 -> 2.58 %; 10 % also dropped real tops rising 10-19 %); then the views' tops at 10 cm from the stem
     2.53 -> 2.32 and 2.58 -> 2.21 % (3-8 cm: 2.33-2.54 and 2.16-2.51 %).
+
+    A leaf's top counts only if its collar is at least ``leaf_top_min_node`` of the views' height up the stem: in
+    the simulator's maize a leaf whose collar is below 20 % of the plant's height cannot reach 90 % of it even
+    held straight, so a low leaf's path that gets there has strayed. At 40 %: 2.32 -> 2.18 % (tuning seeds),
+    2.21 -> 2.17 % (checked); 16 of 435 plants changed, 11 for the better (20 %: no change; 50-70 %: worse).
     """
     away = [v for v in views if not v[3] < s.top_min_from_stem_m] or views
     v = sorted(away, reverse=True)
     best = v[min(s.views_skip_highest, (len(v) - 1) // 3)][:3]
     limit = math.inf if s.leaf_top_max_rise < 0 else best[0] * (1 + s.leaf_top_max_rise)
-    return max([best] + [t for t in leaf_tops if t[0] <= limit])
+    floor = s.leaf_top_min_node * best[0]
+    return max([best] + [t[:3] for t in leaf_tops if t[0] <= limit and not (len(t) > 3 and t[3] < floor)])
 
 
 def _extreme(values: list[float], skip: int) -> float:

@@ -212,6 +212,19 @@ def test_a_leaf_top_raises_the_height_over_the_views_but_not_far():
     assert height_over_views(views[:2], [(0.55, 1, 0)], s) == (0.60, 0, 0)  # 2 views: the highest
 
 
+def test_only_a_leaf_from_high_enough_up_the_stem_gives_the_top():
+    from analysis.row_analysis import RowSettings, height_over_views
+
+    s = RowSettings(leaf_top_max_rise=0.2, leaf_top_min_node=0.4, views_skip_highest=0)
+    views = [(0.60, 0, 0, 0.2), (0.55, 1, 0, 0.3)]
+    low, high = (0.66, 1, 0, 0.10), (0.64, 0, 0, 0.30)  # (top, pair, plant, collar height)
+    assert height_over_views(views, [low], s) == (0.60, 0, 0)  # a collar at 10 cm of 60: a strayed path
+    assert height_over_views(views, [low, high], s) == (0.64, 0, 0)
+    assert height_over_views(views, [(0.66, 1, 0, 0.25)], s) == (0.66, 1, 0)  # over 40 % of 0.60 up: it counts
+    assert height_over_views(views, [low], RowSettings(leaf_top_max_rise=0.2, leaf_top_min_node=0.0,
+                                                       views_skip_highest=0)) == (0.66, 1, 0)
+
+
 def test_a_view_whose_top_is_over_the_stem_gives_no_height_unless_all_do():
     from analysis.row_analysis import RowSettings, height_over_views
 
