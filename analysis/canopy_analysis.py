@@ -99,9 +99,9 @@ class CanopyPairAnalyzer:
         search only the plot's disparities (analysis.disparity.scene_range) inside the depth interval's."""
         lo, num = self.rect.disparity_range(self.s.depth_min_m, self.s.depth_max_m)
         if self.s.disparity == "refined":
-            r = compute_disparity_details(left, right, DisparitySettings(
+            r = compute_disparity_details(left, right, DisparitySettings(  # tuned with the second pass's check
                 min_disparity=lo, num_disparities=num, search_percentiles=self.s.range_percentiles,
-                search_margin=self.s.range_margin_px))
+                search_margin=self.s.range_margin_px, lr_check="full"))
             return r.disparity, r.checked
         gl, gr = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (left, right))
         lo, num = scene_range(gl, gr, lo, num, self.s.range_percentiles, self.s.range_margin_px)

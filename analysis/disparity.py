@@ -24,10 +24,18 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
    both images padded by the search range on the left (and
    8 px on the right), so SGBM's otherwise empty left border is matched too;
 3. SGBM (OpenCV 3-way, pixelwise Birchfield-Tomasi cost, P1=8, P2=24,
-   uniqueness 5 %, 1/16 px parabola sub-pixel) of the left view, and of the
-   right view by the same matcher on the mirrored, swapped pair (one after the other: the
-   3-way mode already uses both cores, and side by side in two threads was slower);
-4. left-right check: d_L(x) kept only if |d_L(x) - d_R(x - d_L(x))| <= 1 px;
+   uniqueness 5 %, 1/16 px parabola sub-pixel) of the left view, with SGBM's own
+   left-right check: the right view's disparities taken from the same aggregated
+   costs (Hirschmueller 2008), a left pixel kept if one of them points back
+   within 1 px. OpenCV always applies it (its code turns a disp12MaxDiff below 1
+   into 1);
+4. a check against the right view matched on its own, by the same matcher on
+   the mirrored, swapped pair: d_L(x) kept only if |d_L(x) - d_R(x - d_L(x))|
+   <= 1 px. By default only in the left border band, where SGBM's own check has
+   no right pixel to look at (a crop about a fifth of a pass wide at 1280 px:
+   1.39x the bare call in all); with ``lr_check="full"`` everywhere, a whole
+   second pass (2.27x): more accurate (Middlebury cones 3.07 against 3.34 %,
+   teddy 4.58 against 5.44 %), and what the canopy and seedling analyses use;
 5. speckle filter (cv2.filterSpeckles: blobs under 20 px, 2 px range);
 6. hole filling: each hole takes the disparity of the nearest valid pixel in
    one of 4 directions, the one most like it in colour (plus distance); holes
@@ -41,8 +49,8 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
 Option ``edge_filter="wmf"``: instead of 7, an edge-aware weighted median
 (cv2.ximgproc.weightedMedianFilter, radius 4, guided by the left image) over
 the *whole* map, which also mends matched pixels: better on all four
-Middlebury scenes (cones 2.3 % instead of 3.1 %) but it costs about as much as
-both SGBM calls together at 1280x1024, so it is not the default. The
+Middlebury scenes (cones 2.5 % instead of 3.3 %) but it takes 0.66 s at 1280x1024,
+three times the default's 0.19 s, so it is not the default. The
 colour-guided fill (6) is what keeps the default edge-aware.
 
 ``phenorig disparity LEFT RIGHT --out DISP.pfm`` runs it on two image files;
@@ -89,10 +97,12 @@ class DisparitySettings:
     search: str = "auto"
     search_percentiles: tuple = (0.1, 99.9)  # scene_range: of the 1/4-size pass's disparities ...
     search_margin: int = 16  # ... widened by this many full-size px (8 missed cones' far wall: 5.5 px, seen as 18)
-    # "full" (second SGBM of the mirrored pair), "internal" (SGBM's disp12MaxDiff), "none". OpenCV's internal
-    # check takes the right view's disparities from the left view's own costs; in OpenCV 5.1 its maps at 1 px
-    # are the same as with it off (-1) (measured on Middlebury cones), so "full" is the real check.
-    lr_check: str = "full"
+    # "internal": SGBM's own check, the right view's disparities from the left view's aggregated costs
+    # (Hirschmueller 2008), which OpenCV always applies (a disp12MaxDiff below 1 acts as 1); "full": also a
+    # second SGBM of the mirrored pair, every pixel checked against the right view matched on its own (more
+    # accurate, 1.6 times the time; the canopy and seedling analyses, tuned with it, ask for it). Without it the
+    # right view is matched on its own over the left border band only (_right_view_at_left_border)
+    lr_check: str = "internal"
     lr_max_diff: float = 1.0  # px
     speckle_window: int = 20  # px at the matched resolution; 0 = off
     speckle_range: float = 2.0  # px
@@ -111,7 +121,7 @@ class DisparitySettings:
         if self.min_disparity < 0:
             raise UserError(f"min_disparity must be 0 or more, not {self.min_disparity}")
         for name, value, allowed in (("binning", self.binning, (1, 2)), ("mode", self.mode, tuple(_MODES)),
-                                     ("lr_check", self.lr_check, ("full", "internal", "none")),
+                                     ("lr_check", self.lr_check, ("internal", "full")),
                                      ("search", self.search, ("auto", "given")),
                                      ("fill_method", self.fill_method, ("guided", "directions")),
                                      ("fill_directions", self.fill_directions, (4, 8)),
@@ -130,6 +140,10 @@ class DisparityResult:
     holes: np.ndarray  # bool: no disparity before filling (SGBM, left-right check or speckle filter)
     seconds: dict
     searched: tuple[int, int]  # (min_disparity, num_disparities) SGBM searched, full-resolution pixels
+    # of the matched pixels checked against the right view matched on its own (all with lr_check="full", the left
+    # border band without), the share that agreed: low for a swapped or unrectified pair, whose SGBM map is
+    # consistent with its own costs all the same
+    right_view_agreement: float = 1.0
 
 
 def compute_disparity(left: np.ndarray, right: np.ndarray, settings: DisparitySettings | None = None) -> np.ndarray:
@@ -163,16 +177,21 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
     t = _tick(seconds, "prepare", t)
     channels = 1 if left.ndim == 2 else left.shape[2]
     matcher = _matcher(s, lo, num, channels)
-    if s.lr_check == "internal":
-        matcher.setDisp12MaxDiff(max(1, round(s.lr_max_diff)))
+    matcher.setDisp12MaxDiff(max(1, round(s.lr_max_diff)))  # SGBM's own check (always on in OpenCV)
     raw_left = _sgbm(matcher, left, right, lo, num, s.pad_left)
-    raw_right = None
     if s.lr_check == "full":  # after the left's, not beside it: SGBM's 3-way mode already uses both cores
         raw_right = _sgbm(matcher, right[:, ::-1].copy(), left[:, ::-1].copy(), lo, num, s.pad_left)[:, ::-1]
+        band = left.shape[1]
+    else:
+        raw_right, band = _right_view_at_left_border(matcher, left, right, lo, num, s.pad_left)
     t = _tick(seconds, "sgbm", t)  # both views
     holes = raw_left < lo * 16
-    if raw_right is not None:
-        holes |= ~_left_right_consistent(raw_left, raw_right, lo, s.lr_max_diff)
+    agreement = 1.0
+    if band:
+        disagree = ~_left_right_consistent(raw_left[:, :band], raw_right[:, :band], lo, s.lr_max_diff)
+        matched = ~holes[:, :band] & (_match_column(raw_left[:, :band]) >= 0)  # a match inside the right image
+        agreement = float((matched & ~disagree).sum() / max(1, matched.sum()))
+        holes[:, :band] |= disagree
     if s.speckle_window > 0:
         holes |= _speckles(raw_left, holes, s.speckle_window, s.speckle_range)
     checked = raw_left.astype(np.float32) * np.float32(1 / 16)
@@ -192,7 +211,7 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
         out, checked = _unbin2(out, full_h, full_w), _unbin2(checked, full_h, full_w)
         holes = ~np.isfinite(checked)
         _tick(seconds, "unbin", t)
-    return DisparityResult(out, checked, holes, seconds, searched)
+    return DisparityResult(out, checked, holes, seconds, searched, agreement)
 
 
 SCENE_RANGE_SCALE = 4  # the range-finding pass matches a 1/4-size pair: 1/64 of the full search's work
@@ -295,10 +314,36 @@ def _sgbm(matcher, left: np.ndarray, right: np.ndarray, lo: int, num: int, pad: 
     return np.ascontiguousarray(matcher.compute(left, right)[:, p:p + w])
 
 
+BORDER_RUN_IN = 32  # px of the cropped right-view pass that the horizontal paths need before its columns count
+
+
+def _right_view_at_left_border(matcher, left: np.ndarray, right: np.ndarray, lo: int, num: int, pad: bool):
+    """(right view's 1/16 px disparities in columns 0..band-1, band): the right view matched on its own where
+    SGBM's own check cannot look, the left border band whose matches may fall left of the right image.
+
+    SGBM's own check takes the right view's disparities from the left view's costs, so a left pixel whose match
+    lies outside the right image (the padding matched it against replicated columns) has nothing to be checked
+    against and keeps a made-up disparity. Only the first lo + num columns can match that far left; the mirrored
+    pair is matched over a crop that covers them, about a fifth of a second pass at 1280 px.
+    """
+    if not pad:
+        return None, 0
+    w = left.shape[1]
+    band = min(w, lo + num)
+    c0 = max(0, w - band - (lo + num) - BORDER_RUN_IN)  # in mirrored columns
+    crop = _sgbm(matcher, right[:, ::-1][:, c0:].copy(), left[:, ::-1][:, c0:].copy(), lo, num, pad)[:, ::-1]
+    return np.ascontiguousarray(crop[:, :band]), band
+
+
+def _match_column(raw_left: np.ndarray) -> np.ndarray:
+    """Column x - d_L(x) of each left pixel's match in the right view (1/16 px map, rounded to the pixel)."""
+    return np.arange(raw_left.shape[1], dtype=np.int32)[None, :] - ((raw_left.astype(np.int32) + 8) >> 4)
+
+
 def _left_right_consistent(raw_left: np.ndarray, raw_right: np.ndarray, lo: int, max_diff: float) -> np.ndarray:
     """Left pixels whose match in the right view points back: |d_L(x) - d_R(x - d_L(x))| <= max_diff (1/16 px maps)."""
     h, w = raw_left.shape
-    xr = np.arange(w, dtype=np.int32)[None, :] - ((raw_left.astype(np.int32) + 8) >> 4)
+    xr = _match_column(raw_left)
     inside = (xr >= 0) & (xr < w)
     rows = np.arange(h, dtype=np.int32)[:, None] * w
     dr = raw_right.ravel()[rows + np.clip(xr, 0, w - 1)].astype(np.int32)
@@ -508,6 +553,8 @@ def read_image(path: str | Path) -> np.ndarray:
 
 
 LOW_MATCH_FRACTION = 0.3  # below this the "pair" is probably not one (swapped, unrectified, wrong range)
+LOW_AGREEMENT = 0.7  # right_view_agreement below this, likewise: 0.87-0.95 on Middlebury and the synthetic pairs
+# of the tests, 0.26-0.54 with left and right swapped
 
 
 def main(args) -> int:
@@ -528,7 +575,8 @@ def main(args) -> int:
     if args.min_disparity < 0 or args.min_disparity + num >= w:
         raise UserError(f"disparities {args.min_disparity}..{args.min_disparity + num - 1} do not fit an image {w} px wide")
     settings = DisparitySettings(min_disparity=args.min_disparity, num_disparities=num, fill=not args.no_fill,
-                                 edge_filter=getattr(args, "edge_filter", "median"))
+                                 edge_filter=getattr(args, "edge_filter", "median"),
+                                 lr_check=getattr(args, "lr_check", "internal"))
     t0 = time.perf_counter()
     res = compute_disparity_details(left, right, settings)
     seconds = time.perf_counter() - t0
@@ -543,8 +591,10 @@ def main(args) -> int:
     print(f"wrote {out}: {w}x{h} float32 disparity, {100 * valid:.1f} % of pixels valid, "
           f"range {args.min_disparity}..{args.min_disparity + num - 1} px (searched {lo}..{lo + n - 1}, the "
           f"scene's), {seconds:.2f} s", file=sys.stdout)
-    if matched < LOW_MATCH_FRACTION:
-        print(f"phenorig disparity: warning: only {100 * matched:.0f} % of pixels passed the left-right check; "
+    if matched < LOW_MATCH_FRACTION or res.right_view_agreement < LOW_AGREEMENT:
+        passed, what = ((matched, "pixels") if matched < LOW_MATCH_FRACTION else
+                        (res.right_view_agreement, "pixels checked against the right view"))
+        print(f"phenorig disparity: warning: only {100 * passed:.0f} % of {what} passed the left-right check; "
               "is it a rectified pair, left image first, with its disparities inside the range?", file=sys.stderr)
     return 0
 

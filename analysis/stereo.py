@@ -96,7 +96,7 @@ class SgbmParams:
     uniqueness_ratio: int = 10
     speckle_window: int = 100
     speckle_range: int = 2
-    disp12_max_diff: int = 1  # OpenCV's built-in left-right check (px); weak: see analysis/disparity.py lr_check
+    disp12_max_diff: int = 1  # OpenCV's built-in left-right check (px), always on: values below 1 act as 1
     mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY
 
 

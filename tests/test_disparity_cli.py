@@ -63,16 +63,33 @@ def test_constant_shift_gives_its_disparity_everywhere():
     assert np.isfinite(res.checked[:, d + 2:]).mean() > 0.97
 
 
+def test_opencv_sgbm_always_applies_its_own_left_right_check():
+    """The default matcher relies on it: OpenCV turns a disp12MaxDiff below 1 into 1 (so -1 does not switch the
+    check off), and a looser tolerance lets more of the occluded band through."""
+    left, right, _ = layered_pair()
+
+    def invalid(max_diff):
+        m = cv2.StereoSGBM_create(minDisparity=0, numDisparities=32, blockSize=1, P1=8, P2=24,
+                                  disp12MaxDiff=max_diff, uniquenessRatio=5, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+        return m.compute(left, right) < 0
+
+    off, one, loose = invalid(-1), invalid(1), invalid(8)
+    assert np.array_equal(off, one)
+    band = (slice(85, 175), slice(89, 98))  # hidden from the right camera by the box
+    assert one[band].mean() > 0.5 and loose[band].mean() < one[band].mean()
+
+
 def test_occlusions_filled_with_the_background():
     left, right, gt = layered_pair()
     res = compute_disparity_details(cv2.cvtColor(left, cv2.COLOR_GRAY2RGB), cv2.cvtColor(right, cv2.COLOR_GRAY2RGB),
                                     DisparitySettings(num_disparities=32))
     err = np.abs(res.disparity - gt)
     assert np.mean(err > 1) < 0.01
-    # the band left of the box that the right camera cannot see: rejected by the check, then filled at 8 px
+    # the band left of the box that the right camera cannot see: rejected by SGBM's own left-right check (the
+    # default), then filled at 8 px
     band = (slice(85, 175), slice(89, 98))
     assert np.isnan(res.checked[band]).mean() > 0.8
-    assert np.abs(res.disparity[band] - 8.0).max() <= 1.0
+    assert np.abs(res.disparity[band] - 8.0).max() <= 1.5  # the background's 8 px, not the box's 20
 
 
 def test_no_fill_leaves_nan_and_fill_changes_only_holes():
@@ -245,6 +262,15 @@ def test_cli_swapped_pair_warns(pair_files, tmp_path):
     assert "warning" in proc.stderr and "left image first" in proc.stderr
     proc = phenorig(left, right, "--out", tmp_path / "d.pfm", "--num-disparities", 32)
     assert "warning" not in proc.stderr
+
+
+def test_cli_full_left_right_check_option(pair_files, tmp_path):
+    left, right, gt = pair_files
+    proc = phenorig(left, right, "--out", tmp_path / "d.pfm", "--num-disparities", 32, "--lr-check", "full")
+    assert proc.returncode == 0, proc.stderr
+    assert np.mean(np.abs(read_pfm(tmp_path / "d.pfm") - gt) > 1) < 0.01
+    proc = phenorig(left, right, "--out", tmp_path / "d.pfm", "--lr-check", "both")
+    assert proc.returncode == 2 and "invalid choice: 'both'" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_cli_weighted_median_option(pair_files, tmp_path):

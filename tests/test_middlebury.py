@@ -18,8 +18,9 @@ from tests.conftest import SHARED_DATA
 
 ROOT = SHARED_DATA / "middlebury"
 PAPER_000_SGBM = {"cones": 7.4, "teddy": 9.5}
-BENCH_BAD1_DENSE = {"cones": 3.07, "teddy": 4.58, "tsukuba": 3.81, "venus": 0.79}  # % (bench_stereo)
-BENCH_BAD1_DENSE_WMF = {"cones": 2.27, "teddy": 4.48, "tsukuba": 3.24, "venus": 0.61}  # %, edge_filter="wmf"
+BENCH_BAD1_DENSE = {"cones": 3.34, "teddy": 5.44, "tsukuba": 4.04, "venus": 0.84}  # % (bench_stereo)
+BENCH_BAD1_DENSE_WMF = {"cones": 2.49, "teddy": 5.38, "tsukuba": 3.40, "venus": 0.61}  # %, edge_filter="wmf"
+BENCH_BAD1_DENSE_FULL = {"cones": 3.07, "teddy": 4.58, "tsukuba": 3.81, "venus": 0.79}  # %, lr_check="full"
 BENCH_BARE_SGBM = {"cones": 13.04, "teddy": 16.70, "tsukuba": 4.37, "venus": 5.87}  # %
 MARGIN = 1.5
 
@@ -73,6 +74,21 @@ def test_weighted_median_option_scores_its_bench_figure(name):
     bad = evaluate(disp, sc)["bad_dense_percent"]
     assert abs(bad - BENCH_BAD1_DENSE_WMF[name]) < MARGIN, f"{name}: {bad:.2f} %"
     assert bad < BENCH_BAD1_DENSE[name] + 0.5
+
+
+@needs_data
+@pytest.mark.parametrize("name", list(SCENES))
+def test_the_full_left_right_check_scores_its_bench_figure(scores, name):
+    """The second SGBM pass (the right view matched on its own) finds mismatches SGBM's own check keeps."""
+    sc = load_scene(ROOT, name)
+    res = compute_disparity_details(sc.left, sc.right, DisparitySettings(
+        num_disparities=sc.num_disparities, lr_check="full"))
+    bad = evaluate(res.disparity, sc)["bad_dense_percent"]
+    assert abs(bad - BENCH_BAD1_DENSE_FULL[name]) < MARGIN, f"{name}: {bad:.2f} %"
+    if name in ("cones", "teddy"):
+        assert bad < scores[name][0]["bad_dense_percent"]
+    assert np.isfinite(res.checked).sum() < np.isfinite(compute_disparity_details(
+        sc.left, sc.right, DisparitySettings(num_disparities=sc.num_disparities)).checked).sum()
 
 
 @needs_data

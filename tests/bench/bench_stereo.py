@@ -2,7 +2,8 @@
 
 Accuracy: bad pixels (|d - GT| > 1 px) over each scene's non-occluded mask,
 counted densely (a pixel without a disparity is bad), for the refined matcher
-(analysis.disparity, default settings: the ones the pipeline gets) and for the
+(analysis.disparity, default settings: `phenorig disparity`'s; the canopy and
+seedling analyses add the full left-right check, reported as `*_full_lr_check`) and for the
 bare SGBM call (analysis.stereo.sgbm_disparity with its defaults, gray
 images). Paper 000 reports SGBM 7.4 % (cones) and 9.5 % (teddy); the optimised
 method it cites (Li et al. 2017) 2.9 % and 7.0 %. Density = fraction of the
@@ -96,10 +97,11 @@ def run() -> list[dict]:
             fig(f"middlebury_{name}_bad1_dense_bare_sgbm", r["bare"], "%"),
             fig(f"middlebury_{name}_density_bare_sgbm", 100 * r["bare_density"], "% of nonocc pixels"),
         ]
-    # the slower, slightly better option: weighted-median edge filter instead of the plain median
-    # options: the weighted-median edge filter (slower, better on 3 of 4), SGBM's own cheap LR check (faster)
+    # options: the weighted-median edge filter (slower, better on 3 of 4), the full left-right check (a second
+    # SGBM pass: more accurate, twice the time), and both
     for suffix, settings in (("wmf", DisparitySettings(edge_filter="wmf")),
-                             ("internal_lr_check", DisparitySettings(lr_check="internal"))):
+                             ("full_lr_check", DisparitySettings(lr_check="full")),
+                             ("full_lr_check_wmf", DisparitySettings(lr_check="full", edge_filter="wmf"))):
         for name, r in middlebury_scores(root, settings).items():
             figs.append(fig(f"middlebury_{name}_bad1_dense_{suffix}", r["refined"], "%"))
     per_pair = [median_seconds(lambda r=r: compute_disparity_details(r["scene"].left, r["scene"].right, r["settings"]))
@@ -190,7 +192,7 @@ def time_1280x1024(venus) -> list[dict]:
     variants = {
         "refined": DisparitySettings(num_disparities=128),
         "refined_given_range": DisparitySettings(num_disparities=128, search="given"),
-        "internal_lr_check": DisparitySettings(num_disparities=128, lr_check="internal"),
+        "full_lr_check": DisparitySettings(num_disparities=128, lr_check="full"),
         "binned": DisparitySettings(num_disparities=128, binning=2),
     }
     times: dict[str, list[float]] = {k: [] for k in ("bare", "bare_searched_range", *variants)}
@@ -215,7 +217,7 @@ def time_1280x1024(venus) -> list[dict]:
                     cpu["refined"].append(time.process_time() - c0)
                     steps.append(res.seconds)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    sgbm_two = float(np.median([s["sgbm"] for s in steps]))
+    sgbm = float(np.median([s["sgbm"] for s in steps]))
     post = float(np.median([sum(v for k, v in s.items() if not k.startswith("sgbm")) for s in steps]))
     t_wmf = median_seconds(lambda: compute_disparity_details(
         left, right, DisparitySettings(num_disparities=128, edge_filter="wmf")), 3)
@@ -234,9 +236,11 @@ def time_1280x1024(venus) -> list[dict]:
             "x (refined over the bare call searching the same disparities)"),
         fig("stereo_1280x1024_cpu_s_per_pair", float(np.median(cpu["refined"])), "CPU s, all threads (median of 5 runs)"),
         fig("stereo_1280x1024_bare_sgbm_cpu_s_per_pair", float(np.median(cpu["bare"])), "CPU s, all threads (median of 5 runs)"),
-        fig("stereo_1280x1024_both_sgbm_calls_s", sgbm_two, unit + ", left and right SGBM inside the refined matcher"),
-        fig("stereo_1280x1024_post_processing_s", post, unit + ": range pass, check, speckle, fill, filter"),
-        fig("stereo_1280x1024_internal_lr_check_s_per_pair", med["internal_lr_check"], unit),
+        fig("stereo_1280x1024_sgbm_call_s", sgbm, unit + ", the SGBM call inside the refined matcher"),
+        fig("stereo_1280x1024_post_processing_s", post, unit + ": range pass, speckle, fill, filter"),
+        fig("stereo_1280x1024_full_lr_check_s_per_pair", med["full_lr_check"], unit),
+        fig("stereo_1280x1024_full_lr_check_overhead_over_bare_sgbm", med["full_lr_check"] / med["bare"],
+            "x (ratio of the medians)"),
         fig("stereo_1280x1024_binned_s_per_pair", med["binned"], unit),
         fig("stereo_1280x1024_wmf_s_per_pair", t_wmf, "s (median of 3 runs)"),
     ]
