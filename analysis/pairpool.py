@@ -12,10 +12,12 @@ pair is analysed in this process: a pool's start-up would cost more than it.
 
 from __future__ import annotations
 
+import ctypes
 import itertools
 import multiprocessing
 import os
 import signal
+import sys
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -50,9 +52,31 @@ def limit_threads() -> None:
 
 
 def init_worker() -> None:
-    """Pool worker set-up: one thread per library (the pool is the parallelism); Ctrl-C is the parent's job."""
+    """Pool worker set-up: one thread per library (the pool is the parallelism); Ctrl-C is the parent's job;
+    the worker dies with its parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()
     limit_threads()
+
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Have the kernel kill this process when its parent dies (Linux's parent-death signal).
+
+    A pool's workers otherwise outlive a parent killed by a scheduler's SIGTERM, SIGKILL or the out-of-memory
+    killer: they wait on their queue for ever, holding their memory (seen: `phenorig analyze` sent SIGTERM left
+    both workers running). A parent that died before this call is caught by its pid."""
+    parent = multiprocessing.parent_process()
+    if not sys.platform.startswith("linux") or parent is None:
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent.pid:
+        os._exit(1)
 
 
 def _start(factory: Callable, args: tuple) -> None:
@@ -97,7 +121,9 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
                 yield _collect(pending.popleft(), timings)
         while pending:
             yield _collect(pending.popleft(), timings)
-    except BrokenProcessPool:  # found when handing over the next pair, before a result named the pair
+    except BrokenProcessPool:  # found when handing over the next pair: the oldest one in flight is named
+        if pending:
+            _collect(pending[0], timings)  # raises WorkerDied naming it, unless it had finished
         raise WorkerDied("a worker process died (killed or out of memory?); rerun with --workers 1 to see "
                          "its error") from None
     finally:

@@ -1,6 +1,11 @@
 """analysis.pairpool: a log's pairs through spawned worker processes, in order, bounded, errors carried back."""
 
 import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -62,6 +67,48 @@ def test_an_error_in_a_worker_reaches_the_caller():
 def test_a_worker_that_dies_is_named_not_hung():
     with pytest.raises(WorkerDied, match="died analysing pair"):
         list(analysed_pairs(Squarer, (0,), iter(range(14, 30)), 2, {}))
+
+
+class Sleeper:
+    """A stand-in analyser that says which process took the pair, then takes its time."""
+
+    def __init__(self, folder: str):
+        self.folder = Path(folder)
+
+    def __call__(self, pair, timings: dict):
+        (self.folder / f"{os.getpid()}.pid").write_text("")
+        time.sleep(60)
+        return pair
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_workers_die_with_their_parent(tmp_path, sig):
+    """A parent killed outright (a scheduler's SIGTERM, SIGKILL, out of memory) takes its pool's workers along."""
+    repo = Path(__file__).resolve().parents[1]
+    script = ("import sys; from analysis.pairpool import analysed_pairs; from tests.test_pairpool import Sleeper; "
+              f"list(analysed_pairs(Sleeper, ({str(tmp_path)!r},), iter(range(6)), 2, {{}}))")
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=repo)
+    deadline = time.monotonic() + 60
+    while len(list(tmp_path.glob("*.pid"))) < 2:
+        assert parent.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
+    assert all(_alive(pid) for pid in workers)
+    parent.send_signal(sig)
+    parent.wait(10)
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in workers):
+        assert time.monotonic() < deadline, [pid for pid in workers if _alive(pid)]
+        time.sleep(0.05)
 
 
 @pytest.mark.slow
