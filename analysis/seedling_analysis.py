@@ -102,7 +102,8 @@ def _disparity(left: np.ndarray, right: np.ndarray, lo: int, num: int, binning: 
 
         d = sgbm_disparity(left, right, SgbmParams(min_disparity=lo, num_disparities=num))
         return d, d
-    r = compute_disparity_details(left, right, DisparitySettings(min_disparity=lo, num_disparities=num,  # tuned
+    # the seedling's figures were tuned with the full left-right check (a second SGBM pass)
+    r = compute_disparity_details(left, right, DisparitySettings(min_disparity=lo, num_disparities=num,
                                                                  binning=binning, mode="sgbm", lr_check="full"))
     return r.disparity, r.checked
 

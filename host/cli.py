@@ -97,8 +97,9 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        help="after filling: median of the filled pixels (default), or the slower, more accurate "
                        "weighted median of the whole map guided by the left image (wmf)")
         p.add_argument("--lr-check", default="internal", choices=("internal", "full"),
-                       help="left-right check: SGBM's own, from its aggregated costs (default), or also against "
-                       "the right view matched on its own (full: more accurate, twice the time)")
+                       help="left-right check: SGBM's own, from its aggregated costs, and the right view matched on "
+                       "its own along the left border (default); or against the right view matched on its own "
+                       "everywhere (full: more accurate, 1.6 times the time)")
     elif name == "batch":
         p.add_argument("logs", nargs="+", help="MCAP logs (files, folders or globs)")
         p.add_argument("--out", required=True, help="output folder: one subfolder per log and the combined table")
