@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -439,14 +440,18 @@ def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3
     py, px = np.nonzero(todo)
     py, px = py.astype(np.int32), px.astype(np.int32)
     where = py * w + px
-    found = [_nearest_valid_source(~todo, dy, dx, py, px) for dy, dx in _DIRECTIONS[:4]]
+    valid = ~todo
+    found = _in_threads(lambda d: _nearest_valid_source(valid, *d, py, px), _DIRECTIONS[:4])
     src = np.stack([f[0] for f in found])
     dist = np.stack([f[1] for f in found]).astype(np.float32)
     ok = src >= 0
     s0 = np.maximum(src, 0)
     d = np.where(ok, flat_d[s0], np.inf)
-    colour = np.abs(flat_g[s0].astype(np.int16) - flat_g[where].astype(np.int16)[None])
-    score = colour.mean(axis=2, dtype=np.float32) + np.float32(alpha) * dist
+    colour = flat_g[s0].astype(np.int16)
+    colour -= flat_g[where].astype(np.int16)[None]
+    np.abs(colour, out=colour)
+    channels = colour.shape[2]  # their mean, summed channel by channel: numpy's mean over a short axis is slow
+    score = sum(colour[..., c] for c in range(channels)) / np.float32(channels) + np.float32(alpha) * dist
     if beta > 0:  # occluded runs (_occluded_runs): a nearer surface on the right, or an open end
         with np.errstate(invalid="ignore"):  # inf - inf where a direction found nothing; masked by ok
             occluded = ~(ok[0] & ok[1] & (d[1] - d[0] <= 1.0))
@@ -457,6 +462,16 @@ def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3
     out = checked.copy()
     out.ravel()[where] = d[best, np.arange(where.size)]
     return out
+
+
+def _in_threads(f, items) -> list:
+    """[f(x) for x in items], on as many threads as OpenCV may use (numpy's scans and gathers release the GIL);
+    in a pool worker, where OpenCV has one thread because the pool is the parallelism, in this one."""
+    n = min(len(items), cv2.getNumThreads())
+    if n <= 1:
+        return [f(x) for x in items]
+    with ThreadPoolExecutor(n) as pool:
+        return list(pool.map(f, items))
 
 
 def fill_holes(checked: np.ndarray, directions: int = 8) -> np.ndarray:
