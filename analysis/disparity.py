@@ -33,8 +33,8 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
    the mirrored, swapped pair: d_L(x) kept only if |d_L(x) - d_R(x - d_L(x))|
    <= 1 px. By default only in the left border band, where SGBM's own check has
    no right pixel to look at (a crop about a fifth of a pass wide at 1280 px:
-   1.39x the bare call in all); with ``lr_check="full"`` everywhere, a whole
-   second pass (2.27x): more accurate (Middlebury cones 3.07 against 3.34 %,
+   1.37x the bare call in all); with ``lr_check="full"`` everywhere, a whole
+   second pass (2.19x): more accurate (Middlebury cones 3.07 against 3.34 %,
    teddy 4.58 against 5.44 %), and what the canopy and seedling analyses use;
 5. speckle filter (cv2.filterSpeckles: blobs under 20 px, 2 px range);
 6. hole filling: each hole takes the disparity of the nearest valid pixel in
@@ -50,7 +50,7 @@ Option ``edge_filter="wmf"``: instead of 7, an edge-aware weighted median
 (cv2.ximgproc.weightedMedianFilter, radius 4, guided by the left image) over
 the *whole* map, which also mends matched pixels: better on all four
 Middlebury scenes (cones 2.5 % instead of 3.3 %) but it takes 0.66 s at 1280x1024,
-three times the default's 0.19 s, so it is not the default. The
+over three times the default's 0.19 s, so it is not the default. The
 colour-guided fill (6) is what keeps the default edge-aware.
 
 ``phenorig disparity LEFT RIGHT --out DISP.pfm`` runs it on two image files;
