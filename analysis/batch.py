@@ -46,7 +46,14 @@ from pathlib import Path
 
 from protocol.errors import UserError
 
-from .pairpool import cores, init_worker
+from .pairpool import (
+    WAIT_TURN_S,
+    cores,
+    deferred_interrupts,
+    init_worker,
+    stop_if_asked,
+    terminate_pool,
+)
 
 TRAIT_COLUMNS = ("sample", "trait", "value", "unit", "method")
 TRUTH_COLUMNS = ("sample", "trait", "measured", "truth", "abs_error", "rel_error")
@@ -310,8 +317,8 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
     try:
         pending = {pool.submit(task, str(j.path), str(out / LOGS_DIR / j.name)): j for j in jobs}
         while pending:
-            _stop_if_asked(stop)
-            finished, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            stop_if_asked(stop)
+            finished, _ = wait(pending, timeout=WAIT_TURN_S, return_when=FIRST_COMPLETED)
             for fut in finished:
                 job = pending.pop(fut)
                 try:
@@ -321,22 +328,11 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
                     continue
                 done(job, record)
     except BaseException:
-        _terminate(pool)
+        terminate_pool(pool)
         raise
     pool.shutdown(wait=True)
     order = {j.name: i for i, j in enumerate(jobs)}
     return sorted(broken, key=lambda j: order[j.name])
-
-
-def _terminate(pool) -> None:
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        with contextlib.suppress(Exception):
-            p.terminate()
-    for p in procs:
-        with contextlib.suppress(Exception):
-            p.join(5)
 
 
 def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: threading.Event) -> None:
@@ -357,10 +353,10 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: thr
             futures[fut] = j
         pending = as_completed(list(futures))
         while not pending.is_empty():
-            _stop_if_asked(stop)
+            stop_if_asked(stop)
             ready = pending.next_batch(block=False)
             if not ready:
-                stop.wait(0.2)
+                stop.wait(WAIT_TURN_S)
             for fut in ready:
                 job = futures[fut]
                 try:
@@ -380,33 +376,24 @@ def _interrupts(deferred: bool):
     """Ctrl-C and SIGTERM stop the batch: finished logs keep their records, the work in flight is dropped.
 
     Analysing in this process, either signal raises KeyboardInterrupt at once. With a pool or a cluster
-    (``deferred``) it only sets the event yielded here, which the wait loop checks between results: raised
-    inside concurrent.futures.wait(), the exception can leave a future's lock held, and the pool's manager
-    thread then blocks on it for ever, so the interpreter never exits (seen on CI).
+    (``deferred``) the wait loop raises it at its next turn (pairpool.deferred_interrupts says why).
     """
-    stop = threading.Event()
+    if deferred:
+        with deferred_interrupts() as stop:
+            yield stop
+        return
     if threading.current_thread() is not threading.main_thread():
-        yield stop
+        yield None
         return
 
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    def note(signum, frame):
-        stop.set()
-
-    handlers = {signal.SIGTERM: note, signal.SIGINT: note} if deferred else {signal.SIGTERM: interrupt}
-    old = {sig: signal.signal(sig, handler) for sig, handler in handlers.items()}
+    old = signal.signal(signal.SIGTERM, interrupt)
     try:
-        yield stop
+        yield None
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
-def _stop_if_asked(stop: threading.Event | None) -> None:
-    if stop is not None and stop.is_set():
-        raise KeyboardInterrupt
+        signal.signal(signal.SIGTERM, old)
 
 
 def _say(text: str) -> None:

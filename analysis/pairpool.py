@@ -12,12 +12,14 @@ pair is analysed in this process: a pool's start-up would cost more than it.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import itertools
 import multiprocessing
 import os
 import signal
 import sys
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -111,29 +113,82 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
         for pair in pairs:
             yield pair, job(pair, timings)
         return
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
-                               initargs=(factory, args))
-    pending: deque[tuple[object, Future]] = deque()
+    with deferred_interrupts() as stop:
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
+                                   initargs=(factory, args))
+        pending: deque[tuple[object, Future]] = deque()
+        try:
+            for pair in pairs:
+                stop_if_asked(stop)
+                pending.append((pair, pool.submit(_run, pair)))
+                if len(pending) > workers:
+                    yield _collect(pending.popleft(), timings, stop)
+            while pending:
+                yield _collect(pending.popleft(), timings, stop)
+        except BrokenProcessPool:  # found when handing over the next pair: the oldest one in flight is named
+            if pending:
+                _collect(pending[0], timings, stop)  # raises WorkerDied naming it, unless it had finished
+            raise WorkerDied("a worker process died (killed or out of memory?); rerun with --workers 1 to see "
+                             "its error") from None
+        finally:
+            if pending:  # stopped early (an error, Ctrl-C, SIGTERM, the caller done): the pairs in flight are dropped
+                terminate_pool(pool)
+            else:
+                pool.shutdown(wait=True)
+
+
+def terminate_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: its queued work cancelled, its workers terminated mid-job (what they were doing is
+    dropped) rather than waited for."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.join(5)
+
+
+@contextlib.contextmanager
+def deferred_interrupts():
+    """While a pool runs, Ctrl-C and SIGTERM only set the event yielded here; the waiting loop raises
+    KeyboardInterrupt at its next turn (``stop_if_asked``), at most 0.2 s later.
+
+    Raised by the signal handler itself, the exception can land inside concurrent.futures' code with a
+    future's lock held; the pool's manager thread then blocks on that lock for ever, and the interpreter's
+    exit with it (a batch test hung so on CI). Outside the main thread, where no handler runs, the event
+    is never set."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        for pair in pairs:
-            pending.append((pair, pool.submit(_run, pair)))
-            if len(pending) > workers:
-                yield _collect(pending.popleft(), timings)
-        while pending:
-            yield _collect(pending.popleft(), timings)
-    except BrokenProcessPool:  # found when handing over the next pair: the oldest one in flight is named
-        if pending:
-            _collect(pending[0], timings)  # raises WorkerDied naming it, unless it had finished
-        raise WorkerDied("a worker process died (killed or out of memory?); rerun with --workers 1 to see "
-                         "its error") from None
+        yield stop
     finally:
-        pool.shutdown(wait=not pending, cancel_futures=True)  # stopped early (error, Ctrl-C): do not wait
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
-def _collect(item: tuple[object, Future], timings: dict) -> tuple[object, object]:
+def stop_if_asked(stop: threading.Event | None) -> None:
+    if stop is not None and stop.is_set():
+        raise KeyboardInterrupt
+
+
+WAIT_TURN_S = 0.2  # how often a wait for a result looks at the stop event
+
+
+def _collect(item: tuple[object, Future], timings: dict, stop: threading.Event | None = None) -> tuple[object, object]:
     pair, future = item
     try:
-        result, steps = future.result()
+        while True:
+            stop_if_asked(stop)
+            try:
+                result, steps = future.result(timeout=WAIT_TURN_S)
+                break
+            except TimeoutError:
+                continue
     except BrokenProcessPool:
         raise WorkerDied(f"a worker process died analysing pair {getattr(pair, 'sequence', '?')} (killed or out of "
                          "memory?); rerun with --workers 1 to see its error") from None

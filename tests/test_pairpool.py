@@ -111,6 +111,30 @@ def test_workers_die_with_their_parent(tmp_path, sig):
         time.sleep(0.05)
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_pool_at_once_and_its_workers_with_it(tmp_path, sig):
+    """Ctrl-C or SIGTERM while workers are busy: KeyboardInterrupt in the caller within a wait turn, the pairs in
+    flight dropped (their workers terminated, not waited for), the handlers given back afterwards."""
+    repo = Path(__file__).resolve().parents[1]
+    script = ("import signal, sys; from analysis.pairpool import analysed_pairs; from tests.test_pairpool import Sleeper\n"
+              "try:\n"
+              f"    list(analysed_pairs(Sleeper, ({str(tmp_path)!r},), iter(range(6)), 2, {{}}))\n"
+              "except KeyboardInterrupt:\n"
+              "    print('interrupted', signal.getsignal(signal.SIGINT) is signal.default_int_handler,\n"
+              "          signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)\n"
+              "    sys.exit(130)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=repo, stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(list(tmp_path.glob("*.pid"))) < 2:
+        assert parent.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
+    parent.send_signal(sig)
+    out, _ = parent.communicate(timeout=15)  # the sleepers' 60 s are not waited for
+    assert parent.returncode == 130 and out.split() == ["interrupted", "True", "True"]
+    assert not any(_alive(pid) for pid in workers)
+
+
 @pytest.mark.slow
 def test_a_field_pass_gives_the_same_table_on_one_or_two_processes(tmp_path):
     import csv
