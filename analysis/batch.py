@@ -48,6 +48,7 @@ from protocol.errors import UserError
 
 from .pairpool import (
     WAIT_TURN_S,
+    StopRequest,
     cores,
     deferred_interrupts,
     init_worker,
@@ -283,7 +284,7 @@ def _run_in_process(jobs: list[LogJob], out: Path, done: Done) -> None:
 
 
 def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None,
-              stop: threading.Event | None = None) -> None:
+              stop: StopRequest | None = None) -> None:
     """A pool of spawned processes (no fork of a threaded parent); stopped, its workers are terminated.
 
     ``stop`` set (by `_interrupts`) raises KeyboardInterrupt between results, not inside the pool's code.
@@ -305,7 +306,7 @@ def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None
 
 
 def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
-                stop: threading.Event | None) -> list[LogJob]:
+                stop: StopRequest | None) -> list[LogJob]:
     """Run jobs in one pool; the jobs lost to a broken pool, in submission order."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -335,7 +336,7 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
     return sorted(broken, key=lambda j: order[j.name])
 
 
-def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: threading.Event) -> None:
+def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: StopRequest) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -356,7 +357,7 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: thr
             stop_if_asked(stop)
             ready = pending.next_batch(block=False)
             if not ready:
-                stop.wait(WAIT_TURN_S)
+                time.sleep(WAIT_TURN_S)
             for fut in ready:
                 job = futures[fut]
                 try:
@@ -375,13 +376,10 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: thr
 def _interrupts(deferred: bool):
     """Ctrl-C and SIGTERM stop the batch: finished logs keep their records, the work in flight is dropped.
 
-    Analysing in this process, either signal raises KeyboardInterrupt at once. With a pool or a cluster
-    (``deferred``) the wait loop raises it at its next turn (pairpool.deferred_interrupts says why).
+    SIGTERM is made a KeyboardInterrupt, as Ctrl-C is. Analysing in this process, either signal raises it at
+    once; with a pool or a cluster (``deferred``) the wait loop raises it at its next turn
+    (pairpool.deferred_interrupts says why).
     """
-    if deferred:
-        with deferred_interrupts() as stop:
-            yield stop
-        return
     if threading.current_thread() is not threading.main_thread():
         yield None
         return
@@ -391,7 +389,11 @@ def _interrupts(deferred: bool):
 
     old = signal.signal(signal.SIGTERM, interrupt)
     try:
-        yield None
+        if deferred:
+            with deferred_interrupts() as stop:
+                yield stop
+        else:
+            yield None
     finally:
         signal.signal(signal.SIGTERM, old)
 

@@ -22,7 +22,7 @@ import sys
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from protocol.errors import UserError
@@ -113,28 +113,37 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
         for pair in pairs:
             yield pair, job(pair, timings)
         return
-    with deferred_interrupts() as stop:
+    # The pool's own calls run under deferred_interrupts (which says why); the yields, and reading the pairs, do not:
+    # a signal there reaches the caller as it would without a pool.
+    with deferred_interrupts():
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
                                    initargs=(factory, args))
-        pending: deque[tuple[object, Future]] = deque()
-        try:
-            for pair in pairs:
-                stop_if_asked(stop)
+    pending: deque[tuple[object, Future]] = deque()
+    finished = False
+    try:
+        for pair in pairs:
+            with deferred_interrupts() as stop:
                 pending.append((pair, pool.submit(_run, pair)))
-                if len(pending) > workers:
-                    yield _collect(pending.popleft(), timings, stop)
-            while pending:
-                yield _collect(pending.popleft(), timings, stop)
-        except BrokenProcessPool:  # found when handing over the next pair: the oldest one in flight is named
+                done = _collect(pending, timings, stop) if len(pending) > workers else None
+            if done is not None:
+                yield done
+        while pending:
+            with deferred_interrupts() as stop:
+                done = _collect(pending, timings, stop)
+            yield done
+        finished = True
+    except BrokenProcessPool:  # found when handing over the next pair: the oldest one in flight is named
+        with deferred_interrupts() as stop:
             if pending:
-                _collect(pending[0], timings, stop)  # raises WorkerDied naming it, unless it had finished
-            raise WorkerDied("a worker process died (killed or out of memory?); rerun with --workers 1 to see "
-                             "its error") from None
-        finally:
-            if pending:  # stopped early (an error, Ctrl-C, SIGTERM, the caller done): the pairs in flight are dropped
-                terminate_pool(pool)
-            else:
+                _collect(pending, timings, stop)  # raises WorkerDied naming it, unless it had finished
+        raise WorkerDied("a worker process died (killed or out of memory?); rerun with --workers 1 to see "
+                         "its error") from None
+    finally:
+        with deferred_interrupts():
+            if finished:
                 pool.shutdown(wait=True)
+            else:  # stopped early (an error, Ctrl-C, SIGTERM, the caller done): the pairs in flight are dropped
+                terminate_pool(pool)
 
 
 def terminate_pool(pool: ProcessPoolExecutor) -> None:
@@ -150,48 +159,76 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
             proc.join(5)
 
 
+class StopRequest:
+    """The signal that asked a deferred_interrupts block to stop, or None. A plain attribute: the handler must
+    take no lock, since it runs in the main thread between two bytecodes of whatever that thread is doing
+    (an Event's set() deadlocked against the same thread's wait())."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+
 @contextlib.contextmanager
 def deferred_interrupts():
-    """While a pool runs, Ctrl-C and SIGTERM only set the event yielded here; the waiting loop raises
-    KeyboardInterrupt at its next turn (``stop_if_asked``), at most 0.2 s later.
+    """In this block Ctrl-C and SIGTERM only note themselves in the StopRequest yielded; the block's wait
+    loops raise KeyboardInterrupt at their next turn (``stop_if_asked``, at most WAIT_TURN_S later), and a
+    signal still noted when the block ends is delivered then, to the handler that was there before.
 
     Raised by the signal handler itself, the exception can land inside concurrent.futures' code with a
     future's lock held; the pool's manager thread then blocks on that lock for ever, and the interpreter's
-    exit with it (a batch test hung so on CI). Outside the main thread, where no handler runs, the event
-    is never set."""
-    stop = threading.Event()
+    exit with it (a batch test hung so on CI). A second signal goes straight to the previous handler (a
+    user who presses Ctrl-C twice means it); a signal that was ignored stays ignored. Outside the main
+    thread, where no handler runs, nothing is deferred."""
+    stop = StopRequest()
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return
-    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old: dict = {}
+
+    def note(signum, frame):
+        if stop.signal is None:
+            stop.signal = signum
+            return
+        signal.signal(signum, old[signum])
+        signal.raise_signal(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) not in (signal.SIG_IGN, None):  # ignored, or set outside Python: left alone
+            old[sig] = signal.signal(sig, note)
     try:
         yield stop
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+    except BaseException:
+        _restore(old)
+        raise
+    _restore(old)
+    if stop.signal is not None:  # it came after the last turn of the block's loops: deliver it now
+        signal.raise_signal(stop.signal)
 
 
-def stop_if_asked(stop: threading.Event | None) -> None:
-    if stop is not None and stop.is_set():
+def _restore(old: dict) -> None:
+    for sig, handler in old.items():
+        signal.signal(sig, handler)
+
+
+def stop_if_asked(stop: StopRequest | None) -> None:
+    if stop is not None and stop.signal is not None:
         raise KeyboardInterrupt
 
 
-WAIT_TURN_S = 0.2  # how often a wait for a result looks at the stop event
+WAIT_TURN_S = 0.2  # how often a wait for a result looks at the stop request
 
 
-def _collect(item: tuple[object, Future], timings: dict, stop: threading.Event | None = None) -> tuple[object, object]:
-    pair, future = item
+def _collect(pending: deque, timings: dict, stop: StopRequest | None = None) -> tuple[object, object]:
+    """The oldest pair in flight and its result, taken off ``pending`` once it has one."""
+    pair, future = pending[0]
     try:
-        while True:
+        while not wait([future], timeout=WAIT_TURN_S).done:
             stop_if_asked(stop)
-            try:
-                result, steps = future.result(timeout=WAIT_TURN_S)
-                break
-            except TimeoutError:
-                continue
+        result, steps = future.result()
     except BrokenProcessPool:
         raise WorkerDied(f"a worker process died analysing pair {getattr(pair, 'sequence', '?')} (killed or out of "
                          "memory?); rerun with --workers 1 to see its error") from None
+    pending.popleft()
     for name, values in steps.items():
         timings.setdefault(name, []).extend(values)
     return pair, result

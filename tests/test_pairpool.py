@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -90,9 +91,9 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
-def test_workers_die_with_their_parent(tmp_path, sig):
-    """A parent killed outright (a scheduler's SIGTERM, SIGKILL, out of memory) takes its pool's workers along."""
+def test_workers_die_with_their_parent(tmp_path):
+    """A parent killed outright (SIGKILL, out of memory: no handler of its own runs) takes its pool's workers
+    along."""
     repo = Path(__file__).resolve().parents[1]
     script = ("import sys; from analysis.pairpool import analysed_pairs; from tests.test_pairpool import Sleeper; "
               f"list(analysed_pairs(Sleeper, ({str(tmp_path)!r},), iter(range(6)), 2, {{}}))")
@@ -103,7 +104,7 @@ def test_workers_die_with_their_parent(tmp_path, sig):
         time.sleep(0.05)
     workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
     assert all(_alive(pid) for pid in workers)
-    parent.send_signal(sig)
+    parent.kill()
     parent.wait(10)
     deadline = time.monotonic() + 10
     while any(_alive(pid) for pid in workers):
@@ -133,6 +134,60 @@ def test_a_signal_stops_the_pool_at_once_and_its_workers_with_it(tmp_path, sig):
     out, _ = parent.communicate(timeout=15)  # the sleepers' 60 s are not waited for
     assert parent.returncode == 130 and out.split() == ["interrupted", "True", "True"]
     assert not any(_alive(pid) for pid in workers)
+
+
+class SlowLast:
+    """A stand-in analyser: every pair at once but the last of three, which takes a minute."""
+
+    def __init__(self, *_):
+        pass
+
+    def __call__(self, pair, timings: dict):
+        if pair == 2:
+            time.sleep(60)
+        return pair
+
+
+def test_a_signal_while_waiting_for_the_last_pair_is_not_held_up_by_it():
+    got = []
+    with pytest.raises(KeyboardInterrupt):
+        for pair, _ in analysed_pairs(SlowLast, (), iter(range(3)), 2, {}):
+            got.append(pair)
+            if pair == 1:  # the generator then waits for pair 2
+                threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+                t0 = time.monotonic()
+    assert got == [0, 1] and time.monotonic() - t0 < 5
+
+
+def test_a_signal_while_the_caller_handles_the_last_result_reaches_the_caller():
+    """While the caller has a result, Ctrl-C is the caller's as without a pool: it is not held for a wait loop
+    that will not turn again."""
+    with pytest.raises(KeyboardInterrupt):
+        for pair, _ in analysed_pairs(Squarer, (0,), iter(range(6)), 2, {}):
+            if pair == 5:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+class TimesOut:
+    def __init__(self, *_):
+        pass
+
+    def __call__(self, pair, timings: dict):
+        if pair == 3:
+            raise TimeoutError("camera read timed out")
+        return pair
+
+
+def test_an_analysers_own_timeout_error_reaches_the_caller():
+    """Not taken for the wait's own time-out (in Python 3.11 they are one class)."""
+    repo = Path(__file__).resolve().parents[1]
+    script = ("from analysis.pairpool import analysed_pairs; from tests.test_pairpool import TimesOut\n"
+              "try:\n    list(analysed_pairs(TimesOut, (), iter(range(8)), 2, {}))\n"
+              "except TimeoutError as e:\n    print('caught', e)\n")
+    proc = subprocess.run([sys.executable, "-c", script], cwd=repo, capture_output=True, text=True, timeout=60)
+    assert proc.stdout.strip() == "caught camera read timed out", proc.stderr
 
 
 @pytest.mark.slow
