@@ -186,7 +186,7 @@ def test_an_analysers_own_timeout_error_reaches_the_caller():
     script = ("from analysis.pairpool import analysed_pairs; from tests.test_pairpool import TimesOut\n"
               "try:\n    list(analysed_pairs(TimesOut, (), iter(range(8)), 2, {}))\n"
               "except TimeoutError as e:\n    print('caught', e)\n")
-    proc = subprocess.run([sys.executable, "-c", script], cwd=repo, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, "-c", script], cwd=repo, capture_output=True, text=True, timeout=60, check=False)
     assert proc.stdout.strip() == "caught camera read timed out", proc.stderr
 
 
