@@ -189,10 +189,10 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
     holes = raw_left < lo * 16
     agreement = 1.0
     if band:
-        disagree = ~_left_right_consistent(raw_left[:, :band], raw_right[:, :band], lo, s.lr_max_diff)
-        matched = ~holes[:, :band] & (_match_column(raw_left[:, :band]) >= 0)  # a match inside the right image
-        agreement = float((matched & ~disagree).sum() / max(1, matched.sum()))
-        holes[:, :band] |= disagree
+        consistent, inside = _left_right_consistent(raw_left[:, :band], raw_right[:, :band], lo, s.lr_max_diff)
+        matched = ~holes[:, :band] & inside  # a match inside the right image
+        agreement = float((matched & consistent).sum() / max(1, matched.sum()))
+        holes[:, :band] |= ~consistent
     if s.speckle_window > 0:
         holes |= _speckles(raw_left, holes, s.speckle_window, s.speckle_range)
     checked = raw_left.astype(np.float32) * np.float32(1 / 16)
@@ -336,19 +336,16 @@ def _right_view_at_left_border(matcher, left: np.ndarray, right: np.ndarray, lo:
     return np.ascontiguousarray(crop[:, :band]), band
 
 
-def _match_column(raw_left: np.ndarray) -> np.ndarray:
-    """Column x - d_L(x) of each left pixel's match in the right view (1/16 px map, rounded to the pixel)."""
-    return np.arange(raw_left.shape[1], dtype=np.int32)[None, :] - ((raw_left.astype(np.int32) + 8) >> 4)
-
-
-def _left_right_consistent(raw_left: np.ndarray, raw_right: np.ndarray, lo: int, max_diff: float) -> np.ndarray:
-    """Left pixels whose match in the right view points back: |d_L(x) - d_R(x - d_L(x))| <= max_diff (1/16 px maps)."""
+def _left_right_consistent(raw_left: np.ndarray, raw_right: np.ndarray, lo: int,
+                           max_diff: float) -> tuple[np.ndarray, np.ndarray]:
+    """(left pixels whose match in the right view points back, |d_L(x) - d_R(x - d_L(x))| <= max_diff; left pixels
+    whose match x - d_L(x) lies inside the right image), from 1/16 px maps."""
     h, w = raw_left.shape
-    xr = _match_column(raw_left)
+    xr = np.arange(w, dtype=np.int32)[None, :] - ((raw_left.astype(np.int32) + 8) >> 4)
     inside = (xr >= 0) & (xr < w)
     rows = np.arange(h, dtype=np.int32)[:, None] * w
     dr = raw_right.ravel()[rows + np.clip(xr, 0, w - 1)].astype(np.int32)
-    return inside & (dr >= lo * 16) & (np.abs(dr - raw_left) <= round(16 * max_diff))
+    return inside & (dr >= lo * 16) & (np.abs(dr - raw_left) <= round(16 * max_diff)), inside
 
 
 def _occluded_runs(disp: np.ndarray, step: float = 1.0) -> np.ndarray:
