@@ -52,8 +52,9 @@ longer hidden stretches to its stem. The plant's height is the highest of its
 view heights (of the views whose top is 10 cm or more out from the stem along
 the row, if any; the highest view skipped with 4 or more) and of its leaves' tops
 (each leaf's upper median over the pairs that followed it), a leaf's top
-counting only up to 20 % above the views' height (higher, its path strayed
-onto a neighbour's blade). The wind moves a top by about 3 % between pairs, so
+counting only up to 20 % above the views' height and only if its collar is
+at least 40 % of that height up the stem (otherwise its path strayed onto a
+neighbour's blade). The wind moves a top by about 3 % between pairs, so
 the height is compared with the truth of the pair its value came from (the
 truth at the chosen pair is kept in the diagnostics); the other plant traits
 keep the chosen pair's truth. A second "stem" beside a plant's in one or two
