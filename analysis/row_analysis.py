@@ -93,6 +93,9 @@ from protocol import topics
 
 from . import cloud, row, segment
 from .logread import LogError, LogReader, StereoPair
+from . import row_keypoints, row_truth
+from .row_keypoints import (AnnotationKeypoints, KeypointSource, PairContext, StemBladeKeypoints,  # noqa: F401
+                            Triplet)
 from .pairpool import analysed_pairs
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
@@ -163,103 +166,10 @@ class RowSettings:
     # plant's height only if every view's is (the top is a leaf's arch out to the side); 0: every view counts
     leaf_top_min_node: float = 0.4  # a followed leaf's top counts only if its collar is at least this share of the
     # views' height up the stem (a low leaf's path that reaches the top has strayed); 0: every leaf counts
+    keypoints: str = "detector"  # the leaves' C-M-S keypoints: "detector" (from the images) or "annotations"
+    # (the simulator's truth: an oracle for the 3D stage's upper bound, never a measurement)
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one
-
-
-# ---------------------------------------------------------------- keypoints
-
-@dataclass
-class Triplet:
-    """Paper 002's C (collar), M (midrib) and S (stem) keypoints of one leaf, rectified-left pixels (u, v)."""
-
-    c: np.ndarray
-    m: np.ndarray
-    s: np.ndarray
-    ref: object = None  # the source's own id of the leaf (the annotation's (plant_id, leaf index)); None from a detector
-
-
-@dataclass
-class PairContext:
-    pair: StereoPair
-    rect: Rectifier
-    left_rectified: np.ndarray
-    pair_truth: dict | None  # the simulator's /sim/pair_truth of this pair, if any
-
-
-class KeypointSource(Protocol):
-    method: str  # said in every leaf trait's method
-
-    def triplets(self, ctx: PairContext) -> list[Triplet]: ...
-
-
-class AnnotationKeypoints:
-    """The simulator's annotation of the C-M-S triplets (the stand-in for paper 002's CenterNet detector).
-
-    The truth triplet of every front-row leaf, at the pair's instant, is projected into the rectified
-    left image as an annotator marks it (paper 002): C at the collar, where the midrib leaves the stem's
-    surface, M on the midrib at the end of its straight part, S on the stem's centre line (the stem
-    axis at the triplet's S height). A triplet is kept when it is
-    inside the image and visible: at least ``min_visible`` of the samples along C-M and along C-S show
-    that surface in the simulator's depth truth (not hidden behind another leaf or stem).
-    """
-
-    method = "C-M-S keypoints from the simulator's annotations (truth triplets projected into the left image, visible ones)"
-
-    def __init__(self, min_visible: float = 0.7, margin_px: int = 8):
-        self.min_visible, self.margin = min_visible, margin_px
-
-    def triplets(self, ctx: PairContext) -> list[Triplet]:
-        pt = ctx.pair_truth
-        if not pt or "left_depth" not in ctx.pair.truth:
-            return []
-        rect = ctx.rect
-        left_from_world = np.linalg.inv(rect.calib.world_from_left)
-        travel = np.array([pt["travel_m"], 0.0, 0.0])
-        (m1, m2), _ = rect.maps
-        depth = cv2.remap(ctx.pair.truth["left_depth"].astype(np.float32), m1, m2, cv2.INTER_NEAREST)
-        h, w = depth.shape
-        out = []
-        for plant in pt["plants"]:
-            x, y = plant["position"]
-            for lf in plant["leaves"]:
-                c3, m3 = np.array([x, y, lf["node_height"]]), np.array(lf["midrib"])
-                s3 = np.array([x, y, lf["stem"][2]])
-                collar = np.array(lf["collar"])
-                cm = np.linspace(0.3, 1.0, 15)[:, None]
-                pts = np.concatenate([[c3, m3, s3, collar], collar + cm * (m3 - collar),
-                                      c3 + np.linspace(0.2, 1.0, 9)[:, None] * (s3 - c3)])
-                cam = cloud.transform(pts - travel, left_from_world)  # left camera frame
-                uv, z_rect = _project_rectified(cam, rect)
-                if not (np.all(z_rect > 0) and np.all((uv[:4] >= self.margin) & (uv[:4] < [w - self.margin, h - self.margin]))):
-                    continue
-                # C where the annotator sees the midrib leave the stem: the collar on the stem's surface
-                uv, cam = np.concatenate([uv[3:4], uv[1:3], uv[4:]]), np.concatenate([cam[3:4], cam[1:3], cam[4:]])
-                ui = np.clip(np.rint(uv).astype(int), 0, [w - 1, h - 1])
-                seen = depth[ui[:, 1], ui[:, 0]]
-                r = 0.5 * plant["stem_diameter"]
-                mid_ok = np.abs(seen[3:18] - cam[3:18, 2]) < 0.01  # the leaf surface itself
-                stem_ok = np.abs(seen[18:] - (cam[18:, 2] - r)) < r + 0.005  # the stem's front, near the axis
-                if mid_ok.mean() >= self.min_visible and stem_ok.mean() >= self.min_visible:
-                    out.append(Triplet(uv[0], uv[1], uv[2], ref=(plant["plant_id"], lf["index"])))
-        return out
-
-
-def _intersect_2d(a0, a1, b0, b1) -> np.ndarray | None:
-    """Where the image line a0-a1 meets the line b0-b1 (None when they are near parallel)."""
-    da, db = np.asarray(a1, float) - a0, np.asarray(b1, float) - b0
-    den = da[0] * db[1] - da[1] * db[0]
-    if abs(den) < 1e-9 * (np.linalg.norm(da) * np.linalg.norm(db) + 1e-12):
-        return None
-    t = ((b0[0] - a0[0]) * db[1] - (b0[1] - a0[1]) * db[0]) / den
-    return np.asarray(a0, float) + t * da
-
-
-def _project_rectified(cam_points: np.ndarray, rect: Rectifier) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (u, v) in the rectified left image of left-camera-frame points, and their rectified depth."""
-    pr = cam_points @ rect.R1.T
-    hom = np.c_[pr, np.ones(len(pr))] @ rect.P1.T
-    return hom[:, :2] / hom[:, 2:3], pr[:, 2]
 
 
 # ---------------------------------------------------------------- one pair
@@ -288,6 +198,8 @@ class LeafView:
     ref: object
     top: float = math.nan  # height of the leaf's highest point, followed from its straight part (m)
     path: np.ndarray | None = None  # its midrib's points, straight part and followed (head frame)
+    collar: np.ndarray | None = None  # the collar's 3D point on the stem axis (head frame)
+    triplet: Triplet | None = None  # the keypoints it was measured from (rectified left pixels)
 
 
 @dataclass
@@ -645,7 +557,8 @@ class RowPairProcessor:
         # the leaves first: each measured midrib leaves its own plant's stem, so it seeds that plant's voxels
         measured, rejected = [], 0
         if self.keypoints is not None:
-            ctx = PairContext(pair, self.rect, left, pair_truth)
+            ctx = PairContext(pair, self.rect, left, P, pix[~loose[pix_vox]], stems, radii, ground, self.origin,
+                              self.wfr, pair_truth)
             trips = self.keypoints.triplets(ctx)
             diag["triplets"] = len(trips)
             for trip in trips:
@@ -714,7 +627,7 @@ class RowPairProcessor:
                 midrib = np.vstack([P.reshape(-1, 3)[mid_pix], path])
                 top = float(ground.height(midrib).max())
             leaves.append(LeafView(k, angle, float(ground.height(collar[None])[0]), float(abs(trip.c[0] - self.cx)),
-                                   scores, trip.ref, top, midrib))
+                                   scores, trip.ref, top, midrib, collar, trip))
         if self.keypoints is not None:
             diag["triplets_rejected"] = rejected
         keep = pix_plant >= 0
@@ -961,13 +874,18 @@ def _tick(timings: dict, name: str, t0: float) -> float:
 
 # ---------------------------------------------------------------- the pass
 
-def read_pass_records(path: Path) -> tuple[dict[int, dict], dict[int, dict]]:
-    """(/rig/pair record, /sim/pair_truth) of every pair, by sequence."""
-    recs, truth = {}, {}
+def read_pair_records(path: Path) -> dict[int, dict]:
+    """The /rig/pair record of every pair, by sequence (its travelled distance places the pair along the row)."""
+    recs = {}
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=[topics.PAIR, topics.SIM_PAIR_TRUTH]):
-            (recs if channel.topic == topics.PAIR else truth)[message.sequence] = json.loads(message.data)
-    return recs, truth
+        for _, _, message in make_reader(f).iter_messages(topics=[topics.PAIR]):
+            recs[message.sequence] = json.loads(message.data)
+    return recs
+
+
+def read_pass_records(path: Path) -> tuple[dict[int, dict], dict[int, dict]]:
+    """(/rig/pair record, /sim/pair_truth) of every pair, by sequence: for evaluation and benchmarks."""
+    return read_pair_records(path), row_truth.read_pair_truths(path)
 
 
 @dataclass
@@ -977,7 +895,7 @@ class _Track:
 
 
 class RowPairJob:
-    """One worker's RowPairProcessor (analysis.pairpool), with the pass's per-pair truth for the keypoints."""
+    """One worker's RowPairProcessor (analysis.pairpool); the pass's per-pair truth only for the annotation oracle."""
 
     def __init__(self, calibration, settings: RowSettings, keypoints: KeypointSource, pair_truths: dict):
         self.proc = RowPairProcessor(Rectifier.from_calibration(calibration), settings, keypoints)
@@ -990,23 +908,27 @@ class RowPairJob:
 def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: RowSettings | None = None,
                 keypoints: KeypointSource | None = None, workers: int | None = None) -> Result:
     """Traits per plant (plant_NN) and per leaf (plant_NN/leaf_MM) of a side-view pass; truth.csv from the
-    simulator's per-pair truth when the log has it. The pairs are processed on ``workers`` processes
-    (default: every core; analysis.pairpool), then tracked and selected here."""
+    simulator's per-pair truth when the log has it, joined after the measurement (``row_truth``). The pairs are
+    processed on ``workers`` processes (default: every core; analysis.pairpool), then tracked and selected here."""
     settings = settings or RowSettings()
-    keypoints = keypoints if keypoints is not None else AnnotationKeypoints()
+    try:
+        keypoints = keypoints if keypoints is not None else row_keypoints.source(settings.keypoints)
+    except ValueError as e:
+        raise LogError(f"row.keypoints: {e}") from None
     rect = Rectifier.from_calibration(info.calibration)
     try:
         RowPairProcessor(rect, settings, keypoints)  # a settings error here, in one line, not in a worker
     except ValueError as e:
         raise LogError(f"{reader.path}: {e}") from None
     try:
-        records, pair_truths = read_pass_records(reader.path)
+        records = read_pair_records(reader.path)
     except Exception as e:  # noqa: BLE001 - the mcap library raises many types for one cause: a bad file
         raise LogError(f"{reader.path}: cannot read its pair records ({e})") from None
+    oracle = isinstance(keypoints, AnnotationKeypoints)
     timings: dict = {}
     results, offsets = [], []
     rec = _Recording(out / "analysis.rrd") if rrd else None
-    job = (info.calibration, settings, keypoints, pair_truths)
+    job = (info.calibration, settings, keypoints, row_truth.read_pair_truths(reader.path) if oracle else {})
     for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(), workers, timings):
         results.append(r)
         offsets.append(float(records.get(pair.sequence, {}).get("distance_m", 0.0)))
@@ -1015,7 +937,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     if not results:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
     t = time.perf_counter()
-    tracks, measured, truth, height_at_chosen = select_pass(results, offsets, pair_truths, keypoints.method, settings)
+    tracks, measured, sources = select_pass(results, offsets, keypoints.method, settings)
     _tick(timings, "select", t)
     if not measured:
         raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
@@ -1026,10 +948,14 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     diag = {"pairs": len(results), "tracks": len(tracks),
             "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
             "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
-            "per_pair": [r.diagnostics for r in results],
-            "plant_height_truth_at_chosen_pair": height_at_chosen}
+            "per_pair": [r.diagnostics for r in results], "keypoints": settings.keypoints if keypoints is None else
+            (row_keypoints.ANNOTATIONS if oracle else row_keypoints.DETECTOR)}
     result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
-    if truth:
+    result.pair_results = results
+    pair_truths = row_truth.read_pair_truths(reader.path)
+    if pair_truths:  # evaluation: the measured samples joined with the simulator's truth at their pairs
+        truth, at_chosen = row_truth.truth_of(results, sources, pair_truths, rect)
+        diag["plant_height_truth_at_chosen_pair"] = at_chosen
         result.truth_rows = truth_rows(measured, truth)
         write_truth_csv(out / "truth.csv", result.truth_rows)
     if rec:
@@ -1037,12 +963,12 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     return result
 
 
-def select_pass(results: list[PairResult], offsets: list[float], pair_truths: dict, kp_method: str,
-                settings: RowSettings):
-    """(tracks, trait rows, truth, true height at each plant's chosen pair) of a pass's pair results: the plants
-    tracked along the row, then each one's traits chosen over its views (also tests/bench/row_reselect.py)."""
+def select_pass(results: list[PairResult], offsets: list[float], kp_method: str, settings: RowSettings):
+    """(tracks, trait rows, sources) of a pass's pair results: the plants tracked along the row, then each one's
+    traits chosen over its views (also tests/bench/row_reselect.py). ``sources`` says which pair and view each
+    sample's values came from, for the evaluation (``row_truth.truth_of``)."""
     tracks = _track_plants(results, offsets, settings.track_tolerance_m)
-    return (tracks, *_select(results, tracks, pair_truths, kp_method, settings))
+    return (tracks, *_select(results, tracks, kp_method, settings))
 
 
 def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -> list[_Track]:
@@ -1093,10 +1019,10 @@ PLANT_METHODS = {
 }
 
 
-def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
-    """Trait rows per plant and leaf, the truth of the same samples (at the chosen pair's instant; a plant's
-    height at the instant of the pair its value came from), and each plant's true height at the chosen pair."""
-    measured, truth, at_chosen = [], {}, {}
+def _select(results, tracks, kp_method: str, s: RowSettings):
+    """Trait rows per plant and leaf, and where each sample's values came from: a plant's (pair, plant in it,
+    the pair and plant its height came from), a leaf's (pair, leaf in it)."""
+    measured, sources = [], {}
     n = 0
     for tr in tracks:
         # the plant's leaves, from every pair that measured them
@@ -1142,14 +1068,7 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             for trait, value in values.items():
                 unit, method = PLANT_METHODS[trait]
                 measured.append(Trait(name, trait, float(value), unit, method))
-            tp = _truth_plant(pair_truths.get(results[i].sequence), pv.x_head)
-            if tp is not None:
-                truth[name] = {t: tp[t] for t in PLANT_METHODS if t in tp}
-                # the wind moves the top between pairs: the height is compared with the truth of the pair it came from
-                th = _truth_plant(pair_truths.get(results[hj].sequence), results[hj].plants[hq].x_head)
-                at_chosen[name] = tp["plant_height"]
-                if th is not None and th["plant_id"] == tp["plant_id"]:
-                    truth[name]["plant_height"] = th["plant_height"]
+            sources[name] = ("plant", i, k, hj, hq)
         for q, grp in enumerate(groups):
             leaf, j = min(grp, key=lambda x: x[0].centring_px)
             lname = f"{name}/leaf_{q:02d}"
@@ -1160,10 +1079,8 @@ def _select(results, tracks, pair_truths, kp_method: str, s: RowSettings):
             measured.append(Trait(lname, "node_height", leaf.node_height, "m",
                                   "paper 002: height above the RANSAC ground of the collar C (its viewing ray meeting "
                                   f"the stem axis); {kp_method}"))
-            tl = _truth_leaf(pair_truths.get(results[j].sequence), leaf)
-            if tl is not None:
-                truth[lname] = {"leaf_angle": tl["leaf_angle_deg"], "node_height": tl["node_height"]}
-    return measured, truth, at_chosen
+            sources[lname] = ("leaf", j, results[j].leaves.index(leaf))
+    return measured, sources
 
 
 def _merged_points(results, whole, ref: PlantView, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1217,23 +1134,6 @@ def _extreme(values: list[float], skip: int) -> float:
     leaves in one view and show in another, while one view's segmentation may give it a neighbour's leaf."""
     v = sorted(values, reverse=True)
     return float(v[min(skip, (len(v) - 1) // 3)])  # 1-3 values: none skipped; 4-6: up to 1
-
-
-def _truth_plant(pt: dict | None, x_head: float, tol: float = 0.05) -> dict | None:
-    if not pt:
-        return None
-    best = min(pt["plants"], key=lambda p: abs(p["position"][0] - pt["travel_m"] - x_head), default=None)
-    return best if best is not None and abs(best["position"][0] - pt["travel_m"] - x_head) < tol else None
-
-
-def _truth_leaf(pt: dict | None, leaf: LeafView) -> dict | None:
-    if not pt or leaf.ref is None:
-        return None
-    pid, idx = leaf.ref
-    for p in pt["plants"]:
-        if p["plant_id"] == pid:
-            return next((lf for lf in p["leaves"] if lf["index"] == idx), None)
-    return None
 
 
 class _Recording:

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from analysis import row_analysis as ra
+from analysis import row_analysis as ra, row_truth
 from analysis import segment
 from analysis.logread import StereoPair
 from analysis.stereo import Rectifier
@@ -97,7 +97,7 @@ def test_most_plant_points_go_to_their_own_plant(view, pre):
     ids = view["truth_ids"].reshape(-1)[pix]
     right = 0
     for k, s in enumerate(stems):
-        tp = ra._truth_plant(view["pt"], float(ra.stem_point_at(s, ground, 0.1)[0]))
+        tp = row_truth.truth_plant(view["pt"], float(ra.stem_point_at(s, ground, 0.1)[0]))
         right += int(((plant_of == k) & (ids == tp["plant_id"])).sum())
     assert right / max(1, (plant_of >= 0).sum()) > 0.6
 
@@ -107,7 +107,7 @@ def test_stem_diameter_of_the_stems_in_view(view, pre):
     proc, errs = view["proc"], []
     for s in stems:
         r = proc.stem_radius(view["colour"], view["P"], ground, s)
-        tp = ra._truth_plant(view["pt"], float(ra.stem_point_at(s, ground, 0.1)[0]))
+        tp = row_truth.truth_plant(view["pt"], float(ra.stem_point_at(s, ground, 0.1)[0]))
         if r is not None:
             errs.append(2 * r - tp["stem_diameter"])
     assert len(errs) >= 3
@@ -116,7 +116,7 @@ def test_stem_diameter_of_the_stems_in_view(view, pre):
 
 def test_annotated_keypoints_lie_on_their_leaf(view):
     proc = view["proc"]
-    trips = proc.keypoints.triplets(ra.PairContext(view["pair"], proc.rect, view["left"], view["pt"]))
+    trips = proc.keypoints.triplets(ra.PairContext(view["pair"], proc.rect, view["left"], pair_truth=view["pt"]))
     assert len(trips) >= 10
     labels, ids = view["truth_labels"], view["truth_ids"]
     on = 0

@@ -23,9 +23,9 @@ import numpy as np
 from protocol.errors import UserError
 
 
-def pair_results(log: Path, cache: Path) -> tuple[list, list, dict]:
+def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
     """(pair results, odometry offsets, per-pair truth) of one recorded pass, processed once and then read back."""
-    from analysis import row_analysis as ra
+    from analysis import row_analysis as ra, row_keypoints
     from analysis.logread import LogReader
     from analysis.pairpool import analysed_pairs
 
@@ -36,23 +36,26 @@ def pair_results(log: Path, cache: Path) -> tuple[list, list, dict]:
     reader = LogReader(log)
     calibration = reader.info().calibration  # a LogError (one line) for a file that is not a readable log
     records, truths = ra.read_pass_records(log)
-    job = (calibration, ra.RowSettings(), ra.AnnotationKeypoints(), truths)
+    settings = ra.RowSettings()
+    job = (calibration, settings, row_keypoints.source(settings.keypoints), {})
     results, offsets = [], []
     for pair, r in analysed_pairs(ra.RowPairJob, job, reader.pairs(), None, {}):
         results.append(r)
         offsets.append(float(records.get(pair.sequence, {}).get("distance_m", 0.0)))
     cache.mkdir(parents=True, exist_ok=True)
     with open(kept, "wb") as f:
-        pickle.dump((results, offsets, truths), f)
-    return results, offsets, truths
+        pickle.dump((results, offsets, truths, calibration), f)
+    return results, offsets, truths, calibration
 
 
-def truth_rows(results, offsets, truths, settings) -> list[dict]:
+def truth_rows(results, offsets, truths, calibration, settings) -> list[dict]:
     """Measured against truth, per sample and trait, as `phenorig analyze` would write truth.csv."""
-    from analysis import row_analysis as ra
+    from analysis import row_analysis as ra, row_truth
     from analysis.results import truth_rows as pair_up
+    from analysis.stereo import Rectifier
 
-    _, measured, truth, _ = ra.select_pass(results, offsets, truths, "", settings)
+    _, measured, sources = ra.select_pass(results, offsets, "", settings)
+    truth, _ = row_truth.truth_of(results, sources, truths, Rectifier.from_calibration(calibration))
     return pair_up(measured, truth)
 
 
