@@ -825,8 +825,7 @@ def height_cut_at_sides(hgt: np.ndarray, rows: np.ndarray, cols: np.ndarray, fir
     the image's top edge (rows at or above top_row) cuts it, or its top is nearer the cut (or above_cut_m < 0).
 
     Off-centre views see a plant's top from other sides; most of them cut off a leaf at the side, and
-    without them a top hidden in the one or two whole views was lost (tuning seeds 100-109: plant height
-    MAPE 2.85 -> 2.39 %)."""
+    without them a top hidden in the one or two whole views would be lost."""
     if above_cut_m < 0 or rows.min() <= top_row:
         return None
     cut = (cols <= first_col) | (cols >= last_col)
@@ -1192,15 +1191,11 @@ def height_over_views(views: list[tuple], leaf_tops: list[tuple], s: RowSettings
     it behind a nearer leaf, or has a neighbour's leaf crossing above. Of those, the highest after skipping
     ``views_skip_highest`` as ``_extreme``, raised to the highest leaf top at most ``leaf_top_max_rise`` above
     it: a followed leaf reaches a top that no view's paths from the stem do, but one rising far over the views'
-    height has strayed onto a neighbour's blade. On recorded passes of seeds 100-119 and 200-219 (435 plants),
-    the leaf-top limit at 20 % changed 3 plants, from +31-42 % to -1..+6 % (plant height MAPE 2.86 -> 2.53 and
-    2.69 -> 2.58 %; 10 % also dropped real tops rising 10-19 %); then the views' tops at 10 cm from the stem
-    2.53 -> 2.32 and 2.58 -> 2.21 % (3-8 cm: 2.33-2.54 and 2.16-2.51 %).
+    height has strayed onto a neighbour's blade (a limit of 10 % would also drop real tops rising 10-19 %).
 
     A leaf's top counts only if its collar is at least ``leaf_top_min_node`` of the views' height up the stem: in
     the simulator's maize a leaf whose collar is below 20 % of the plant's height cannot reach 90 % of it even
-    held straight, so a low leaf's path that gets there has strayed. At 40 %: 2.32 -> 2.18 % (tuning seeds),
-    2.21 -> 2.17 % (checked); 16 of 435 plants changed, 11 for the better (20 %: no change; 50-70 %: worse).
+    held straight, so a low leaf's path that gets there has strayed.
     """
     away = [v for v in views if not v[3] < s.top_min_from_stem_m] or views
     v = sorted(away, reverse=True)
