@@ -1,8 +1,9 @@
 """The repository speaks of the product: no development diary in any tracked text file.
 
 Rejected: numbered work rounds (the word "session" followed by a number or a range of numbers,
-"earlier sessions" and the like) and references to numbered tickets ("issue" followed by a
-number, with or without "#"). An acquisition session of the rig is product language and passes.
+or the plural after "earlier", "previous" and the like) and references to numbered tickets
+("issue" followed by a number, with or without "#"). An acquisition session of the rig is
+product language and passes.
 """
 
 from __future__ import annotations
