@@ -69,3 +69,18 @@ def test_a_data_page_without_the_schema_markers_is_refused(tmp_path, capsys):
     page.write_text("# no markers\n")
     assert schema_reference.main(["--doc", str(page)]) == 2
     assert "schema block" in capsys.readouterr().err and page.read_text() == "# no markers\n"
+
+
+def test_the_readme_lists_every_command():
+    from host.cli import COMMANDS
+
+    readme = (ROOT / "README.md").read_text()
+    for name in COMMANDS:
+        assert f"| `phenorig {name}" in readme, f"README.md has no row for phenorig {name}"
+
+
+def test_the_docs_point_nowhere_outside_the_repository():
+    for doc in [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", doc.read_text()):
+            resolved = (doc.parent / target).resolve()
+            assert resolved.is_relative_to(ROOT), f"{doc.relative_to(ROOT)} points outside the repository: {target}"
