@@ -114,7 +114,7 @@ SCHEMAS: dict[str, dict] = {
             "strobe_delay_us": _int,
             "strobe_width_us": _int,
             "exposure_s": _num,
-            "gain": {"type": ["number", "null"], "description": "the cameras' gain as set (null where the rig did not report it)"},
+            "gain": {"type": ["number", "null"], "description": "the cameras' gain as set (null before the engine has set one)"},
             "trigger_latency_us": _num,
             "dimming": {"type": "array", "items": _num},
             "dimming_raw": {"type": "array", "items": _int},
