@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import glob
 import hashlib
 import json
@@ -131,8 +132,9 @@ def make_jobs(paths: Iterable[Path]) -> list[LogJob]:
 
 # ---------------------------------------------------------------------------------------------- worker side
 
-def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
+def analyse_one(log: str, out_dir: str, single_thread: bool = True, settings_values: dict | None = None) -> dict:
     """Analyse one log into out_dir and return its record; a failure is a record too (with its one-line reason).
+    ``settings_values``: the analysis settings given ({kind: {name: value}}, analysis.settings).
 
     Runs in a pool worker, a Dask worker or in-process. The record holds the rows, so the
     batch's tables never depend on files written where the work ran.
@@ -151,7 +153,7 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
     try:
         from analysis.pipeline import analyze
 
-        result = analyze(log, out, rrd=False, workers=1 if single_thread else None)
+        result = analyze(log, out, rrd=False, workers=1 if single_thread else None, settings_values=settings_values)
     except UserError as e:
         with contextlib.suppress(OSError):
             out.rmdir()  # nothing written: no empty folder left behind
@@ -165,7 +167,7 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
     traits = [[str(t.sample), str(t.trait), float(t.value), str(t.unit), str(t.method)] for t in result.traits]
     truth = [_truth_row(r) for r in result.truth_rows]
     return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs),
-            "seconds": time.perf_counter() - t0}
+            "settings": settings_values or {}, "seconds": time.perf_counter() - t0}
 
 
 def _truth_row(r: dict) -> list:
@@ -278,9 +280,10 @@ def _write_csv(path: Path, columns: Iterable[str], rows: Iterable[Iterable]) -> 
 Done = Callable[[LogJob, dict], None]
 
 
-def _run_in_process(jobs: list[LogJob], out: Path, done: Done) -> None:
+def _run_in_process(jobs: list[LogJob], out: Path, done: Done, task=None) -> None:
+    task = task or analyse_one
     for job in jobs:
-        done(job, analyse_one(str(job.path), str(out / LOGS_DIR / job.name), single_thread=False))
+        done(job, task(str(job.path), str(out / LOGS_DIR / job.name), single_thread=False))
 
 
 def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None,
@@ -336,7 +339,7 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
     return sorted(broken, key=lambda j: order[j.name])
 
 
-def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: StopRequest) -> None:
+def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: StopRequest, task=None) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -349,7 +352,7 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: Sto
     try:
         run = hashlib.sha1(f"{os.getpid()} {time.time_ns()}".encode()).hexdigest()[:8]
         for j in jobs:
-            fut = client.submit(analyse_one, str(j.path), str(out / LOGS_DIR / j.name),
+            fut = client.submit(task or analyse_one, str(j.path), str(out / LOGS_DIR / j.name),
                                 key=f"phenorig-batch-{run}-{j.name}", pure=False, retries=0)
             futures[fut] = j
         pending = as_completed(list(futures))
@@ -403,8 +406,9 @@ def _say(text: str) -> None:
 
 
 def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, scheduler: str | None = None,
-              echo=_say) -> BatchSummary:
-    """Analyse every log not finished yet, then write the combined tables and plots of all of them."""
+              echo=_say, settings_values: dict | None = None) -> BatchSummary:
+    """Analyse every log not finished yet (with these analysis settings), then write the combined tables and
+    plots of all of them."""
     t0 = time.monotonic()
     out = Path(out)
     if workers is not None and workers < 1:
@@ -415,25 +419,26 @@ def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, 
     out.mkdir(parents=True, exist_ok=True)
     state = BatchState(out)
     try:
-        return _run(jobs, out, state, workers, scheduler, echo, t0)
+        return _run(jobs, out, state, workers, scheduler, echo, t0, settings_values or {})
     finally:
         state.close()
 
 
 def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, scheduler: str | None, echo,
-         t0: float) -> BatchSummary:
+         t0: float, settings_values: dict) -> BatchSummary:
     summary = BatchSummary(out, logs=len(jobs))
     records: dict[str, dict] = {}
     failures: dict[str, str] = {}
     todo = []
     for job in jobs:
         rec = state.finished(job)
-        if rec is not None:
+        if rec is not None and rec.get("settings", {}) == json.loads(json.dumps(settings_values)):
             records[job.name] = rec
         else:
             state.forget(job)  # a record of an older version of the file
             todo.append(job)
     summary.skipped = len(records)
+    task = functools.partial(analyse_one, settings_values=settings_values) if settings_values else analyse_one
 
     workers = workers or cores()
     where = (f"on the Dask cluster at {scheduler}" if scheduler else
@@ -468,11 +473,11 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
             if not todo:
                 pass
             elif scheduler:
-                _run_dask(todo, out, scheduler, done, stop)
+                _run_dask(todo, out, scheduler, done, stop, task)
             elif in_process:
-                _run_in_process(todo, out, done)
+                _run_in_process(todo, out, done, task)
             else:
-                _run_pool(todo, out, min(workers, len(todo)), done, stop=stop)
+                _run_pool(todo, out, min(workers, len(todo)), done, task, stop=stop)
     except KeyboardInterrupt:
         bar.close()
         n = len(records)
@@ -578,5 +583,8 @@ def write_plots(plots_dir: Path, trait_rows: list[list]) -> list[Path]:
 
 def main(args) -> int:
     """`phenorig batch LOGS... --out DIR [--workers N] [--scheduler tcp://HOST:PORT]`"""
-    summary = run_batch(args.logs, args.out, workers=args.workers, scheduler=args.scheduler)
+    from .settings import gather
+
+    values = gather(getattr(args, "settings", None), getattr(args, "set", None))  # checked before any work
+    summary = run_batch(args.logs, args.out, workers=args.workers, scheduler=args.scheduler, settings_values=values)
     return 1 if summary.failures else 0

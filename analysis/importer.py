@@ -1,5 +1,9 @@
 """`phenorig import`: existing image pairs (a lab's archive) into a phenorig log, so all downstream works on old data.
 
+Two forms: ``--left``/``--right`` image lists, or ``--pairs pairs.csv`` (analysis/pairs_csv.py: one row
+per pair with its files and what was recorded with it: turntable angle, travelled distance, camera
+poses, exposure, ...), which is also what `phenorig export` writes.
+
 The log has the layout of a rig's log (protocol/logwrite.py): the calibration as
 ``calibration.json`` and per-camera messages, every pair's images on ``/cam/<side>/image`` with a
 ``/rig/pair`` record sharing their sequence number, and ``phenorig.session`` metadata that says
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import glob
 import json
+import math
 import platform
 import re
 import time
@@ -27,6 +32,9 @@ from protocol import topics
 from protocol.calibration import StereoCalibration
 from protocol.errors import UserError
 from protocol.logwrite import LogWriter
+
+from . import pairs_csv as parse
+from .pairs_csv import PairRow
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".pnm", ".webp")
 KINDS = ("turntable", "canopy", "row", "seedling")
@@ -109,26 +117,72 @@ def _software_version() -> str:
         return "unknown"
 
 
+def read_raw_image(path: Path) -> np.ndarray:
+    """HxW uint8 Bayer mosaic of a single-channel image file, or ImportInputError naming it."""
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError as e:
+        raise ImportInputError(f"{path}: cannot read ({e.strerror})") from None
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION) if data.size else None
+    if img is None:
+        raise ImportInputError(f"{path}: not a readable image (empty, truncated or not an image format)")
+    if img.ndim != 2 or img.dtype != np.uint8:
+        raise ImportInputError(f"{path}: a Bayer image (bayer column set) must be single-channel 8-bit")
+    return img
+
+
 def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: str | Path,
                  kind: str | None = None, calib_source: str = "calibration") -> Path:
-    """Write the pairs as a phenorig log at out; nothing is written under that name on an error.
+    """Write the pairs (left, right files) as a phenorig log at out; see import_rows."""
+    return import_rows([PairRow(left=Path(lp), right=Path(rp)) for lp, rp in pairs], calib, out, kind, calib_source)
 
-    Log times follow the files: a pair's log time is its left file's modification time, kept
-    strictly increasing in the pairs' order (1 ms at least between pairs), so `phenorig info`
-    shows the archive's real span where the files kept their times.
+
+def _record(row: PairRow, seq: int, index: int) -> dict:
+    """The /rig/pair record of a row, every field it gives."""
+    rec = {"trigger_id": seq, "dropped": bool(row.dropped), "view": index if row.view is None else row.view,
+           "mode": "import"}
+    if row.turntable_angle_deg is not None:
+        rec["turntable_angle_rad"] = math.radians(row.turntable_angle_deg)
+    for key in ("distance_m", "projection"):
+        if getattr(row, key) is not None:
+            rec[key] = getattr(row, key)
+    for side in ("left", "right"):
+        for what in ("exposure_s", "gain"):
+            if getattr(row, f"{what}_{side}") is not None:
+                rec[f"{side}_{what}"] = getattr(row, f"{what}_{side}")
+        pose = getattr(row, f"world_from_{side}")
+        if pose is not None:
+            rec[f"world_from_{side}"] = [float(x) for x in np.ravel(pose)]
+    return rec
+
+
+def import_rows(rows: list[PairRow], calib: StereoCalibration, out: str | Path, kind: str | None = None,
+                calib_source: str = "calibration", source: str | None = None) -> Path:
+    """Write the rows (analysis/pairs_csv.py) as a phenorig log at out; nothing is written under that name on
+    an error.
+
+    A pair's log time is its ``time_ns`` where given; else its left file's modification time, kept
+    strictly increasing in the rows' order (1 ms at least between pairs), so `phenorig info` shows
+    the archive's real span where the files kept their times. The right image's time is the left's
+    plus ``skew_us`` where given, else its own file's time.
     """
-    if not pairs:
+    if not rows:
         raise ImportInputError("no image pairs to import")
     out = Path(out)
-    inputs = {p.resolve() for pair in pairs for p in pair}
+    inputs = {p.resolve() for r in rows for p in (r.left, r.right) if p is not None}
     if out.resolve() in inputs:
         raise ImportInputError(f"{out}: the output would overwrite one of the input images")
+    given = [r.sequence for r in rows if r.sequence is not None]
+    if given and len(given) != len(rows):
+        raise ImportInputError("the sequence column is given for some pairs but not all: give it for every pair or none")
     session = {
         "phenorig": _software_version(), "python": platform.python_version(),
         "log_format": topics.LOG_FORMAT_VERSION, "source": "phenorig import",
-        "plan": json.dumps({"mode": "import", "pairs": len(pairs)}),
-        "imported_files": json.dumps([[str(l), str(r)] for l, r in pairs]),
+        "plan": json.dumps({"mode": "import", "pairs": len(rows)}),
+        "imported_files": json.dumps([[str(r.left), str(r.right)] for r in rows if not r.dropped]),
     }
+    if source:
+        session["pairs_csv"] = source
     if kind is not None:
         if kind not in KINDS:
             raise ImportInputError(f"unknown kind '{kind}' (known: {', '.join(KINDS)})")
@@ -136,35 +190,66 @@ def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: 
     with LogWriter(out) as log:
         log.metadata(topics.META_SESSION, session)
         t_prev = None
-        for seq, (left_path, right_path) in enumerate(pairs, start=1):
-            imgs = {}
-            for side, path in (("left", left_path), ("right", right_path)):
-                img = read_image(path)
-                check_size(path, img, calib, calib_source)
-                imgs[side] = img
-            stamps = {side: path.stat().st_mtime_ns for side, path in (("left", left_path), ("right", right_path))}
-            t = stamps["left"] if t_prev is None else max(stamps["left"], t_prev + 1_000_000)
+        for index, row in enumerate(rows):
+            seq = row.sequence if row.sequence is not None else index + 1
+            rec = _record(row, seq, index)
+            if row.time_ns is not None and row.time_ns < 1000:
+                raise ImportInputError(f"pair {seq}: time_ns {row.time_ns} is not a time (ns since an epoch)")
+            if row.dropped:
+                t = row.time_ns if row.time_ns is not None else (t_prev or time.time_ns()) + 1_000_000
+            else:
+                imgs, stamps = {}, {}
+                for side in ("left", "right"):
+                    path = getattr(row, side)
+                    img = read_raw_image(path) if row.bayer else read_image(path)
+                    check_size(path, img, calib, calib_source)
+                    imgs[side] = img
+                    try:
+                        stamps[side] = path.stat().st_mtime_ns
+                    except OSError as e:
+                        raise ImportInputError(f"{path}: cannot read ({e.strerror})") from None
+                if row.time_ns is not None:
+                    t = row.time_ns
+                else:
+                    t = stamps["left"] if t_prev is None else max(stamps["left"], t_prev + 1_000_000)
+                if row.time_ns is not None or row.skew_us is not None:
+                    stamps = {"left": t, "right": t + int(round((row.skew_us or 0.0) * 1000))}
+                rec.update(left_log_time_ns=t, right_log_time_ns=t, skew_ns=stamps["right"] - stamps["left"],
+                           left_file=str(row.left), right_file=str(row.right))
             if t_prev is None:
                 log.write_calibration(calib, t - 1000)
-            for side in ("left", "right"):
-                log.write_image(side, imgs[side], stamps[side], t, seq)
-            log.write_json(topics.PAIR, {
-                "trigger_id": seq, "dropped": False, "view": seq - 1, "mode": "import",
-                "left_log_time_ns": t, "right_log_time_ns": t, "skew_ns": stamps["right"] - stamps["left"],
-                "left_file": str(left_path), "right_file": str(right_path)}, t + 1000, seq)
+            if not row.dropped:
+                encoding = parse.BAYER_PATTERNS[row.bayer] if row.bayer else None
+                for side in ("left", "right"):
+                    log.write_image(side, imgs[side], stamps[side], t, seq, encoding=encoding)
+            log.write_json(topics.PAIR, rec, t + 1000, seq)
             t_prev = t
     return out
 
 
 def main(args) -> int:
-    """`phenorig import --left L... --right R... --calib CALIB.json --out LOG.mcap [--kind K]`."""
+    """`phenorig import --left L... --right R... --calib CALIB.json --out LOG.mcap [--kind K]`, or
+    `phenorig import --pairs pairs.csv --calib CALIB.json --out LOG.mcap [--kind K]`."""
     t0 = time.monotonic()
+    pairs_csv = getattr(args, "pairs", None)
+    if pairs_csv and (args.left or args.right):
+        raise ImportInputError("give either --pairs or --left/--right, not both")
+    if not pairs_csv and not (args.left and args.right):
+        raise ImportInputError("give the pairs: --pairs pairs.csv, or --left and --right images")
     calib = StereoCalibration.load(args.calib)
-    pairs = paired_files(args.left, args.right)
     kind = getattr(args, "kind", None)
-    out = import_pairs(pairs, calib, args.out, None if kind in (None, "auto") else kind, str(args.calib))
+    kind = None if kind in (None, "auto") else kind
+    if pairs_csv:
+        rows = parse.read_pairs_csv(pairs_csv)
+        out = import_rows(rows, calib, args.out, kind, str(args.calib), source=str(pairs_csv))
+        where = f"the pairs of {pairs_csv}"
+        n = sum(1 for r in rows if not r.dropped)
+    else:
+        pairs = paired_files(args.left, args.right)
+        out = import_pairs(pairs, calib, args.out, kind, str(args.calib))
+        where = f"{pairs[0][0].parent} and {pairs[0][1].parent}"
+        n = len(pairs)
     w, h = calib.image_size
     mb = out.stat().st_size / 1e6
-    print(f"wrote {out} ({mb:.1f} MB): {len(pairs)} pairs of {w}x{h} from {pairs[0][0].parent} and "
-          f"{pairs[0][1].parent}, {time.monotonic() - t0:.1f} s")
+    print(f"wrote {out} ({mb:.1f} MB): {n} pairs of {w}x{h} from {where}, {time.monotonic() - t0:.1f} s")
     return 0

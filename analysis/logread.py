@@ -32,6 +32,7 @@ class StereoPair:
     left: np.ndarray  # HxWx3 uint8 RGB
     right: np.ndarray
     truth: dict = field(default_factory=dict)  # sim only: left_labels, left_depth, ...
+    record: dict = field(default_factory=dict)  # the pair's whole /rig/pair record (distance, poses, ...)
 
 
 @dataclass
@@ -117,7 +118,7 @@ class LogReader:
                         truth = {f"{c}_{k}": v for (c, k), v in parts.items() if k is not None}
                         yield StereoPair(seq, record.get("view", 0),
                                          float(record.get("turntable_angle_rad", 0.0)),
-                                         parts[("left", None)], parts[("right", None)], truth)
+                                         parts[("left", None)], parts[("right", None)], truth, record)
                         continue
                     cam, kind = self.IMAGE_TOPICS.get(channel.topic) or self.TRUTH_TOPICS[channel.topic]
                     pending.setdefault(seq, {})[(cam, kind)] = _decode(schema, channel, message)

@@ -79,29 +79,45 @@ class ViewProcessor:
     def __init__(self, rect: Rectifier, settings: AnalysisSettings):
         self.rect = rect
         self.settings = settings
-        wfr = rect.world_from_rectified()
-        self.world_from_rect = wfr
-        # Depth range: from the nearest the plant can come (horizontal distance to the axis less the
-        # plant radius) to the farthest (straight-line distance to the axis base plus the radius).
+        self.left_from_rect = np.eye(4)
+        self.left_from_rect[:3, :3] = np.asarray(rect.R1).T
+        self.world_from_rect = rect.world_from_rectified()
+        self.depth_range, self.sgbm = self._search(self.world_from_rect)
+        self.first_view_from_rect = None  # the first view's rectified frame in the turntable frame (sampling density)
+
+    def _search(self, wfr: np.ndarray) -> tuple[tuple[float, float], SgbmParams]:
+        """Depth range and SGBM search of a view whose rectified frame is at wfr in the turntable frame: from the
+        nearest the plant can come (horizontal distance to the axis less the plant radius) to the farthest
+        (straight-line distance to the axis base plus the radius)."""
         axis_dist = float(np.linalg.norm(wfr[:2, 3]))
-        zmin = max(0.1, axis_dist - settings.plant_radius_m)
-        zmax = float(np.linalg.norm(wfr[:3, 3])) + settings.plant_radius_m
-        self.depth_range = (zmin, zmax)
-        lo, num = rect.disparity_range(zmin, zmax)
-        self.sgbm = SgbmParams(min_disparity=lo, num_disparities=num)
+        zmin = max(0.1, axis_dist - self.settings.plant_radius_m)
+        zmax = float(np.linalg.norm(wfr[:3, 3])) + self.settings.plant_radius_m
+        lo, num = self.rect.disparity_range(zmin, zmax)
+        return (zmin, zmax), SgbmParams(min_disparity=lo, num_disparities=num)
 
     def process(self, pair: StereoPair, timings: dict) -> dict:
+        """The view's plant points in the turntable frame: placed by the pair's own camera pose
+        (``world_from_left`` of its record, the camera moved around the plant) where it has one, else by its
+        turntable angle and the calibration's pose."""
+        pose = pair.record.get("world_from_left")
+        if pose is None:
+            to_plant, (depth_range, sgbm) = rz(-pair.turntable_angle_rad) @ self.world_from_rect, (self.depth_range,
+                                                                                                    self.sgbm)
+        else:
+            to_plant = np.reshape(np.asarray(pose, float), (4, 4)) @ self.left_from_rect
+            depth_range, sgbm = self._search(to_plant)
+        if self.first_view_from_rect is None:
+            self.first_view_from_rect = to_plant
         t = time.perf_counter()
         left, right = self.rect.rectify(pair.left, pair.right)
         t = _tick(timings, "rectify", t)
-        disp = sgbm_disparity(left, right, self.sgbm)
+        disp = sgbm_disparity(left, right, sgbm)
         t = _tick(timings, "disparity", t)
         mask = segment.plant_mask(left)
         t = _tick(timings, "segment", t)
         pts, (rows, cols) = cloud.reproject(disp, self.rect.Q, mask)
-        keep = cloud.depth_range_filter(pts, *self.depth_range)
+        keep = cloud.depth_range_filter(pts, *depth_range)
         pts, rows, cols = pts[keep], rows[keep], cols[keep]
-        to_plant = rz(-pair.turntable_angle_rad) @ self.world_from_rect
         pts_plant = cloud.transform(pts, to_plant)
         colors = left[rows, cols]
         view_pts, colors = cloud.voxel_downsample(pts_plant, self.settings.view_voxel_m, colors)
@@ -348,26 +364,36 @@ def detect_kind(info) -> str:
     return "turntable" if cfg.get("plan", {}).get("mode") == "turntable" else "canopy"
 
 
-def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None = None, rrd: bool = True,
-            kind: str = "auto", workers: int | None = None) -> Result:
-    """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth).
+def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True,
+            kind: str = "auto", workers: int | None = None, settings_values: dict | None = None) -> Result:
+    """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth, and the
+    settings in force as settings.toml).
 
-    ``workers``: processes for the kinds whose pairs are analysed one by one (canopy, row, seedling;
-    analysis.pairpool), default every core; 1 keeps everything in this process (batch's workers)."""
+    ``settings``: the kind's settings dataclass; else built from ``settings_values`` ({kind: {name:
+    value}}, analysis.settings) over the kind's defaults. ``workers``: processes for the kinds whose
+    pairs are analysed one by one (canopy, row, seedling; analysis.pairpool), default every core; 1
+    keeps everything in this process (batch's workers)."""
     import importlib
+
+    from . import inputs
+    from . import settings as user_settings
 
     reader = LogReader(log)
     info = reader.info()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     kind = detect_kind(info) if kind == "auto" else kind
     if kind not in KINDS:
         raise LogError(f"{reader.path}: unknown analysis kind '{kind}' (known: {', '.join(KINDS)})")
+    if settings is None:
+        settings = user_settings.build(kind, (settings_values or {}).get(kind))
+    inputs.check(reader, info, kind)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "settings.toml").write_text(user_settings.to_toml(kind, settings))
     if kind == "turntable":
         return analyze_turntable(reader, info, out, rrd=rrd, settings=settings)
     module, func = KINDS[kind].split(":")
     extra = {"workers": workers} if kind in PAIR_PARALLEL_KINDS else {}
-    return getattr(importlib.import_module(module), func)(reader, info, out, rrd=rrd, **extra)
+    return getattr(importlib.import_module(module), func)(reader, info, out, rrd=rrd, settings=settings, **extra)
 
 
 def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
@@ -378,6 +404,7 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
     out.mkdir(parents=True, exist_ok=True)
     rect = Rectifier.from_calibration(info.calibration)
     proc = ViewProcessor(rect, settings)
+    procs = {None: proc}  # stereo geometry (R, T) -> its processor: a pair with both poses has its own
     timings: dict = {}
     rec = None
     if rrd:
@@ -387,7 +414,13 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
     views, diag = [], {"segmentation_accuracy": []}
     n = 0
     for pair in reader.pairs():
-        view = proc.process(pair, timings)
+        calib = pair_calibration(info.calibration, pair.record)
+        key = None if calib is info.calibration else (calib.R.tobytes(), calib.T.tobytes())
+        if key not in procs:
+            procs[key] = ViewProcessor(Rectifier.from_calibration(calib), settings)
+        if n == 0:
+            rect, proc = procs[key].rect, procs[key]
+        view = procs[key].process(pair, timings)
         views.append({k: view[k] for k in ("points", "colors", "labels")})
         if view["segmentation_accuracy"] is not None:
             diag["segmentation_accuracy"].append(view["segmentation_accuracy"])
@@ -423,6 +456,19 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
     return result
 
 
+def pair_calibration(calib, record: dict):
+    """The calibration of one pair: the log's, or, where the pair has both cameras' poses (one camera moved
+    between the two shots), the log's with R and T from those poses."""
+    wfl, wfr = record.get("world_from_left"), record.get("world_from_right")
+    if wfl is None or wfr is None:
+        return calib
+    import dataclasses
+
+    right_from_left = np.linalg.inv(np.reshape(np.asarray(wfr, float), (4, 4))) @ np.reshape(np.asarray(wfl, float),
+                                                                                            (4, 4))
+    return dataclasses.replace(calib, R=right_from_left[:3, :3].copy(), T=right_from_left[:3, 3].copy())
+
+
 def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, proc: ViewProcessor, diag: dict) -> AnalysisSettings:
     """The settings for this rig's sampling density.
 
@@ -438,7 +484,8 @@ def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, proc: ViewProce
     """
     import dataclasses
 
-    footprint = float(np.linalg.norm(proc.world_from_rect[:2, 3])) / rect.focal_px
+    wfr = proc.first_view_from_rect if proc.first_view_from_rect is not None else proc.world_from_rect
+    footprint = float(np.linalg.norm(wfr[:2, 3])) / rect.focal_px
     dense = footprint <= settings.merge_voxel_m / 2
     diag["pixel_footprint_m"], diag["dense_sampling"] = footprint, dense
     if dense:
@@ -520,10 +567,22 @@ def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict,
 
 
 def main(args) -> int:
-    """`phenorig analyze LOG --out DIR`"""
+    """`phenorig analyze LOG --out DIR [--settings FILE.toml] [--set KIND.NAME=VALUE]...`, or
+    `phenorig analyze --print-settings --kind K`."""
+    from . import settings as user_settings
+
+    kind = getattr(args, "kind", "auto")
+    if getattr(args, "print_settings", False):
+        if kind == "auto":
+            raise UserError(f"--print-settings needs --kind ({', '.join(KINDS)})")
+        print(user_settings.print_settings(kind), end="")
+        return 0
+    if not args.log or not args.out:
+        raise UserError("a LOG and --out DIR are needed (or --print-settings --kind K)")
     workers = getattr(args, "workers", None)
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be at least 1, got {workers}")
-    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"), workers=workers)
+    values = user_settings.gather(getattr(args, "settings", None), getattr(args, "set", None))
+    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=kind, workers=workers, settings_values=values)
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0

@@ -147,8 +147,11 @@ class SeedlingAnalyzer:
         self.s = settings or SeedlingSettings()
         self.world_from_rect = rect.world_from_rectified()
         cam_z = float(self.world_from_rect[2, 3])
-        if rect.calib.world_from_left is None:  # no world frame: camera frame, ground 0.7 m away
-            cam_z = rect.calib.camera_height_m or 0.7
+        if rect.calib.world_from_left is None:  # no world frame: the camera frame, the ground this far away
+            if rect.calib.camera_height_m is None:
+                raise ValueError("a seedling analysis needs the camera's pose or height above the ground: the "
+                                 "calibration has neither world_from_left nor camera_height_m")
+            cam_z = rect.calib.camera_height_m
         zmin = max(0.05, cam_z - self.s.max_top_m)
         zmax = max(zmin + 0.05, cam_z - self.s.min_ground_m)
         w = rect.calib.image_size[0]

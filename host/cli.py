@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("host.view:main", "open a recorded log in the rerun viewer with the console's layout"),
     "calibrate": ("analysis.calibrate:main", "stereo calibration from chessboard pairs (a log or image folders)"),
     "import": ("analysis.importer:main", "turn existing image pairs into a log that everything downstream reads"),
+    "export": ("analysis.export:main", "a log's pairs as PNG images, calibration.json and pairs.csv"),
     "disparity": ("analysis.disparity:main", "disparity of a rectified pair: float32 pixels, NaN where invalid"),
     "batch": ("analysis.batch:main", "reprocess many logs in parallel, resumable, into one results table"),
 }
@@ -55,9 +56,12 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        "or PHENORIG_TOKEN)")
         p.add_argument("--log-dir", default="logs", help="folder for the session logs (default ./logs)")
     elif name == "analyze":
-        p.add_argument("log", help="MCAP log")
-        p.add_argument("--out", required=True, help="output folder")
+        p.add_argument("log", nargs="?", help="MCAP log")
+        p.add_argument("--out", default=None, help="output folder (required with a LOG)")
         p.add_argument("--no-rrd", action="store_true", help="do not write analysis.rrd")
+        _add_settings_arguments(p)
+        p.add_argument("--print-settings", action="store_true",
+                       help="print every setting of --kind with its default and meaning, and exit (no LOG needed)")
         p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling"),
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
@@ -79,12 +83,19 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--square", type=float, default=0.0254, help="square side in metres (default 0.0254)")
         p.add_argument("--out", required=True, help="calibration JSON to write")
     elif name == "import":
-        p.add_argument("--left", required=True, nargs="+", help="left images (files, folders or globs)")
-        p.add_argument("--right", required=True, nargs="+", help="right images, in the same order")
+        p.add_argument("--pairs", default=None, help="pairs CSV: one row per pair (files, angle, distance, poses, ...; "
+                       "see the README), instead of --left/--right")
+        p.add_argument("--left", default=None, nargs="+", help="left images (files, folders or globs)")
+        p.add_argument("--right", default=None, nargs="+", help="right images, in the same order")
         p.add_argument("--calib", required=True, help="calibration JSON of the cameras that took them")
         p.add_argument("--out", required=True, help="MCAP log to write")
         p.add_argument("--kind", default=None, choices=("auto", "turntable", "canopy", "row", "seedling"),
                        help="what the images show, stored for `phenorig analyze` (default: unset, analysis decides)")
+    elif name == "export":
+        p.add_argument("log", help="MCAP log")
+        p.add_argument("out", help="folder to write (new or empty)")
+        p.add_argument("--raw", action="store_true",
+                       help="keep raw Bayer images as single-channel mosaics (default: demosaiced RGB)")
     elif name == "disparity":
         p.add_argument("left", help="rectified left image")
         p.add_argument("right", help="rectified right image")
@@ -105,6 +116,14 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", required=True, help="output folder: one subfolder per log and the combined table")
         p.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per core)")
         p.add_argument("--scheduler", default=None, help="a Dask distributed scheduler, tcp://HOST:PORT")
+        _add_settings_arguments(p)
+
+
+def _add_settings_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--settings", default=None, metavar="FILE.toml",
+                   help="analysis settings: one table per kind ([row], [canopy], ...); see --print-settings")
+    p.add_argument("--set", action="append", default=None, metavar="KIND.NAME=VALUE",
+                   help="one analysis setting, over --settings (repeatable), e.g. row.voxel_m=0.008")
 
 
 def build_parser() -> argparse.ArgumentParser:

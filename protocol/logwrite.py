@@ -76,10 +76,12 @@ class LogWriter:
         self._add(self._channel(topic, proto_class=type(message)), topic, message.SerializeToString(),
                   log_time_ns, sequence)
 
-    def write_image(self, camera: str, image: np.ndarray, stamp_ns: int, log_time_ns: int, sequence: int = 0) -> None:
-        """A camera image (RGB HxWx3 uint8, or mono) on /cam/<camera>/image as foxglove.RawImage."""
+    def write_image(self, camera: str, image: np.ndarray, stamp_ns: int, log_time_ns: int, sequence: int = 0,
+                    encoding: str | None = None) -> None:
+        """A camera image (RGB HxWx3 uint8, or mono; a raw mosaic with its Bayer ``encoding``) on
+        /cam/<camera>/image as foxglove.RawImage."""
         frame_id = topics.CAMERA_FRAMES.get(camera, camera)
-        self.write_protobuf(topics.image_topic(camera), images.raw_image(image, frame_id, stamp_ns),
+        self.write_protobuf(topics.image_topic(camera), images.raw_image(image, frame_id, stamp_ns, encoding),
                             log_time_ns, sequence)
 
     def write_calibration(self, calib: StereoCalibration, log_time_ns: int) -> None:

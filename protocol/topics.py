@@ -104,6 +104,14 @@ SCHEMAS: dict[str, dict] = {
             "reason": _str,
             "left_file": {**_str, "description": "the image file this pair's left image came from (imported logs)"},
             "right_file": {**_str, "description": "the image file this pair's right image came from (imported logs)"},
+            "world_from_left": {"type": "array", "items": _num, "description": "this pair's left camera pose: 4x4 "
+                                "optical frame -> world, row-major, metres (a camera moved around the plant)"},
+            "world_from_right": {"type": "array", "items": _num, "description": "the right camera's, likewise; with "
+                                 "world_from_left it gives the pair's stereo geometry (one camera moved between shots)"},
+            "left_exposure_s": {**_num, "description": "the left camera's exposure time (imported logs)"},
+            "right_exposure_s": {**_num, "description": "the right camera's exposure time (imported logs)"},
+            "left_gain": {**_num, "description": "the left camera's gain (imported logs)"},
+            "right_gain": {**_num, "description": "the right camera's gain (imported logs)"},
         },
         "required": ["trigger_id", "dropped"],
     },
