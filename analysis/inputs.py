@@ -44,9 +44,10 @@ def check(reader, info, kind: str) -> None:
         return  # the analysis itself says the log has no complete pair
     where = f"{reader.path}:"
     posed = n - _lacking(records, "world_from_left")
-    if kind != "turntable" and n - _lacking(records, "world_from_right"):
-        raise LogError(f"{where} per-pair camera poses (world_from_right) are used by the turntable analysis only, "
-                       f"not by the {kind} analysis: import the pairs without them, with the calibration's R and T")
+    if kind != "turntable" and (posed or n - _lacking(records, "world_from_right")):
+        raise LogError(f"{where} per-pair camera poses (world_from_left / world_from_right) are used by the turntable "
+                       f"analysis only, not by the {kind} analysis: import the pairs without them (the calibration's "
+                       "world_from_left, R and T hold for every pair)")
     if kind == "turntable":
         if 0 < posed < n:
             raise LogError(f"{where} {n - posed} of {n} pairs have no world_from_left pose: give a pose for every "

@@ -183,18 +183,19 @@ def test_seedling_without_pose_or_height_says_so(tmp_path):
     assert_one_line_error(analyze_cli(again, tmp_path), "camera's pose or height", "camera_height_m")
 
 
-def test_per_pair_stereo_geometry_is_refused_where_it_is_not_used(tmp_path):
-    from hil_sim.optics import SimStereoRig
-
+@pytest.mark.parametrize("columns", [("world_from_left",), ("world_from_left", "world_from_right")])
+def test_per_pair_poses_are_refused_where_they_are_not_used(tmp_path, columns):
     import cv2
     import numpy as np
+
+    from hil_sim.optics import SimStereoRig
 
     rng = np.random.default_rng(0)
     for side in ("l", "r"):
         cv2.imwrite(str(tmp_path / f"{side}.png"), rng.integers(0, 256, (48, 64, 3), dtype=np.uint8))
     SimStereoRig.default(64, 48).calibration.save(tmp_path / "calib.json")
     eye = " ".join(str(x) for x in np.eye(4).ravel())
-    write_pairs(tmp_path, [("l.png", "r.png", eye, eye)], ("left", "right", "world_from_left", "world_from_right"))
+    write_pairs(tmp_path, [("l.png", "r.png", *[eye] * len(columns))], ("left", "right", *columns))
     proc = phenorig("import", "--pairs", str(tmp_path / "pairs.csv"), "--calib", str(tmp_path / "calib.json"),
                     "--kind", "canopy", "--out", str(tmp_path / "log.mcap"))
     assert proc.returncode == 0, proc.stderr
