@@ -386,6 +386,8 @@ def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True,
         raise LogError(f"{reader.path}: unknown analysis kind '{kind}' (known: {', '.join(KINDS)})")
     if settings is None:
         settings = user_settings.build(kind, (settings_values or {}).get(kind))
+    elif not isinstance(settings, user_settings.settings_class(kind)):
+        raise TypeError(f"a {kind} analysis takes {user_settings.KINDS[kind]}, not {type(settings).__name__}")
     inputs.check(reader, info, kind)
     out.mkdir(parents=True, exist_ok=True)
     (out / "settings.toml").write_text(user_settings.to_toml(kind, settings))

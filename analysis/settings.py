@@ -205,14 +205,15 @@ def load_file(path: str | Path) -> dict[str, dict]:
 
 def gather(settings_file: str | None = None, set_items: list[str] | None = None) -> dict[str, dict]:
     """The file's tables with the --set items over them, every kind's checked: {kind: {name: value}}."""
-    source = str(settings_file) if settings_file else "--set"
-    merged = load_file(settings_file) if settings_file else {}
-    for kind, values in parse_set(set_items).items():
-        merged.setdefault(kind, {}).update(values)
-    for kind, values in merged.items():
-        if kind not in KINDS:
-            raise SettingsError(f"{source}: unknown analysis kind [{kind}] (known: {', '.join(KINDS)})")
-        build(kind, values, source)
+    layers = [(str(settings_file), load_file(settings_file))] if settings_file else []
+    layers.append(("--set", parse_set(set_items)))
+    merged: dict[str, dict] = {}
+    for source, tables in layers:
+        for kind, values in tables.items():
+            if kind not in KINDS:
+                raise SettingsError(f"{source}: unknown analysis kind [{kind}] (known: {', '.join(KINDS)})")
+            build(kind, values, source)
+            merged.setdefault(kind, {}).update(values)
     return merged
 
 

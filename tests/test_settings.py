@@ -201,3 +201,12 @@ def test_per_pair_poses_are_refused_where_they_are_not_used(tmp_path, columns):
     assert proc.returncode == 0, proc.stderr
     assert_one_line_error(analyze_cli(tmp_path / "log.mcap", tmp_path), "turntable analysis only", "canopy")
 
+
+
+def test_an_error_names_where_the_bad_value_came_from(tmp_path):
+    (tmp_path / "s.toml").write_text("[row]\nvoxel_m = 0.008\n")
+    with pytest.raises(S.SettingsError, match=r"^--set: \[row\] voxel_m must be a number"):
+        S.gather(str(tmp_path / "s.toml"), ["row.voxel_m=fine"])
+    (tmp_path / "s.toml").write_text("[row]\nvoxel_m = true\n")
+    with pytest.raises(S.SettingsError, match=r"s\.toml: \[row\] voxel_m must be a number"):
+        S.gather(str(tmp_path / "s.toml"), ["row.voxel_m=0.01"])
