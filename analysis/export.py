@@ -111,6 +111,14 @@ def export_log(log: str | Path, out: str | Path, raw: bool = False) -> dict:
     return counts
 
 
+def log_kind(log: str | Path) -> str:
+    """The analysis kind of the log (what `phenorig import --kind` should be told to get it back)."""
+    from .logread import LogReader
+    from .pipeline import detect_kind
+
+    return detect_kind(LogReader(log).info())
+
+
 def _row(message, record: dict, parts: dict, light: dict, decided: dict, out: Path, counts: dict) -> dict:
     seq = message.sequence
     dropped = bool(record.get("dropped")) or any(s not in parts for s in SIDES)
@@ -150,6 +158,8 @@ def main(args) -> int:
     t0 = time.monotonic()
     c = export_log(args.log, args.out, raw=getattr(args, "raw", False))
     dropped = f", {c['dropped']} dropped" if c["dropped"] else ""
+    kind = log_kind(args.log)
     print(f"exported {c['pairs']} pairs{dropped} of {args.log} -> {args.out}/pairs.csv, calibration.json and "
-          f"{c['images']} PNG images, {time.monotonic() - t0:.1f} s")
+          f"{c['images']} PNG images, {time.monotonic() - t0:.1f} s; a {kind} log: import it back with "
+          f"--kind {kind}")
     return 0

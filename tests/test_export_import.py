@@ -116,6 +116,7 @@ def test_export_writes_the_header_calibration_and_lossless_images(logs, tmp_path
     out = tmp_path / "x"
     proc = phenorig("export", str(logs["row"]), str(out))
     assert proc.returncode == 0, proc.stderr
+    assert "import it back with --kind row" in proc.stdout
     assert (out / "pairs.csv").read_text().splitlines()[0] == HEADER
     assert json.loads((out / "calibration.json").read_text()) == json.loads(LogReader(logs["row"]).info().calibration.to_json())
     rows = list(csv.DictReader(open(out / "pairs.csv")))
