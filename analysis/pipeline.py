@@ -101,8 +101,8 @@ class ViewProcessor:
         turntable angle and the calibration's pose."""
         pose = pair.record.get("world_from_left")
         if pose is None:
-            to_plant, (depth_range, sgbm) = rz(-pair.turntable_angle_rad) @ self.world_from_rect, (self.depth_range,
-                                                                                                    self.sgbm)
+            to_plant = rz(-pair.turntable_angle_rad) @ self.world_from_rect
+            depth_range, sgbm = self.depth_range, self.sgbm
         else:
             to_plant = np.reshape(np.asarray(pose, float), (4, 4)) @ self.left_from_rect
             depth_range, sgbm = self._search(to_plant)

@@ -210,3 +210,8 @@ def test_an_error_names_where_the_bad_value_came_from(tmp_path):
     (tmp_path / "s.toml").write_text("[row]\nvoxel_m = true\n")
     with pytest.raises(S.SettingsError, match=r"s\.toml: \[row\] voxel_m must be a number"):
         S.gather(str(tmp_path / "s.toml"), ["row.voxel_m=0.01"])
+
+
+def test_analyze_without_a_log_or_out_is_one_line(tmp_path):
+    assert_one_line_error(phenorig("analyze", str(tmp_path / "x.mcap")), "a LOG and --out DIR are needed")
+    assert_one_line_error(phenorig("analyze", "--out", str(tmp_path / "o")), "a LOG and --out DIR are needed")
