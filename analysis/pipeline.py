@@ -584,7 +584,10 @@ def main(args) -> int:
     workers = getattr(args, "workers", None)
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be at least 1, got {workers}")
-    values = user_settings.gather(getattr(args, "settings", None), getattr(args, "set", None))
+    set_items = list(getattr(args, "set", None) or [])
+    if getattr(args, "keypoints", None):
+        set_items.append(f"row.keypoints={args.keypoints}")
+    values = user_settings.gather(getattr(args, "settings", None), set_items)
     res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=kind, workers=workers, settings_values=values)
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0

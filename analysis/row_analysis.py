@@ -186,6 +186,7 @@ class PlantView:
     stem_line: row.Line3D
     across_m: tuple | None = None  # (nearest, farthest) extent across the row of its points (trimmed), whole views
     top_from_stem_m: float = math.nan  # along the row, from the stem to the top its plant_height was measured at
+    base: tuple = (math.nan, math.nan)  # the stem axis's foot on the ground, (x, y) in the head's frame (m)
 
 
 @dataclass
@@ -615,7 +616,10 @@ class RowPairProcessor:
                     tr["plant_height"] = row.plant_height(top_pts, ground)
                 top_from_stem = abs(float(row.top_point(top_pts, ground)[0]) - x_stem)
             across = row.trimmed_range(P.reshape(-1, 3)[own] @ ground.across(), 5) if whole else None
-            plants.append(PlantView(x_stem, centring, whole, tr, radius, stem, across, top_from_stem))
+            axis = stem_axis(stem, radius, self.origin) if radius else stem
+            foot = stem_point_at(axis, ground, 0.0)
+            plants.append(PlantView(x_stem, centring, whole, tr, radius, stem, across, top_from_stem,
+                                    (float(foot[0]), float(foot[1]))))
         t = _tick(timings, "plant_traits", t)
         leaves = []
         for k, trip, (angle, collar, scores, mid_pix), path in measured:
@@ -936,7 +940,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     if not results:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
     t = time.perf_counter()
-    tracks, measured, sources = select_pass(results, offsets, keypoints.method, settings)
+    camera = info.calibration.world_from_left[:2, 3]
+    tracks, measured, sources = select_pass(results, offsets, keypoints.method, settings, (camera[0], camera[1]))
     _tick(timings, "select", t)
     if not measured:
         raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
@@ -962,12 +967,15 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     return result
 
 
-def select_pass(results: list[PairResult], offsets: list[float], kp_method: str, settings: RowSettings):
+def select_pass(results: list[PairResult], offsets: list[float], kp_method: str, settings: RowSettings,
+                camera: tuple = (0.0, 0.0)):
     """(tracks, trait rows, sources) of a pass's pair results: the plants tracked along the row, then each one's
     traits chosen over its views (also tests/bench/row_reselect.py). ``sources`` says which pair and view each
-    sample's values came from, for the evaluation (``row_truth.truth_of``)."""
+    sample's values came from, for the evaluation (``row_truth.truth_of``). ``camera``: the left camera's (x, y)
+    in the head's frame, where the plants' positions are measured from (at the pass's first pair)."""
     tracks = _track_plants(results, offsets, settings.track_tolerance_m)
-    return (tracks, *_select(results, tracks, kp_method, settings))
+    start = camera[0] + (offsets[0] if offsets else 0.0)
+    return (tracks, *_select(results, tracks, kp_method, settings, offsets, (start, camera[1])))
 
 
 def _track_plants(results: list[PairResult], offsets: list[float], tol: float) -> list[_Track]:
@@ -1018,7 +1026,15 @@ PLANT_METHODS = {
 }
 
 
-def _select(results, tracks, kp_method: str, s: RowSettings):
+POSITION_METHODS = {
+    "along": ("paper 001's plant map: the stem axis's foot on the RANSAC ground, along the travel from the left "
+              "camera at the pass's first pair (each pair placed by its distance_m; median over the plant's views)"),
+    "across": ("horizontal distance of the stem axis's foot from the camera path, across the travel (median over "
+               "the plant's views)"),
+}
+
+
+def _select(results, tracks, kp_method: str, s: RowSettings, offsets=None, start=(0.0, 0.0)):
     """Trait rows per plant and leaf, and where each sample's values came from: a plant's (pair, plant in it,
     the pair and plant its height came from), a leaf's (pair, leaf in it)."""
     measured, sources = [], {}
@@ -1068,6 +1084,11 @@ def _select(results, tracks, kp_method: str, s: RowSettings):
                 unit, method = PLANT_METHODS[trait]
                 measured.append(Trait(name, trait, float(value), unit, method))
             sources[name] = ("plant", i, k, hj, hq)
+            bases = [(results[j].plants[q].base, (offsets or [0.0] * len(results))[j]) for j, q in tr.views]
+            along = float(np.median([b[0] + off for b, off in bases])) - start[0]
+            across = abs(float(np.median([b[1] for b, _ in bases])) - start[1])
+            measured.append(Trait(name, "position_along_row", along, "m", POSITION_METHODS["along"]))
+            measured.append(Trait(name, "position_across_row", across, "m", POSITION_METHODS["across"]))
         for q, grp in enumerate(groups):
             leaf, j = min(grp, key=lambda x: x[0].centring_px)
             lname = f"{name}/leaf_{q:02d}"

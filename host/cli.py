@@ -66,6 +66,9 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
                        help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
+        p.add_argument("--keypoints", default=None, choices=("detector", "annotations"),
+                       help="row leaves' C-M-S keypoints: detected from the images (default), or the simulator's "
+                            "annotations as an oracle (the same as --set row.keypoints=...)")
     elif name == "console":
         p.add_argument("--rig", default="127.0.0.1:7400", help="the rig logger's endpoint HOST[:PORT] (default 127.0.0.1:7400)")
         p.add_argument("--token", default=None, help="token for the rig's endpoint and for the page off loopback "

@@ -3,8 +3,10 @@ at each pair's instant, over several scene seeds, beside the papers' figures; ti
 
 Each seed is a full `phenorig scan --config device/configs/sim-field.toml` (12 pairs, 1280x1024, 0.2 m apart
 at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze`. Environment knobs:
-PHENORIG_BENCH_ROW_SEEDS (how many seeds, default 10), PHENORIG_BENCH_ROW_SEED0 (the first seed, default 0: the scored seeds are 0-9; the analysis's parameters and methods
-are chosen on the tuning seeds 100-109, PHENORIG_BENCH_ROW_SEED0=100), PHENORIG_BENCH_ROW_SIZE (default 1280x1024).
+PHENORIG_BENCH_ROW_SEEDS (how many seeds, default 10), PHENORIG_BENCH_ROW_SEED0 (the first seed, default 300: the
+scored seeds are 300-309, which no choice of method or setting looked at; they are chosen on the tuning seeds 100-119
+and 200-219), PHENORIG_BENCH_ROW_SIZE (default 1280x1024). Leaves are measured with the keypoint detector; the
+annotation oracle's figures (the simulator's keypoints: the 3D stage's upper bound) carry the suffix ``_oracle``.
 The pairs' instants come from the trigger's wall clock, so the truth (and the figures) move a little between runs
 of the same code: compare variants of the analysis on the same recorded logs. PHENORIG_BENCH_ROW_LOGS=DIR keeps each
 seed's log as DIR/seed_<n>.mcap and analyses a log already there again instead of scanning anew (the scan time is
@@ -39,7 +41,10 @@ def fig(name, value, unit, command=CMD, note=None) -> dict:
 
 
 def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | None = None):
-    """(result, (pairs, drops), scan s or NaN when ``log`` already existed, analysis s, height sway)."""
+    """(result, (pairs, drops), scan s or NaN when ``log`` already existed, analysis s, height sway, keypoint
+    scores, the oracle's result)."""
+    from analysis import row_truth
+    from analysis.logread import LogReader
     from analysis.pipeline import analyze
     from analysis.row_analysis import read_pass_records
     from device import config
@@ -62,7 +67,26 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | 
     drops = sum(1 for r in records.values() if r.get("dropped"))
     t1 = time.monotonic()
     result = analyze(log, out / "analysis", rrd=False)
-    return result, (len(records) - drops, drops), scan_s, time.monotonic() - t1, height_sway(log)
+    analysis_s = time.monotonic() - t1
+    keypoints = row_truth.keypoint_scores(log, result.pair_results, LogReader(log).info().calibration)
+    oracle = analyze(log, out / "oracle", rrd=False, settings_values={"row": {"keypoints": "annotations"}})
+    return result, (len(records) - drops, drops), scan_s, analysis_s, height_sway(log), keypoints, oracle
+
+
+def keypoint_figures(counts: dict, pe: list, scored: str) -> list[dict]:
+    """Paper 002's keypoint figures of the detector: recall and precision against the annotated leaves visible in
+    the left image (a detection is a leaf when its C lies within 15 px of the annotation's), and the mean pixel
+    error of C, M and S over the matched ones."""
+    note = f"the triplets leaves were measured from, against the visible annotated leaves; {scored}"
+    out = [fig("row_keypoint_recall", counts.get("matched", 0) / max(counts.get("annotated", 0), 1), "1",
+               note=f"paper 002: 279 of 282; {note}"),
+           fig("row_keypoint_precision", counts.get("matched", 0) / max(counts.get("detections", 0), 1), "1",
+               note=f"paper 002: no false detection; {note}")]
+    total = sum(m for m, _ in pe)
+    for i, (name, paper) in enumerate((("collar", 6.55), ("midrib", 10.41), ("stem", 5.52))):
+        value = sum(m * e[i] for m, e in pe if m) / total if total else float("nan")
+        out.append(fig(f"row_keypoint_pe_px_{name}", value, "px", note=f"paper 002 Table 2: {paper} px; {scored}"))
+    return out
 
 
 def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
@@ -81,19 +105,28 @@ def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
 
 
 def run() -> list[dict]:
-    seed0 = int(os.environ.get("PHENORIG_BENCH_ROW_SEED0", "0"))
+    seed0 = int(os.environ.get("PHENORIG_BENCH_ROW_SEED0", "300"))
     seeds = range(seed0, seed0 + int(os.environ.get("PHENORIG_BENCH_ROW_SEEDS", "10")))
     width, height = (int(v) for v in os.environ.get("PHENORIG_BENCH_ROW_SIZE", "1280x1024").split("x"))
     errs: dict[str, list[float]] = {}
     steps: dict[str, list[float]] = {}
     scan_s, analysis_s, plants, leaves, pairs, drops, sway, chosen = [], [], [], [], [], [], [], []
+    kp_counts: dict[str, int] = {}
+    kp_pe: list = []
+    oracle_errs: dict[str, list] = {}
     keep = os.environ.get("PHENORIG_BENCH_ROW_LOGS")
     if keep:
         Path(keep).mkdir(parents=True, exist_ok=True)
     for seed in seeds:
         with tempfile.TemporaryDirectory() as d:
             log = Path(keep) / f"seed_{seed}.mcap" if keep else None
-            result, (n_pairs, n_drops), ts, ta, sway_seed = scan_and_analyze(seed, width, height, Path(d), log)
+            result, (n_pairs, n_drops), ts, ta, sway_seed, kp, oracle = scan_and_analyze(seed, width, height,
+                                                                                          Path(d), log)
+        for k in ("detections", "annotated", "matched"):
+            kp_counts[k] = kp_counts.get(k, 0) + kp[k]
+        kp_pe.append((kp["matched"], kp["pe_px"]))
+        for r in oracle.truth_rows:
+            oracle_errs.setdefault(r["trait"], []).append((r["measured"], r["truth"]))
         sway.extend(sway_seed)
         at_chosen = result.diagnostics.get("plant_height_truth_at_chosen_pair", {})
         chosen.extend((t.value, at_chosen[t.sample]) for t in result.traits
@@ -109,18 +142,30 @@ def run() -> list[dict]:
         for k, v in result.timings.items():
             steps.setdefault(k, []).extend(v)
     n = len(scan_s)
-    figs = []
+    scored = f"seeds {seed0}-{seed0 + n - 1}"
+    figs = keypoint_figures(kp_counts, kp_pe, scored)
+    for trait, mt in sorted(oracle_errs.items()):
+        m, t = np.array(mt).T
+        if trait == "leaf_angle":
+            figs.append(fig("row_leaf_angle_mae_deg_oracle", np.abs(m - t).mean(), "deg",
+                            note=f"annotation keypoints (the oracle); {scored}"))
+        elif trait in ("node_height", "plant_height"):
+            unit_fig = (f"row_{trait}_mae_m_oracle", np.abs(m - t).mean(), "m") if trait == "node_height" else (
+                f"row_{trait}_mape_oracle", 100 * np.mean(np.abs(m - t) / np.abs(t)), "%")
+            figs.append(fig(*unit_fig, note=f"annotation keypoints (the oracle); {scored}"))
     for trait, mt in sorted(errs.items()):
         m, t = np.array(mt).T
         e = m - t
         if trait == "leaf_angle":
-            figs.append(fig("row_leaf_angle_mae_deg", np.abs(e).mean(), "deg", note=PAPER[trait]))
+            figs.append(fig("row_leaf_angle_mae_deg", np.abs(e).mean(), "deg",
+                            note=f"{PAPER[trait]}; keypoint detector; {scored}"))
             figs.append(fig("row_leaf_angle_bias_deg", e.mean(), "deg"))
         elif trait in ("node_height", "stem_diameter"):
-            figs.append(fig(f"row_{trait}_mae_m", np.abs(e).mean(), "m", note=PAPER[trait]))
+            figs.append(fig(f"row_{trait}_mae_m", np.abs(e).mean(), "m", note=f"{PAPER[trait]}; {scored}"))
             figs.append(fig(f"row_{trait}_bias_m", e.mean(), "m"))
         if trait not in ("leaf_angle",):
-            figs.append(fig(f"row_{trait}_mape", 100 * np.mean(np.abs(e) / np.abs(t)), "%", note=PAPER.get(trait)))
+            figs.append(fig(f"row_{trait}_mape", 100 * np.mean(np.abs(e) / np.abs(t)), "%",
+                            note=f"{PAPER.get(trait) or 'simulator truth'}; {scored}"))
             figs.append(fig(f"row_{trait}_bias_pct", 100 * np.mean(e / np.abs(t)), "%"))
         if len(m) > 2:
             figs.append(fig(f"row_{trait}_pearson_r", np.corrcoef(m, t)[0, 1], "1"))
@@ -133,7 +178,7 @@ def run() -> list[dict]:
     figs.append(fig("row_plant_height_sway_pct", 100 * np.mean(sway), "%",
                     note="true height's mean abs deviation over the pairs that see a plant (wind): the floor of a "
                          "height combined over pairs against the truth at one pair's instant"))
-    figs += [fig("row_seeds", n, "1"), fig("row_first_seed", seed0, "1", note="seeds 0-9 scored, 100-109 for tuning"),
+    figs += [fig("row_seeds", n, "1"), fig("row_first_seed", seed0, "1", note=f"{scored} scored; methods chosen on 100-119 and 200-219"),
              fig("row_pairs_per_pass", np.mean(pairs), "1", note="of 12 triggered"),
              fig("row_drops_per_pass", np.mean(drops), "1", note="pairs the simulated cameras did not deliver in time"),
              fig("row_plants_per_pass", np.mean(plants), "1"),
