@@ -6,7 +6,8 @@ distributed cluster with `--scheduler tcp://HOST:PORT`. The command line
 process alone writes the batch's bookkeeping, so an interruption (Ctrl-C,
 SIGTERM, a killed worker) never leaves half a record. Layout of DIR:
 
-    logs/<name>/           analyze's outputs for one log (traits.csv, truth.csv, cloud.ply)
+    logs/<name>/           analyze's outputs for one log (traits.csv, truth.csv, cloud.ply; damaged.csv,
+                           the pairs a damaged log lost, when analysed with --allow-damaged)
     batch-state/<name>.json  written atomically once the log is finished: the log's path, size and
                            mtime (a changed log is redone) and its trait and truth rows
     results.csv, results.parquet   log,sample,trait,value,unit,method of every finished log
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import glob
 import hashlib
 import json
@@ -45,6 +47,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol.errors import UserError
+
+from .logdamage import DAMAGED_CSV
 
 from .pairpool import (
     WAIT_TURN_S,
@@ -131,7 +135,7 @@ def make_jobs(paths: Iterable[Path]) -> list[LogJob]:
 
 # ---------------------------------------------------------------------------------------------- worker side
 
-def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
+def analyse_one(log: str, out_dir: str, single_thread: bool = True, allow_damaged: bool = False) -> dict:
     """Analyse one log into out_dir and return its record; a failure is a record too (with its one-line reason).
 
     Runs in a pool worker, a Dask worker or in-process. The record holds the rows, so the
@@ -151,7 +155,7 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
     try:
         from analysis.pipeline import analyze
 
-        result = analyze(log, out, rrd=False, workers=1 if single_thread else None)
+        result = analyze(log, out, rrd=False, workers=1 if single_thread else None, allow_damaged=allow_damaged)
     except UserError as e:
         with contextlib.suppress(OSError):
             out.rmdir()  # nothing written: no empty folder left behind
@@ -164,7 +168,12 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True) -> dict:
         return {"ok": False, "reason": reason, "seconds": time.perf_counter() - t0}
     traits = [[str(t.sample), str(t.trait), float(t.value), str(t.unit), str(t.method)] for t in result.traits]
     truth = [_truth_row(r) for r in result.truth_rows]
-    return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs),
+    damaged = out / DAMAGED_CSV
+    lost = []
+    if damaged.is_file():
+        with damaged.open(newline="", encoding="utf-8") as f:
+            lost = list(csv.reader(f))[1:]
+    return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs), "damaged": lost,
             "seconds": time.perf_counter() - t0}
 
 
@@ -257,6 +266,8 @@ def _write_log_tables(out_dir: Path, record: dict) -> None:
         _write_csv(out_dir / "traits.csv", TRAIT_COLUMNS, record["traits"])
     if record["truth"] and not (out_dir / "truth.csv").is_file():
         _write_csv(out_dir / "truth.csv", TRUTH_COLUMNS, record["truth"])
+    if record.get("damaged") and not (out_dir / DAMAGED_CSV).is_file():
+        _write_csv(out_dir / DAMAGED_CSV, ("pair", "reason"), record["damaged"])
 
 
 def _fmt(v) -> str:
@@ -278,9 +289,10 @@ def _write_csv(path: Path, columns: Iterable[str], rows: Iterable[Iterable]) -> 
 Done = Callable[[LogJob, dict], None]
 
 
-def _run_in_process(jobs: list[LogJob], out: Path, done: Done) -> None:
+def _run_in_process(jobs: list[LogJob], out: Path, done: Done, allow_damaged: bool = False) -> None:
     for job in jobs:
-        done(job, analyse_one(str(job.path), str(out / LOGS_DIR / job.name), single_thread=False))
+        done(job, analyse_one(str(job.path), str(out / LOGS_DIR / job.name), single_thread=False,
+                              allow_damaged=allow_damaged))
 
 
 def _run_pool(jobs: list[LogJob], out: Path, workers: int, done: Done, task=None,
@@ -336,7 +348,8 @@ def _pool_round(jobs: list[LogJob], out: Path, workers: int, done: Done, task,
     return sorted(broken, key=lambda j: order[j.name])
 
 
-def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: StopRequest) -> None:
+def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: StopRequest,
+              allow_damaged: bool = False) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -349,7 +362,7 @@ def _run_dask(jobs: list[LogJob], out: Path, address: str, done: Done, stop: Sto
     try:
         run = hashlib.sha1(f"{os.getpid()} {time.time_ns()}".encode()).hexdigest()[:8]
         for j in jobs:
-            fut = client.submit(analyse_one, str(j.path), str(out / LOGS_DIR / j.name),
+            fut = client.submit(analyse_one, str(j.path), str(out / LOGS_DIR / j.name), allow_damaged=allow_damaged,
                                 key=f"phenorig-batch-{run}-{j.name}", pure=False, retries=0)
             futures[fut] = j
         pending = as_completed(list(futures))
@@ -403,8 +416,9 @@ def _say(text: str) -> None:
 
 
 def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, scheduler: str | None = None,
-              echo=_say) -> BatchSummary:
-    """Analyse every log not finished yet, then write the combined tables and plots of all of them."""
+              echo=_say, allow_damaged: bool = False) -> BatchSummary:
+    """Analyse every log not finished yet, then write the combined tables and plots of all of them.
+    A damaged log fails unless ``allow_damaged``; then its lost pairs are in logs/<name>/damaged.csv."""
     t0 = time.monotonic()
     out = Path(out)
     if workers is not None and workers < 1:
@@ -415,13 +429,13 @@ def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, 
     out.mkdir(parents=True, exist_ok=True)
     state = BatchState(out)
     try:
-        return _run(jobs, out, state, workers, scheduler, echo, t0)
+        return _run(jobs, out, state, workers, scheduler, echo, t0, allow_damaged)
     finally:
         state.close()
 
 
 def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, scheduler: str | None, echo,
-         t0: float) -> BatchSummary:
+         t0: float, allow_damaged: bool = False) -> BatchSummary:
     summary = BatchSummary(out, logs=len(jobs))
     records: dict[str, dict] = {}
     failures: dict[str, str] = {}
@@ -452,6 +466,9 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
             summary.analysed += 1
             line = (f"{job.path}: {len(record['traits'])} traits from {record['pairs']} pairs "
                     f"({record['seconds']:.1f} s)")
+            if record.get("damaged"):
+                line += (f"; DAMAGED: {len(record['damaged'])} pairs lost "
+                         f"({out / LOGS_DIR / job.name / DAMAGED_CSV})")
         else:
             failures[job.name] = record["reason"]
             line = f"FAILED: {record['reason']}"
@@ -468,11 +485,12 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
             if not todo:
                 pass
             elif scheduler:
-                _run_dask(todo, out, scheduler, done, stop)
+                _run_dask(todo, out, scheduler, done, stop, allow_damaged)
             elif in_process:
-                _run_in_process(todo, out, done)
+                _run_in_process(todo, out, done, allow_damaged)
             else:
-                _run_pool(todo, out, min(workers, len(todo)), done, stop=stop)
+                task = functools.partial(analyse_one, allow_damaged=True) if allow_damaged else None
+                _run_pool(todo, out, min(workers, len(todo)), done, task=task, stop=stop)
     except KeyboardInterrupt:
         bar.close()
         n = len(records)
@@ -578,5 +596,6 @@ def write_plots(plots_dir: Path, trait_rows: list[list]) -> list[Path]:
 
 def main(args) -> int:
     """`phenorig batch LOGS... --out DIR [--workers N] [--scheduler tcp://HOST:PORT]`"""
-    summary = run_batch(args.logs, args.out, workers=args.workers, scheduler=args.scheduler)
+    summary = run_batch(args.logs, args.out, workers=args.workers, scheduler=args.scheduler,
+                        allow_damaged=getattr(args, "allow_damaged", False))
     return 1 if summary.failures else 0

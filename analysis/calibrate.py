@@ -27,6 +27,7 @@ import numpy as np
 
 from protocol.calibration import CameraIntrinsics, StereoCalibration
 from protocol.errors import UserError
+from protocol.outpath import atomic_write, check_output
 
 MIN_PAIRS = 3
 _TERM = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-7)
@@ -187,9 +188,16 @@ def main(args) -> int:
     board = Board.parse(args.board, args.square)
     if args.log and (args.left or args.right):
         raise CalibrationInputError("give either a LOG or --left and --right folders, not both")
+    out, force = Path(args.out), getattr(args, "force", False)
     if args.log:
+        inputs = [args.log]
+        check_output(out, inputs=inputs, force=force)
         source, pairs = args.log, log_pairs(args.log)
     elif args.left and args.right:
+        from analysis.importer import paired_files
+
+        inputs = [p for pair in paired_files([args.left], [args.right]) for p in pair]
+        check_output(out, inputs=inputs, force=force)
         source, pairs = f"{args.left} / {args.right}", folder_pairs([args.left], [args.right])
     else:
         raise CalibrationInputError("give a LOG with chessboard pairs, or both --left and --right image folders")
@@ -206,9 +214,8 @@ def main(args) -> int:
             calib = StereoCalibration(calib.image_size, calib.left, calib.right, calib.R, calib.T, wfl, height,
                                       calib.extra)
             kept = " (world_from_left / camera_height_m kept from the log's calibration)"
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    calib.save(out)
+    with atomic_write(out, "w", inputs=inputs, force=force) as f:
+        f.write(calib.to_json() + "\n")
     n = len(r.used) + len(r.rejected)
     print(f"pairs: {len(r.used)} of {n} used" + (f", {len(r.rejected)} rejected" if r.rejected else ""))
     for side, cam, rms1 in (("left", calib.left, r.rms_left_px), ("right", calib.right, r.rms_right_px)):

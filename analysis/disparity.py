@@ -59,6 +59,7 @@ colour-guided fill (6) is what keeps the default edge-aware.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -69,6 +70,7 @@ import cv2
 import numpy as np
 
 from protocol.errors import UserError
+from protocol.outpath import atomic_write, check_output
 
 from .stereo import ImageSizeError, SgbmParams, sgbm_disparity
 
@@ -508,11 +510,12 @@ def _edge_filter(disp: np.ndarray, holes: np.ndarray, guide: np.ndarray, s: Disp
 
 # ---------------------------------------------------------------- files and the command line
 
-def write_pfm(path: str | Path, disp: np.ndarray) -> None:
-    """Little-endian single-channel PFM ("Pf", scale -1), rows bottom to top as the format says; NaN kept."""
+def write_pfm(path, disp: np.ndarray) -> None:
+    """Little-endian single-channel PFM ("Pf", scale -1), rows bottom to top as the format says; NaN kept.
+    `path` is a file name or a binary file open for writing."""
     disp = np.asarray(disp, dtype="<f4")
     h, w = disp.shape
-    with open(path, "wb") as f:
+    with contextlib.nullcontext(path) if hasattr(path, "write") else open(path, "wb") as f:
         f.write(f"Pf\n{w} {h}\n-1.0\n".encode("ascii"))
         f.write(np.ascontiguousarray(disp[::-1]).tobytes())
 
@@ -574,6 +577,8 @@ def main(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".pfm", ".npy"):
         raise DisparityFileError(f"{out}: the output must end in .pfm or .npy")
+    inputs, force = (args.left, args.right), getattr(args, "force", False)
+    check_output(out, inputs=inputs, force=force)  # before the matching, which takes seconds
     left, right = read_image(args.left), read_image(args.right)
     if left.shape[:2] != right.shape[:2]:
         raise ImageSizeError(f"{args.left} is {left.shape[1]}x{left.shape[0]} but {args.right} is "
@@ -594,8 +599,8 @@ def main(args) -> int:
     seconds = time.perf_counter() - t0
     disp, matched = res.disparity, float(np.isfinite(res.checked).mean())
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_pfm(out, disp) if out.suffix.lower() == ".pfm" else np.save(out, disp)
+        with atomic_write(out, inputs=inputs, force=force) as f:
+            write_pfm(f, disp) if out.suffix.lower() == ".pfm" else np.save(f, disp)
     except OSError as e:
         raise DisparityFileError(f"{out}: cannot write ({e.strerror})") from None
     valid = float(np.isfinite(disp).mean())

@@ -110,8 +110,12 @@ def _software_version() -> str:
 
 
 def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: str | Path,
-                 kind: str | None = None, calib_source: str = "calibration") -> Path:
+                 kind: str | None = None, calib_source: str = "calibration", *, force: bool = False,
+                 inputs=()) -> Path:
     """Write the pairs as a phenorig log at out; nothing is written under that name on an error.
+
+    out is never one of the images or `inputs` (the calibration file), and replaces an existing
+    log only with `force`.
 
     Log times follow the files: a pair's log time is its left file's modification time, kept
     strictly increasing in the pairs' order (1 ms at least between pairs), so `phenorig info`
@@ -120,9 +124,7 @@ def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: 
     if not pairs:
         raise ImportInputError("no image pairs to import")
     out = Path(out)
-    inputs = {p.resolve() for pair in pairs for p in pair}
-    if out.resolve() in inputs:
-        raise ImportInputError(f"{out}: the output would overwrite one of the input images")
+    inputs = [*inputs, *(p for pair in pairs for p in pair)]
     session = {
         "phenorig": _software_version(), "python": platform.python_version(),
         "log_format": topics.LOG_FORMAT_VERSION, "source": "phenorig import",
@@ -133,7 +135,7 @@ def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: 
         if kind not in KINDS:
             raise ImportInputError(f"unknown kind '{kind}' (known: {', '.join(KINDS)})")
         session["kind"] = kind
-    with LogWriter(out) as log:
+    with LogWriter(out, force=force, inputs=inputs) as log:
         log.metadata(topics.META_SESSION, session)
         t_prev = None
         for seq, (left_path, right_path) in enumerate(pairs, start=1):
@@ -162,7 +164,8 @@ def main(args) -> int:
     calib = StereoCalibration.load(args.calib)
     pairs = paired_files(args.left, args.right)
     kind = getattr(args, "kind", None)
-    out = import_pairs(pairs, calib, args.out, None if kind in (None, "auto") else kind, str(args.calib))
+    out = import_pairs(pairs, calib, args.out, None if kind in (None, "auto") else kind, str(args.calib),
+                       force=getattr(args, "force", False), inputs=[args.calib])
     w, h = calib.image_size
     mb = out.stat().st_size / 1e6
     print(f"wrote {out} ({mb:.1f} MB): {len(pairs)} pairs of {w}x{h} from {pairs[0][0].parent} and "

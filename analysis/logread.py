@@ -3,10 +3,15 @@
 Images and their `/rig/pair` record share the MCAP sequence number (the
 session's pair number, see protocol/topics.py); a pair is yielded when its record arrives and its images are
 freed at once, so memory stays at a few pairs whatever the log's size.
+
+Pairs are read only from chunks that pass their CRC check. Before the first pair the whole log is
+checked (analysis/logdamage.py); a damaged log is a LogDamaged error naming the lost pairs unless
+the reader was made with `allow_damaged`, and then its intact chunks are read, in log-time order.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,14 +19,22 @@ from typing import Iterator
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap.records import Message
 
 from protocol import images, topics
-from protocol.errors import UserError
 from protocol.calibration import CalibrationError, StereoCalibration
+from protocol.errors import UserError
+from protocol.mcapscan import NotMcapError, read_chunk
+
+from .logdamage import LogDamage, check_log
 
 
 class LogError(UserError, RuntimeError):
     """A log that cannot be read or lacks what analysis needs; the message names the file."""
+
+
+class LogDamaged(LogError):
+    """A log with damaged chunks, read without `allow_damaged`; the message names the lost pairs."""
 
 
 @dataclass
@@ -65,10 +78,32 @@ class LogReader:
         **{topics.sim_labels_topic(c): (c, "labels") for c in ("left", "right")},
     }
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, allow_damaged: bool = False):
         self.path = Path(path)
+        self.allow_damaged = allow_damaged
+        self._damage: LogDamage | None = None
+        if self.path.is_dir():
+            raise LogError(f"{self.path}: is a folder, not a log file")
         if not self.path.is_file():
             raise LogError(f"{self.path}: no such log file")
+
+    def damage(self) -> LogDamage:
+        """The log checked chunk by chunk (once per reader): its damage and the pairs it cost."""
+        if self._damage is None:
+            try:
+                self._damage = check_log(self.path)
+            except NotMcapError as e:
+                raise LogError(str(e)) from None
+            except OSError as e:
+                raise LogError(f"{self.path}: cannot read ({e.strerror})") from None
+        return self._damage
+
+    def check(self) -> LogDamage:
+        """damage(), raising LogDamaged for a damaged log unless the reader allows it."""
+        damage = self.damage()
+        if damage.damaged and not self.allow_damaged:
+            raise LogDamaged(damage.describe())
+        return damage
 
     def _fail(self, e: Exception) -> LogError:
         if isinstance(e, LogError):
@@ -103,25 +138,45 @@ class LogReader:
 
     def pairs(self) -> Iterator[StereoPair]:
         wanted = [*self.IMAGE_TOPICS, *self.TRUTH_TOPICS, topics.PAIR]
+        state = self.check().state
         pending: dict[int, dict] = {}
         try:
-            with open(self.path, "rb") as f:
-                reader = make_reader(f)
-                for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
-                    seq = message.sequence
-                    if channel.topic == topics.PAIR:
-                        record = json.loads(message.data)
-                        parts = pending.pop(seq, {})
-                        if record.get("dropped") or ("left", None) not in parts or ("right", None) not in parts:
-                            continue
-                        truth = {f"{c}_{k}": v for (c, k), v in parts.items() if k is not None}
-                        yield StereoPair(seq, record.get("view", 0),
-                                         float(record.get("turntable_angle_rad", 0.0)),
-                                         parts[("left", None)], parts[("right", None)], truth)
+            for schema, channel, message in self._messages(state, wanted):
+                seq = message.sequence
+                if channel.topic == topics.PAIR:
+                    record = json.loads(message.data)
+                    parts = pending.pop(seq, {})
+                    if record.get("dropped") or ("left", None) not in parts or ("right", None) not in parts:
                         continue
-                    cam, kind = self.IMAGE_TOPICS.get(channel.topic) or self.TRUTH_TOPICS[channel.topic]
-                    pending.setdefault(seq, {})[(cam, kind)] = _decode(schema, channel, message)
+                    truth = {f"{c}_{k}": v for (c, k), v in parts.items() if k is not None}
+                    yield StereoPair(seq, record.get("view", 0),
+                                     float(record.get("turntable_angle_rad", 0.0)),
+                                     parts[("left", None)], parts[("right", None)], truth)
+                    continue
+                cam, kind = self.IMAGE_TOPICS.get(channel.topic) or self.TRUTH_TOPICS[channel.topic]
+                pending.setdefault(seq, {})[(cam, kind)] = _decode(schema, channel, message)
         except LogError:
             raise
         except Exception as e:
             raise self._fail(e) from None
+
+    def _messages(self, state, wanted: list[str]):
+        """(schema, channel, message) of the wanted topics from the intact chunks, in log-time order:
+        a chunk's messages wait in a heap until no later chunk can hold an earlier one."""
+        ids = {cid for cid, ch in state.channels.items() if ch.topic in wanted}
+        chunks = sorted((c for c in state.chunks if c[3] & ids), key=lambda c: (c[1], c[0]))
+        heap: list = []
+        with open(self.path, "rb") as f:
+            for offset, start_ns, _, _ in chunks:
+                while heap and heap[0][0] <= start_ns:
+                    yield self._entry(state, heapq.heappop(heap)[3])
+                for k, rec in enumerate(read_chunk(f, offset)):
+                    if isinstance(rec, Message) and rec.channel_id in ids:
+                        heapq.heappush(heap, (rec.log_time, offset, k, rec))
+            while heap:
+                yield self._entry(state, heapq.heappop(heap)[3])
+
+    @staticmethod
+    def _entry(state, message: Message):
+        channel = state.channels[message.channel_id]
+        return state.schemas.get(channel.schema_id), channel, message

@@ -15,6 +15,7 @@ traits. Other kinds of log go to their own module through KINDS.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +25,11 @@ from scipy.spatial import cKDTree
 
 from protocol import labels as L
 from protocol.errors import UserError
+from protocol.outpath import check_output
 
 from . import cloud, segment, traits
-from .logread import LogError, LogReader, StereoPair
+from .logdamage import DAMAGED_CSV
+from .logread import LogDamaged, LogError, LogReader, StereoPair
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 
@@ -349,17 +352,27 @@ def detect_kind(info) -> str:
 
 
 def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None = None, rrd: bool = True,
-            kind: str = "auto", workers: int | None = None) -> Result:
+            kind: str = "auto", workers: int | None = None, allow_damaged: bool = False) -> Result:
     """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth).
 
     ``workers``: processes for the kinds whose pairs are analysed one by one (canopy, row, seedling;
-    analysis.pairpool), default every core; 1 keeps everything in this process (batch's workers)."""
+    analysis.pairpool), default every core; 1 keeps everything in this process (batch's workers).
+    A log with damaged chunks is a LogDamaged error naming the lost pairs, unless ``allow_damaged``:
+    then its intact pairs are analysed and the lost ones listed in OUT/damaged.csv."""
     import importlib
 
-    reader = LogReader(log)
+    reader = LogReader(log, allow_damaged=allow_damaged)
     info = reader.info()
+    try:
+        damage = reader.check()
+    except LogDamaged as e:
+        raise LogDamaged(f"{e}; --allow-damaged analyses the intact pairs") from None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if damage.damaged:
+        damage.write_csv(out)
+    elif (out / DAMAGED_CSV).is_file():
+        (out / DAMAGED_CSV).unlink()  # an earlier analysis's, of a log since mended
     kind = detect_kind(info) if kind == "auto" else kind
     if kind not in KINDS:
         raise LogError(f"{reader.path}: unknown analysis kind '{kind}' (known: {', '.join(KINDS)})")
@@ -519,11 +532,25 @@ def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict,
     return out
 
 
+OUTPUT_FILES = ("traits.csv", "truth.csv", "cloud.ply", "analysis.rrd", DAMAGED_CSV)
+
+
 def main(args) -> int:
-    """`phenorig analyze LOG --out DIR`"""
+    """`phenorig analyze LOG --out DIR [--force] [--allow-damaged]`"""
     workers = getattr(args, "workers", None)
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be at least 1, got {workers}")
-    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"), workers=workers)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: is a file, not a folder; --out names the folder the analysis writes into")
+    for name in OUTPUT_FILES:  # an earlier analysis is replaced only when asked; a FIFO or device never
+        check_output(out / name, inputs=[args.log], force=getattr(args, "force", False))
+    allow = getattr(args, "allow_damaged", False)
+    res = analyze(args.log, out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"), workers=workers,
+                  allow_damaged=allow)
+    if allow and (out / DAMAGED_CSV).is_file():
+        lost = len((out / DAMAGED_CSV).read_text(encoding="utf-8").splitlines()) - 1
+        print(f"phenorig analyze: warning: {args.log} is damaged: {lost} pairs lost, listed in {out / DAMAGED_CSV}",
+              file=sys.stderr)
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0

@@ -270,9 +270,11 @@ def parse(text: str, source: str = "config") -> RigConfig:
 
 def load(path: str | Path) -> RigConfig:
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start} is {e.object[e.start]:#04x})") from None
     return parse(text, str(path))
 
 

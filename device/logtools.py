@@ -1,134 +1,34 @@
-"""`phenorig info LOG` and `phenorig recover IN OUT`: summarise a log, rescue a truncated one.
+"""`phenorig info LOG` and `phenorig recover IN OUT`: summarise a log, rescue a truncated or damaged one.
 
-Both read the file record by record from the start (never through the summary at the end, which a
-crash never wrote), check each record's length against the bytes that are there and each chunk's
-CRC, and stop at the first damaged record: everything before it is trusted, the rest is the
-damaged tail. The recorder closes a chunk at least every half second (device/recorder.py), so a
-killed recording loses at most that.
+Both read the file record by record from the start through protocol/mcapscan.py: each record's
+length is checked against the bytes that are there and each chunk against its CRC, and reading
+resumes at the next intact chunk after any damage. The recorder closes a chunk at least every half
+second (device/recorder.py), so a killed recording loses at most that, and a damaged chunk loses
+only its own messages.
 """
 
 from __future__ import annotations
 
-import io
 import json
-import struct
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.records import (
-    Attachment,
-    AttachmentIndex,
-    Channel,
-    Chunk,
-    ChunkIndex,
-    DataEnd,
-    Footer,
-    Header,
-    Message,
-    MessageIndex,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from protocol import topics
 from protocol.errors import UserError
+from protocol.mcapscan import NotMcapError, ScanState, read_records
+from protocol.outpath import check_output, commit, temp_beside
 
-MAGIC = b"\x89MCAP0\r\n"
-_READERS = {
-    Opcode.HEADER: Header.read, Opcode.FOOTER: Footer.read, Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read,
-    Opcode.CHUNK: Chunk.read, Opcode.MESSAGE_INDEX: MessageIndex.read, Opcode.CHUNK_INDEX: ChunkIndex.read,
-    Opcode.ATTACHMENT: Attachment.read, Opcode.ATTACHMENT_INDEX: AttachmentIndex.read,
-    Opcode.STATISTICS: Statistics.read, Opcode.METADATA: Metadata.read, Opcode.METADATA_INDEX: MetadataIndex.read,
-    Opcode.SUMMARY_OFFSET: SummaryOffset.read, Opcode.DATA_END: DataEnd.read,
-}
 MAX_FAULTS_SHOWN = 5
+MAX_DAMAGES_SHOWN = 5
+
+__all__ = ["NotMcapError", "ScanState", "read_records", "summarise", "recover"]
 
 
 class LogToolError(UserError):
     """A file the log tools cannot work on; the one-line message names it."""
-
-
-class NotMcapError(LogToolError):
-    """The file is missing, empty or not an MCAP file."""
-
-
-@dataclass
-class ScanState:
-    """How far a record-by-record read got."""
-    size: int = 0
-    good_bytes: int = 0  # bytes up to the end of the last intact record
-    complete: bool = False  # footer and closing magic found
-    damage: str = ""  # why reading stopped early ("" when complete)
-
-
-def _open(path: Path):
-    if not path.is_file():
-        raise NotMcapError(f"{path}: no such log file")
-    f = open(path, "rb")  # noqa: SIM115 - returned to the caller, who closes it
-    if f.read(len(MAGIC)) != MAGIC:
-        f.close()
-        raise NotMcapError(f"{path}: not an MCAP file (no MCAP magic at the start)")
-    return f
-
-
-def read_records(path: str | Path, state: ScanState) -> Iterator[object]:
-    """Every intact record in file order, chunks opened into their schemas, channels and messages.
-
-    Stops quietly at the first record that is cut short, fails to parse or whose chunk fails its
-    CRC; `state` then says where and why.
-    """
-    path = Path(path)
-    f = _open(path)
-    with f:
-        state.size = path.stat().st_size
-        pos = state.good_bytes = len(MAGIC)
-        while True:
-            head = f.read(9)
-            if len(head) < 9:
-                state.damage = "the file ends inside a record header" if head else "the file ends without a footer"
-                return
-            opcode, length = struct.unpack("<BQ", head)
-            if length > state.size - pos - 9:
-                state.damage = f"a record at byte {pos} is cut short ({length} bytes announced)"
-                return
-            body = f.read(length)
-            try:
-                record = _parse(opcode, body, length)
-                parts = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
-            except Exception as e:  # noqa: BLE001 - mcap raises many types for one cause: damaged bytes
-                state.damage = f"a damaged record at byte {pos} ({type(e).__name__}: {e})"
-                return
-            pos += 9 + length
-            state.good_bytes = pos
-            for part in parts:
-                if part is not None:
-                    yield part
-            if isinstance(record, Footer):
-                if f.read(len(MAGIC)) == MAGIC:
-                    state.good_bytes = pos + len(MAGIC)
-                    state.complete = True
-                else:
-                    state.damage = "the closing magic after the footer is missing"
-                return
-
-
-def _parse(opcode: int, body: bytes, length: int):
-    reader = _READERS.get(opcode)
-    if opcode == Opcode.MESSAGE:
-        return Message.read(ReadDataStream(io.BytesIO(body)), length)
-    if reader is None:
-        if opcode == 0 or opcode > 0x7F:
-            raise ValueError(f"invalid opcode {opcode:#x}")
-        return None  # a record type from a newer format: skip it, as the spec says
-    return reader(ReadDataStream(io.BytesIO(body)))
 
 
 @dataclass
@@ -216,10 +116,21 @@ def _json(data: bytes) -> dict:
     return value if isinstance(value, dict) else {}
 
 
+def describe_state(state: ScanState) -> str:
+    """complete, or TRUNCATED / DAMAGED with what and how much."""
+    if state.intact:
+        return "complete"
+    shown = [d.reason for d in state.damages if d.end > d.offset or d.reason.startswith("truncated")]
+    shown = shown or [d.reason for d in state.damages]
+    more = f"; and {len(shown) - MAX_DAMAGES_SHOWN} more" if len(shown) > MAX_DAMAGES_SHOWN else ""
+    lost = [d.lost_messages for d in state.damages if d.end > d.offset]
+    counted = f", {sum(lost)} messages lost" if lost and None not in lost else ""
+    return (f"{'DAMAGED' if state.complete else 'TRUNCATED'} ({'; '.join(shown[:MAX_DAMAGES_SHOWN])}{more}; "
+            f"{state.good_bytes} of {state.size} bytes readable{counted})")
+
+
 def format_summary(s: LogSummary) -> str:
-    lines = [f"{s.path}: {s.state.size / 1e6:.1f} MB, "
-             + ("complete" if s.state.complete else
-                f"TRUNCATED ({s.state.damage}; {s.state.good_bytes} of {s.state.size} bytes readable)")]
+    lines = [f"{s.path}: {s.state.size / 1e6:.1f} MB, {describe_state(s.state)}"]
     lines.append(f"duration {s.duration_s:.2f} s, {s.messages} messages")
     lines.append(f"pairs: {s.complete_pairs} complete, {s.pairs_dropped} dropped by the rig, "
                  f"{s.recorder_drops} messages dropped by the recorder")
@@ -239,10 +150,10 @@ def format_summary(s: LogSummary) -> str:
 
 
 def info_main(args) -> int:
-    """`phenorig info LOG`: prints the summary; exit code 0 for a complete log, 1 for a truncated one."""
+    """`phenorig info LOG`: prints the summary; exit code 0 for a complete log, 1 for a truncated or damaged one."""
     s = summarise(args.log)
     print(format_summary(s))
-    return 0 if s.state.complete else 1
+    return 0 if s.state.intact else 1
 
 
 @dataclass
@@ -257,24 +168,27 @@ class RecoverResult:
     metadata: int = 0
     attachments: int = 0
 
+    orphans: int = 0  # intact messages whose channel record was lost with a damaged chunk
+
     @property
     def bytes_dropped(self) -> int:
         return self.state.size - self.state.good_bytes
 
     def describe(self) -> str:
         span = 0.0 if self.start_ns is None else (self.end_ns - self.start_ns) / 1e9
-        how = "was complete" if self.state.complete else f"was truncated: {self.state.damage}"
+        how = "was complete" if self.state.intact else f"was {describe_state(self.state)}"
+        orphans = f", {self.orphans} messages whose channel record was lost" if self.orphans else ""
         return (f"{self.input} {how}; wrote {self.output}: kept {self.messages} messages, {self.pairs} pairs, "
                 f"{span:.2f} s, {self.metadata} metadata and {self.attachments} attachments; "
-                f"{self.bytes_dropped} bytes of damaged tail dropped")
+                f"dropped {self.bytes_dropped} damaged bytes{orphans}")
 
 
-def recover(input: str | Path, output: str | Path) -> RecoverResult:
+def recover(input: str | Path, output: str | Path, force: bool = False) -> RecoverResult:
     """Copy every intact message, schema, channel, metadata and attachment of `input` into a new,
-    complete MCAP `output` (LZ4 chunks), dropping the damaged tail."""
+    complete MCAP `output` (LZ4 chunks), dropping what is damaged. `output` is never `input`, never
+    a folder, FIFO or device, and an existing file only with `force`; it appears only when complete."""
     input, output = Path(input), Path(output)
-    if output.exists() and input.exists() and output.resolve() == input.resolve():
-        raise LogToolError(f"{output}: the output must be a new file, not the log being recovered")
+    check_output(output, inputs=[input], force=force)
     result = RecoverResult(input, output, ScanState())
     records = read_records(input, result.state)
     first = next(records, None)  # raises NotMcapError before the output is created
@@ -286,45 +200,51 @@ def recover(input: str | Path, output: str | Path) -> RecoverResult:
     image_topics = {topics.image_topic(c): c for c in image_seqs}
     topic_of: dict[int, str] = {}
     pair_seqs: list[int] = []
-    tmp = output.with_name(output.name + ".part")
-    with open(tmp, "wb") as f:
-        writer = Writer(f, chunk_size=8 * 1024 * 1024, compression=CompressionType.LZ4)
-        writer.start(profile="", library="phenorig recover")
-        for rec in _chain(first, records):
-            if isinstance(rec, Schema):
-                if rec.id not in schemas:
-                    schemas[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                if rec.id not in channels:
-                    channels[rec.id] = writer.register_channel(rec.topic, rec.message_encoding,
-                                                               schemas.get(rec.schema_id, 0), dict(rec.metadata))
-                    topic_of[rec.id] = rec.topic
-            elif isinstance(rec, Message):
-                if rec.channel_id not in channels:
-                    continue  # its channel record was in the damaged part
-                writer.add_message(channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                result.messages += 1
-                result.start_ns = rec.log_time if result.start_ns is None else min(result.start_ns, rec.log_time)
-                result.end_ns = rec.log_time if result.end_ns is None else max(result.end_ns, rec.log_time)
-                topic = topic_of[rec.channel_id]
-                if topic in image_topics:
-                    image_seqs[image_topics[topic]].add(rec.sequence)
-                elif topic == topics.PAIR and not _json(rec.data).get("dropped"):
-                    pair_seqs.append(rec.sequence)
-            elif isinstance(rec, Metadata):
-                key = (rec.name, tuple(sorted(rec.metadata.items())))
-                if key not in seen_meta:  # rotated files repeat it; a recovered file needs it once
-                    seen_meta.add(key)
-                    writer.add_metadata(rec.name, dict(rec.metadata))
-                    result.metadata += 1
-            elif isinstance(rec, Attachment):
-                key = (rec.name, rec.data)
-                if key not in seen_attach:
-                    seen_attach.add(key)
-                    writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-                    result.attachments += 1
-        writer.finish()
-    tmp.replace(output)
+    tmp = temp_beside(output)
+    try:
+        with open(tmp, "xb") as f:
+            writer = Writer(f, chunk_size=8 * 1024 * 1024, compression=CompressionType.LZ4)
+            writer.start(profile="", library="phenorig recover")
+            for rec in _chain(first, records):
+                if isinstance(rec, Schema):
+                    if rec.id not in schemas:
+                        schemas[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel):
+                    if rec.id not in channels:
+                        channels[rec.id] = writer.register_channel(rec.topic, rec.message_encoding,
+                                                                   schemas.get(rec.schema_id, 0), dict(rec.metadata))
+                        topic_of[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    if rec.channel_id not in channels:
+                        result.orphans += 1
+                        continue
+                    writer.add_message(channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
+                                       rec.sequence)
+                    result.messages += 1
+                    result.start_ns = rec.log_time if result.start_ns is None else min(result.start_ns, rec.log_time)
+                    result.end_ns = rec.log_time if result.end_ns is None else max(result.end_ns, rec.log_time)
+                    topic = topic_of[rec.channel_id]
+                    if topic in image_topics:
+                        image_seqs[image_topics[topic]].add(rec.sequence)
+                    elif topic == topics.PAIR and not _json(rec.data).get("dropped"):
+                        pair_seqs.append(rec.sequence)
+                elif isinstance(rec, Metadata):
+                    key = (rec.name, tuple(sorted(rec.metadata.items())))
+                    if key not in seen_meta:  # rotated files repeat it; a recovered file needs it once
+                        seen_meta.add(key)
+                        writer.add_metadata(rec.name, dict(rec.metadata))
+                        result.metadata += 1
+                elif isinstance(rec, Attachment):
+                    key = (rec.name, rec.data)
+                    if key not in seen_attach:
+                        seen_attach.add(key)
+                        writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                        result.attachments += 1
+            writer.finish()
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    commit(tmp, output, inputs=[input], force=force)
     result.pairs = sum(1 for s in pair_seqs if s in image_seqs["left"] and s in image_seqs["right"])
     return result
 
@@ -337,6 +257,6 @@ def _chain(first, rest):
 
 def recover_main(args) -> int:
     """`phenorig recover IN OUT`: prints what was kept; exit code 0."""
-    result = recover(args.input, args.output)
+    result = recover(args.input, args.output, force=getattr(args, "force", False))
     print(result.describe())
     return 0

@@ -9,6 +9,7 @@ becomes a drop record, never a wrong pair.
 
 from __future__ import annotations
 
+import glob
 import json
 import platform
 import threading
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol import topics
+from protocol.outpath import check_output
 
 from . import __version__
 from .acquisition.engine import AcquisitionEngine
@@ -110,11 +112,22 @@ def main(args) -> int:
     from .config import load
 
     cfg = load(args.config)
+    check_scan_output(args.out, cfg, getattr(args, "force", False))
     with Rig(cfg) as rig:
         s = run_scan(rig, args.out, progress=_print_progress, install_signals=True)
     print(f"wrote {s.path}: {s.mode}, {s.pairs} pairs, {s.drops} drops in {s.seconds:.1f} s "
           f"({s.status.get('duplicates', 0)} duplicate, {s.status.get('late', 0)} late frames)")
     return 0 if s.drops == 0 else 1
+
+
+def check_scan_output(out: str | Path, cfg: RigConfig, force: bool) -> None:
+    """Refuse an output that is the config or its calibration, not a regular file, or (without
+    force) an earlier recording: the name itself or, when the config rotates files, NAME-0001.mcap, ..."""
+    out = Path(out)
+    inputs = [cfg.source, *filter(None, [cfg.calibration_path()])]
+    pattern = f"{glob.escape(out.stem)}-[0-9][0-9][0-9][0-9]{glob.escape(out.suffix or '.mcap')}"
+    for path in [out, *sorted(out.parent.glob(pattern))]:
+        check_output(path, inputs=inputs, force=force)
 
 
 def _print_progress(i: int, n: int, angle: float, ok: bool) -> None:

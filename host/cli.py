@@ -41,6 +41,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "scan":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
         p.add_argument("--out", required=True, help="MCAP log to write")
+        p.add_argument("--force", action="store_true", help="replace an existing log")
     elif name == "doctor":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
     elif name == "info":
@@ -48,6 +49,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "recover":
         p.add_argument("input", help="truncated or damaged MCAP log")
         p.add_argument("output", help="new MCAP log to write")
+        p.add_argument("--force", action="store_true", help="replace an existing file")
     elif name == "logger":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
         p.add_argument("--bind", default="127.0.0.1:7400", help="control endpoint HOST:PORT (default 127.0.0.1:7400)")
@@ -62,6 +64,9 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
                        help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
+        p.add_argument("--force", action="store_true", help="replace an existing analysis in the output folder")
+        p.add_argument("--allow-damaged", action="store_true",
+                       help="analyse what is intact of a damaged log (lost pairs listed in damaged.csv)")
     elif name == "console":
         p.add_argument("--rig", default="127.0.0.1:7400", help="the rig logger's endpoint HOST[:PORT] (default 127.0.0.1:7400)")
         p.add_argument("--token", default=None, help="token for the rig's endpoint and for the page off loopback "
@@ -71,6 +76,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "view":
         p.add_argument("log", help="MCAP log")
         p.add_argument("--save", default=None, help="write the recording to this .rrd instead of opening a viewer")
+        p.add_argument("--force", action="store_true", help="replace an existing recording")
     elif name == "calibrate":
         p.add_argument("log", nargs="?", help="MCAP log with chessboard pairs")
         p.add_argument("--left", default=None, help="folder (or glob) of left chessboard images")
@@ -78,6 +84,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
         p.add_argument("--square", type=float, default=0.0254, help="square side in metres (default 0.0254)")
         p.add_argument("--out", required=True, help="calibration JSON to write")
+        p.add_argument("--force", action="store_true", help="replace an existing calibration")
     elif name == "import":
         p.add_argument("--left", required=True, nargs="+", help="left images (files, folders or globs)")
         p.add_argument("--right", required=True, nargs="+", help="right images, in the same order")
@@ -85,10 +92,12 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", required=True, help="MCAP log to write")
         p.add_argument("--kind", default=None, choices=("auto", "turntable", "canopy", "row", "seedling"),
                        help="what the images show, stored for `phenorig analyze` (default: unset, analysis decides)")
+        p.add_argument("--force", action="store_true", help="replace an existing log")
     elif name == "disparity":
         p.add_argument("left", help="rectified left image")
         p.add_argument("right", help="rectified right image")
         p.add_argument("--out", required=True, help="disparity to write (.pfm or .npy)")
+        p.add_argument("--force", action="store_true", help="replace an existing file")
         p.add_argument("--min-disparity", type=int, default=0, help="smallest disparity searched (px)")
         p.add_argument("--num-disparities", type=int, default=None,
                        help="disparities searched, a multiple of 16 (default: a quarter of the width, rounded up)")
@@ -105,6 +114,8 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", required=True, help="output folder: one subfolder per log and the combined table")
         p.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per core)")
         p.add_argument("--scheduler", default=None, help="a Dask distributed scheduler, tcp://HOST:PORT")
+        p.add_argument("--allow-damaged", action="store_true",
+                       help="analyse what is intact of damaged logs (lost pairs in each log's damaged.csv)")
 
 
 def build_parser() -> argparse.ArgumentParser:

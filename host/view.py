@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 
 from protocol import images, topics
 from protocol.errors import UserError
+from protocol.outpath import check_output, commit, temp_beside
 
 from .live import LIVE_WIDTH, LiveRecording
 
@@ -127,12 +128,14 @@ def main(args) -> int:
     path = Path(args.log)
     if not path.is_file():
         raise ViewError(f"{path}: no such log file")
-    url = None
+    url = tmp = None
     if args.save:
-        save = Path(args.save)
-        if save.is_dir() or not save.parent.is_dir():
-            raise UserError(f"{save}: cannot write the recording there ({'a folder' if save.is_dir() else 'no such folder'})")
-        live = LiveRecording.to_file(args.save)
+        save, force = Path(args.save), getattr(args, "force", False)
+        if not save.parent.is_dir():
+            raise UserError(f"{save}: cannot write the recording there (no such folder)")
+        save = check_output(save, inputs=[path], force=force)
+        tmp = temp_beside(save)
+        live = LiveRecording.to_file(tmp)
     elif os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
         live = LiveRecording.spawn_viewer()
     else:  # no display (a rig computer, a container): rerun's web viewer on loopback, until Ctrl-C
@@ -145,6 +148,12 @@ def main(args) -> int:
             print("(rerun's web viewer, on this machine only; Ctrl-C to stop)", flush=True)
             while True:
                 time.sleep(3600)
-    finally:
+    except BaseException:
         live.close()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        raise
+    live.close()
+    if tmp is not None:
+        commit(tmp, save, inputs=[path], force=force)
     return 0

@@ -73,7 +73,7 @@ class StereoCalibration:
         return json.dumps(self.to_dict(), indent=2)
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(self.to_json() + "\n")
+        Path(path).write_text(self.to_json() + "\n", encoding="utf-8")
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "calibration") -> "StereoCalibration":
@@ -129,9 +129,11 @@ class StereoCalibration:
     @classmethod
     def load(cls, path: str | Path) -> "StereoCalibration":
         try:
-            text = Path(path).read_text()
+            text = Path(path).read_text(encoding="utf-8")
         except OSError as e:
             raise CalibrationError(f"{path}: cannot read ({e.strerror})") from None
+        except UnicodeDecodeError as e:
+            raise CalibrationError(f"{path}: not UTF-8 text (byte {e.start} is {e.object[e.start]:#04x})") from None
         return cls.loads(text, str(path))
 
 

@@ -7,13 +7,14 @@ Schema from protocol/topics.py for rig records), one channel per topic, LZ4 chun
 metadata and the ``calibration.json`` attachment. analysis.logread.LogReader and `phenorig info`
 read both alike.
 
-A log is written to ``NAME.partial`` and renamed to NAME only by a clean ``close()``, so a failed
-import never leaves a half log under the name asked for, nor clobbers an existing one.
+A log is written to a hidden temporary file beside NAME and renamed to NAME only by a clean
+``close()``, so a failed import never leaves a half log under the name asked for; NAME is checked
+as every command's output is (protocol/outpath.py): never an input, never a folder, FIFO or device,
+an existing file only with ``force``.
 """
 
 from __future__ import annotations
 
-import errno
 import os
 import time
 from pathlib import Path
@@ -25,6 +26,7 @@ from mcap_protobuf.schema import register_schema
 
 from . import images, topics
 from .calibration import StereoCalibration
+from .outpath import check_output, commit, temp_beside
 
 MiB = 1024 * 1024
 
@@ -32,13 +34,13 @@ MiB = 1024 * 1024
 class LogWriter:
     """Synchronous MCAP log writer with phenorig's channel layout; use as a context manager."""
 
-    def __init__(self, path: str | Path, chunk_size: int = 8 * MiB, compression: str = "lz4"):
+    def __init__(self, path: str | Path, chunk_size: int = 8 * MiB, compression: str = "lz4", *,
+                 force: bool = False, inputs=()):
         self.path = Path(path)
-        self.partial = self.path.with_name(self.path.name + ".partial")
-        if self.path.is_dir():
-            raise IsADirectoryError(errno.EISDIR, "is a folder, not a log file name", str(self.path))
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.partial, "wb")  # noqa: SIM115 - closed in close()/abort()
+        self._inputs, self._force = list(inputs), force
+        self._target = check_output(self.path, inputs=self._inputs, force=force)
+        self.partial = temp_beside(self._target)
+        self._file = open(self.partial, "xb")  # noqa: SIM115 - closed in close()/abort()
         comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
         self._writer.start(profile="", library="phenorig")
@@ -103,7 +105,7 @@ class LogWriter:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
-        os.replace(self.partial, self.path)
+        commit(self.partial, self._target, inputs=self._inputs, force=self._force)
         return self.path
 
     def abort(self) -> None:

@@ -101,10 +101,10 @@ def test_wrong_image_size_is_one_line_and_writes_nothing(archive):
     root, _ = archive
     (root / "log.mcap").write_bytes(b"an older log that must survive")
     cv2.imwrite(str(root / "right" / "img7.png"), np.zeros((50, 70, 3), np.uint8))
-    proc = run_import(root)
+    proc = run_import(root, "--force")  # even when asked to replace it, a failed import leaves it as it was
     assert_one_line_error(proc, "img7.png", "70x50", "64x48", "calib.json")
     assert (root / "log.mcap").read_bytes() == b"an older log that must survive"
-    assert not list(root.glob("*.partial"))
+    assert sorted(p.name for p in root.iterdir()) == ["calib.json", "left", "log.mcap", "right"]
 
 
 def test_unequal_counts_are_one_line(archive):
