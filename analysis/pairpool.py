@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
@@ -81,10 +82,11 @@ def die_with_parent() -> None:
         os._exit(1)
 
 
-def _start(factory: Callable, args: tuple) -> None:
+def _start(factory: Callable, args: tuple, ready) -> None:
     global _job
     init_worker()
     _job = factory(*args)
+    ready.set()
 
 
 def _run(pair):
@@ -97,12 +99,30 @@ class WorkerDied(UserError):
     for the operator, who can rerun in one process to see the cause."""
 
 
+START_TIMEOUT_S = 120.0  # no worker ready (its analyser built) by then: the pool cannot start
+
+
+class _Startup:
+    """Whether any worker has built its analyser; WorkerDied if none has by the deadline (a worker that
+    hangs while starting never breaks the pool, so nothing else would end the wait)."""
+
+    def __init__(self, ctx, timeout_s: float):
+        self.ready, self.timeout_s = ctx.Event(), timeout_s
+        self.deadline = time.monotonic() + timeout_s
+
+    def check(self) -> None:
+        if not self.ready.is_set() and time.monotonic() > self.deadline:
+            raise WorkerDied(f"no worker process could start its analyser within {self.timeout_s:g} s; rerun "
+                             "with --workers 1 to see why")
+
+
 def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int | None,
-                   timings: dict) -> Iterator[tuple[object, object]]:
+                   timings: dict, start_timeout_s: float | None = None) -> Iterator[tuple[object, object]]:
     """(pair, factory(*args)(pair, step_timings)) for each pair, in order; step timings merged into ``timings``.
 
     ``factory`` and its ``args`` must pickle (a module-level class or function). With ``workers``
     1 (or None on a one-core machine), or a single pair, everything runs in this process, without a pool.
+    No worker started within ``start_timeout_s`` (default START_TIMEOUT_S) is a WorkerDied error.
     """
     workers = cores() if workers is None else workers
     pairs = iter(pairs)
@@ -115,21 +135,22 @@ def analysed_pairs(factory: Callable, args: tuple, pairs: Iterable, workers: int
         return
     # The pool's own calls run under deferred_interrupts (which says why); the yields, and reading the pairs, do not:
     # a signal there reaches the caller as it would without a pool.
+    ctx = multiprocessing.get_context("spawn")
     with deferred_interrupts():
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
-                                   initargs=(factory, args))
+        startup = _Startup(ctx, START_TIMEOUT_S if start_timeout_s is None else start_timeout_s)
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_start, initargs=(factory, args, startup.ready))
     pending: deque[tuple[object, Future]] = deque()
     finished = False
     try:
         for pair in pairs:
             with deferred_interrupts() as stop:
                 pending.append((pair, pool.submit(_run, pair)))
-                done = _collect(pending, timings, stop) if len(pending) > workers else None
+                done = _collect(pending, timings, stop, startup) if len(pending) > workers else None
             if done is not None:
                 yield done
         while pending:
             with deferred_interrupts() as stop:
-                done = _collect(pending, timings, stop)
+                done = _collect(pending, timings, stop, startup)
             yield done
         finished = True
     except BrokenProcessPool:  # found when handing over the next pair: the oldest one in flight is named
@@ -218,12 +239,15 @@ def stop_if_asked(stop: StopRequest | None) -> None:
 WAIT_TURN_S = 0.2  # how often a wait for a result looks at the stop request
 
 
-def _collect(pending: deque, timings: dict, stop: StopRequest | None = None) -> tuple[object, object]:
+def _collect(pending: deque, timings: dict, stop: StopRequest | None = None,
+             startup: _Startup | None = None) -> tuple[object, object]:
     """The oldest pair in flight and its result, taken off ``pending`` once it has one."""
     pair, future = pending[0]
     try:
         while not wait([future], timeout=WAIT_TURN_S).done:
             stop_if_asked(stop)
+            if startup is not None:
+                startup.check()
         result, steps = future.result()
     except BrokenProcessPool:
         raise WorkerDied(f"a worker process died analysing pair {getattr(pair, 'sequence', '?')} (killed or out of "

@@ -70,6 +70,21 @@ def test_a_worker_that_dies_is_named_not_hung():
         list(analysed_pairs(Squarer, (0,), iter(range(14, 30)), 2, {}))
 
 
+class NeverStarts:
+    """A stand-in analyser whose building never ends: a worker stuck starting breaks no pool."""
+
+    def __init__(self):
+        time.sleep(3600)
+
+    def __call__(self, pair, timings: dict):
+        return pair
+
+
+def test_a_pool_whose_workers_cannot_start_is_named_not_waited_for():
+    with pytest.raises(WorkerDied, match="no worker process could start its analyser within 1 s"):
+        list(analysed_pairs(NeverStarts, (), iter(range(6)), 2, {}, start_timeout_s=1))
+
+
 class Sleeper:
     """A stand-in analyser that says which process took the pair, then takes its time."""
 
