@@ -42,7 +42,7 @@ class LogDamage:
     def describe(self) -> str:
         """One line: what is damaged and which pairs were lost."""
         parts = "; ".join(dict.fromkeys(d.reason for d in self.state.damages))
-        lost = _ranges(sorted(self.lost)) if self.lost else "none"
+        lost = number_ranges(sorted(self.lost)) if self.lost else "none"
         if self.unknown_after is not None:
             lost += f"{', and' if self.lost else ''} any after pair {self.unknown_after}"
         return f"{self.path}: damaged log ({parts}); pairs lost: {lost}"
@@ -104,10 +104,11 @@ def check_log(path: str | Path) -> LogDamage:
     last_time = max((t for _, t in pair_records.values()), default=-1)
     after = sorted((t, d.reason) for d in damages for cid in pair_channels for t in d.lost.get(cid, ())
                    if t > last_time)
+    last_record = max(pair_records, default=0)  # pair records after it: the next numbers, in time order
     for k, (_, why) in enumerate(after, start=1):
-        result.lost[last + k] = why
+        result.lost[last_record + k] = why
     if any(d.lost_messages is None and d.offset > last_pair_chunk for d in damages):
-        result.unknown_after = last + len(after)
+        result.unknown_after = max(last, last_record + len(after))
     return result
 
 
@@ -136,7 +137,8 @@ def _which(damages: list[Damage], t: int | None) -> Damage:
     return min(timed, key=lambda d: 0 if d.start_ns <= t <= d.end_ns else min(abs(t - d.start_ns), abs(t - d.end_ns)))
 
 
-def _ranges(numbers: list[int]) -> str:
+def number_ranges(numbers: list[int]) -> str:
+    """Sorted numbers as "1, 3-5, 9"."""
     out, i = [], 0
     while i < len(numbers):
         j = i

@@ -40,3 +40,14 @@ def test_invalid_fields_are_named(change, message):
 def test_not_json():
     with pytest.raises(CalibrationError, match="c.json: not valid JSON"):
         StereoCalibration.loads("{", "c.json")
+
+
+def test_a_calibration_that_is_not_utf8_is_one_line(tmp_path):
+    from tests.test_cli import assert_one_line_error, phenorig
+
+    (tmp_path / "calib.json").write_bytes(b'{"note": "\xff"}')
+    with pytest.raises(CalibrationError, match=r"calib.json: not UTF-8 text \(byte 10 is 0xff\)"):
+        StereoCalibration.load(tmp_path / "calib.json")
+    proc = phenorig("import", "--left", str(tmp_path), "--right", str(tmp_path), "--calib", str(tmp_path / "calib.json"),
+                    "--out", str(tmp_path / "x.mcap"))
+    assert_one_line_error(proc, "calib.json", "not UTF-8")

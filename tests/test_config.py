@@ -49,3 +49,13 @@ def test_with_values_revalidates():
     assert cfg.with_values(sim={"seed": 4})["sim"]["seed"] == 4
     with pytest.raises(ConfigError, match="seed"):
         cfg.with_values(sim={"seed": -1})
+
+
+def test_a_config_that_is_not_utf8_is_one_line(tmp_path):
+    from tests.test_cli import assert_one_line_error, phenorig
+
+    (tmp_path / "rig.toml").write_bytes("[rig]\nname = \"serre\"\n".encode() + b"# caf\xe9 (Latin-1)\n")
+    with pytest.raises(ConfigError, match=r"rig.toml: not UTF-8 text \(byte 26 is 0xe9\)"):
+        config.load(tmp_path / "rig.toml")
+    proc = phenorig("scan", "--config", str(tmp_path / "rig.toml"), "--out", str(tmp_path / "x.mcap"))
+    assert_one_line_error(proc, "rig.toml", "not UTF-8")

@@ -148,3 +148,102 @@ def test_a_garbage_length_in_the_tail_is_damage_not_a_crash(tmp_path):
     found, state = messages(tmp_path / "g.mcap")
     assert not state.complete and "cut short" in state.damage
     assert {sq for t, sq, _ in found if t == topics.PAIR} >= {1}
+
+
+def three_pair_log(path):
+    """Three pairs, written synchronously in chunks of about one pair: the first chunk holds the calibration
+    and pair 1's images, each later one a pair record and the next pair's images."""
+    from protocol.logwrite import LogWriter
+
+    rng = np.random.default_rng(1)
+    with LogWriter(path, chunk_size=16 * 1024) as log:
+        log.metadata(topics.META_SESSION, {"config": "[plan]\nviews = 3\n"})
+        log.write_calibration(sample(), 10**8)
+        for seq in (1, 2, 3):
+            for cam in ("left", "right"):
+                log.write_image(cam, rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), seq, seq * 10**8, seq)
+            log.write_json(topics.PAIR, {"trigger_id": seq, "dropped": False}, seq * 10**8 + 1, seq)
+    return path
+
+
+def zero_4_kb(path, chunk: int, out, keep_summary: bool = True):
+    """out: path with 4 KB of zeros from 32 bytes into its chunk number `chunk` (cut before the summary,
+    as a crash leaves a file, unless keep_summary); the chunk's index."""
+    with open(path, "rb") as f:
+        ci = make_reader(f).get_summary().chunk_indexes[chunk]
+    assert ci.chunk_length > 4096 + 64
+    data = bytearray(path.read_bytes())
+    data[ci.chunk_start_offset + 32:ci.chunk_start_offset + 32 + 4096] = bytes(4096)
+    out.write_bytes(bytes(data if keep_summary else data[:chunk_messages(path)[-1][0]]))
+    return ci
+
+
+def test_recover_resyncs_after_4_kb_of_zeros_in_the_first_chunk(tmp_path):
+    path = three_pair_log(tmp_path / "a.mcap")
+    assert {s for _, s, _ in chunk_messages(path)[0][1] if s} == {1}  # pair 1's images, nothing of pairs 2 and 3
+    first = zero_4_kb(path, 0, tmp_path / "zeros.mcap")
+    result = logtools.recover(tmp_path / "zeros.mcap", tmp_path / "out.mcap")
+    assert result.pairs == 2
+    assert [p.sequence for p in LogReader(tmp_path / "out.mcap").pairs()] == [2, 3]
+    text = result.describe()
+    assert f"byte {first.chunk_start_offset}" in text and "DAMAGED" in text and "truncated" not in text.lower()
+    assert "4 messages lost" in text  # the calibration's two and pair 1's two images, from the chunk index
+    assert result.state.complete and not result.state.intact
+
+
+def test_recover_without_a_summary_finds_the_next_chunk_by_its_crc(tmp_path):
+    path = three_pair_log(tmp_path / "a.mcap")
+    third = zero_4_kb(path, 2, tmp_path / "zeros.mcap", keep_summary=False)  # pair 2's record, pair 3's images
+    result = logtools.recover(tmp_path / "zeros.mcap", tmp_path / "out.mcap")
+    assert [p.sequence for p in LogReader(tmp_path / "out.mcap").pairs()] == [1] and result.pairs == 1
+    with open(path, "rb") as f:
+        last = make_reader(f).get_summary().chunk_indexes[3]
+    assert (result.state.damages[0].offset, result.state.damages[0].end) == (third.chunk_start_offset,
+                                                                             last.chunk_start_offset)
+    assert result.messages == logtools.summarise(path).messages - 3  # all but pair 2's record, pair 3's images
+    zero_4_kb(path, 0, tmp_path / "first.mcap", keep_summary=False)  # the image channels' records go with it:
+    # without a summary nothing else says which topic their messages are on
+    text = logtools.recover(tmp_path / "first.mcap", tmp_path / "out2.mcap").describe()
+    assert "4 messages whose channel record was lost" in text
+
+
+def test_a_bit_flip_is_a_crc_error_not_a_truncation(tmp_path, capsys):
+    path = write_log(tmp_path / "a.mcap")
+    with open(path, "rb") as f:
+        ci = make_reader(f).get_summary().chunk_indexes[2]
+    data = bytearray(path.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length // 2] ^= 0x01
+    (tmp_path / "flip.mcap").write_bytes(bytes(data))
+    s = logtools.summarise(tmp_path / "flip.mcap")
+    assert s.state.complete and [d.reason for d in s.state.damages] == [
+        f"a chunk at byte {ci.chunk_start_offset} fails its CRC check"]
+    assert logtools.info_main(argparse.Namespace(log=str(tmp_path / "flip.mcap"))) == 1
+    first = capsys.readouterr().out.splitlines()[0]
+    assert "DAMAGED" in first and "CRC" in first and "TRUNCATED" not in first
+    kept = logtools.recover(tmp_path / "flip.mcap", tmp_path / "out.mcap")
+    whole = logtools.summarise(path)
+    assert kept.messages == whole.messages - s.state.damages[0].lost_messages
+    with open(path, "rb") as f:
+        after = make_reader(f).get_summary().chunk_indexes[3]
+    assert kept.state.damages[0].end == after.chunk_start_offset  # reading resumed at the next chunk
+
+
+def test_info_on_a_folder_says_it_is_a_folder(tmp_path):
+    with pytest.raises(UserError, match="is a folder, not a log file"):
+        logtools.info_main(argparse.Namespace(log=str(tmp_path)))
+
+
+def test_info_into_a_closed_pipe_ends_quietly(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    write_log(tmp_path / "a.mcap")
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # as `| head` does once it has its lines
+    try:
+        proc = subprocess.run([sys.executable, "-m", "host.cli", "info", str(tmp_path / "a.mcap")], stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write_end)
+    assert proc.stderr == "" and proc.returncode == 141
