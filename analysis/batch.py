@@ -48,7 +48,7 @@ from pathlib import Path
 
 from protocol.errors import UserError
 
-from .logdamage import DAMAGED_CSV
+from .logdamage import DAMAGED_CSV, read_damaged
 
 from .pairpool import (
     WAIT_TURN_S,
@@ -168,12 +168,7 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True, allow_damage
         return {"ok": False, "reason": reason, "seconds": time.perf_counter() - t0}
     traits = [[str(t.sample), str(t.trait), float(t.value), str(t.unit), str(t.method)] for t in result.traits]
     truth = [_truth_row(r) for r in result.truth_rows]
-    damaged = out / DAMAGED_CSV
-    lost = []
-    if damaged.is_file():
-        with damaged.open(newline="", encoding="utf-8") as f:
-            lost = list(csv.reader(f))[1:]
-    return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs), "damaged": lost,
+    return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs), "damaged": read_damaged(out),
             "seconds": time.perf_counter() - t0}
 
 

@@ -63,6 +63,15 @@ class LogDamage:
         return rows
 
 
+def read_damaged(folder: str | Path) -> list[list[str]]:
+    """The rows of folder/damaged.csv (none if there is no such file)."""
+    path = Path(folder) / DAMAGED_CSV
+    if not path.is_file():
+        return []
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.reader(f))[1:]
+
+
 def check_log(path: str | Path) -> LogDamage:
     """Read the whole log, every chunk checked, and name the pairs a damaged part cost."""
     state = ScanState()

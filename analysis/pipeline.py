@@ -28,7 +28,7 @@ from protocol.errors import UserError
 from protocol.outpath import check_output
 
 from . import cloud, segment, traits
-from .logdamage import DAMAGED_CSV
+from .logdamage import DAMAGED_CSV, read_damaged
 from .logread import LogDamaged, LogError, LogReader, StereoPair
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
@@ -549,8 +549,7 @@ def main(args) -> int:
     res = analyze(args.log, out, rrd=not args.no_rrd, kind=getattr(args, "kind", "auto"), workers=workers,
                   allow_damaged=allow)
     if allow and (out / DAMAGED_CSV).is_file():
-        lost = len((out / DAMAGED_CSV).read_text(encoding="utf-8").splitlines()) - 1
-        print(f"phenorig analyze: warning: {args.log} is damaged: {lost} pairs lost, listed in {out / DAMAGED_CSV}",
-              file=sys.stderr)
+        print(f"phenorig analyze: warning: {args.log} is damaged: {len(read_damaged(out))} pairs lost, listed in "
+              f"{out / DAMAGED_CSV}", file=sys.stderr)
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0
