@@ -93,7 +93,8 @@ class LogReader:
             try:
                 self._damage = check_log(self.path)
             except NotMcapError as e:
-                raise LogError(str(e)) from None
+                why = str(e).removeprefix(f"{self.path}: ")
+                raise LogError(f"{self.path}: not a readable MCAP log ({why})") from None
             except OSError as e:
                 raise LogError(f"{self.path}: cannot read ({e.strerror})") from None
         return self._damage

@@ -28,8 +28,13 @@ def run_demo(out: str | Path, seed: int = 0, views: int | None = None, size: tup
     from device.rig import Rig
     from device.scan import run_scan
 
+    from analysis.pipeline import OUTPUT_FILES
+    from protocol.outpath import check_output
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("scan.mcap", *OUTPUT_FILES):  # the demo's own files are replaced; a FIFO or device never
+        check_output(out / name, force=True)
     changes: dict = {"sim": {"seed": seed}}
     if views is not None:
         changes["plan"] = {"views": views, "step_deg": 360.0 / views if views > 1 else 45.0}

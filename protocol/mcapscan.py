@@ -20,6 +20,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -143,9 +144,9 @@ def read_records(path: str | Path, state: ScanState) -> Iterator[object]:
                     after_damage.end = pos = nxt  # still the damaged chunk's: resume after its index
                     continue
                 after_damage = None
-                parts = breakup_chunk(record) if isinstance(record, Chunk) else [record]
-                if isinstance(record, Chunk):
-                    state.chunks.append((pos, record.message_start_time, record.message_end_time,
+                parts = record.parts if isinstance(record, OpenedChunk) else [record]
+                if isinstance(record, OpenedChunk):
+                    state.chunks.append((pos, record.chunk.message_start_time, record.chunk.message_end_time,
                                          frozenset(p.channel_id for p in parts if isinstance(p, Message))))
                 elif isinstance(record, Message):  # an unchunked file: each message is its own block
                     state.chunks.append((pos, record.log_time, record.log_time, frozenset([record.channel_id])))
@@ -180,8 +181,14 @@ def _note(state: ScanState, rec) -> None:
         state.schemas.setdefault(rec.id, rec)
 
 
+class OpenedChunk(NamedTuple):
+    chunk: Chunk
+    parts: list  # its schemas, channels and messages, CRC checked
+
+
 def _record_at(mm, pos: int, crc_required: bool = False):
-    """(record, next position, None) for an intact record at pos, else (None, pos, why not)."""
+    """(record, next position, None) for an intact record at pos, else (None, pos, why not); a chunk
+    comes as an OpenedChunk."""
     if len(mm) - pos < 9:
         return None, pos, f"the file ends inside a record header at byte {pos}"
     opcode, length = struct.unpack_from("<BQ", mm, pos)
@@ -201,7 +208,7 @@ def _record_at(mm, pos: int, crc_required: bool = False):
                 return None, pos, f"a chunk at byte {pos} is damaged (its sizes do not add up)"
             if crc_required and record.uncompressed_crc == 0:
                 return None, pos, "no CRC"
-            breakup_chunk(record, validate_crc=True)
+            record = OpenedChunk(record, breakup_chunk(record, validate_crc=True))
         elif isinstance(record, Attachment):
             crc = _attachment_crc(body)
             if (crc_required and crc == 0) or (crc and zlib.crc32(body[:-4]) != crc):
@@ -272,7 +279,7 @@ def _resync(mm, pos: int, known: dict[int, ChunkIndex | None]) -> int | None:
     if mm[pos] == Opcode.CHUNK:  # a chunk damaged inside, its length intact: its message index follows
         length = struct.unpack_from("<Q", mm, pos + 1)[0] if len(mm) - pos >= 9 else len(mm)
         record, _, why = _record_at(mm, pos + 9 + length) if length < len(mm) - pos - 9 else (None, 0, "")
-        if why is None and isinstance(record, (MessageIndex, Chunk, DataEnd)):
+        if why is None and isinstance(record, (MessageIndex, OpenedChunk, DataEnd)):
             return pos + 9 + length
     candidates = (Opcode.CHUNK, Opcode.ATTACHMENT, Opcode.DATA_END)
     nexts = {op: mm.find(bytes([op]), pos + 1) for op in candidates}

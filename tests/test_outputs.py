@@ -203,3 +203,10 @@ def test_view_save_never_replaces_a_fifo(tmp_path):
     assert_one_line_error(phenorig("view", str(tmp_path / "x.mcap"), "--save", str(tmp_path / "v.rrd"), "--force"),
                           "v.rrd", "a FIFO")
     assert_untouched(tmp_path / "v.rrd", "fifo")
+
+
+def test_the_demo_replaces_its_own_files_but_not_a_fifo_among_them(tmp_path):
+    fifo(tmp_path / "scan.mcap")
+    assert_one_line_error(phenorig("demo", "--out", str(tmp_path), "--views", "1", "--size", "160x128"),
+                          "scan.mcap", "a FIFO")
+    assert_untouched(tmp_path / "scan.mcap", "fifo")
