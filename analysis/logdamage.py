@@ -101,23 +101,27 @@ def check_log(path: str | Path) -> LogDamage:
     for side in SIDES:
         for seq, t in images[side].items():
             known_times.setdefault(seq, t)
-    last = max(known_times, default=0)
+    # The pair records the damaged chunks' message indexes list, in time order, are the numbers missing
+    # among the intact records, then those after the last intact one.
+    pair_channels = {cid for cid, ch in state.channels.items() if ch.topic == topics.PAIR}
+    lost_records = sorted((t, d.reason) for d in damages for cid in pair_channels for t in d.lost.get(cid, ()))
+    last_record = max(pair_records, default=0)
+    last_time = max((t for _, t in pair_records.values()), default=-1)
+    after = sum(1 for t, _ in lost_records if t > last_time)
+    unrecorded = [s for s in range(1, last_record + 1) if s not in pair_records]
+    unrecorded += range(last_record + 1, last_record + after + 1)
+    by_record = dict(zip(unrecorded, (why for _, why in lost_records))) if len(unrecorded) == len(lost_records) else {}
+    last = max(max(known_times, default=0), last_record + after)
     for seq in range(1, last + 1):
         record = pair_records.get(seq)
         if record is not None and record[0]:
             continue  # the rig dropped it: not the damage's doing
         missing = [s for s in SIDES if seq not in images[s] and (s, seq) not in queue_drops]
         if record is None or missing:
-            result.lost[seq] = _which(damages, known_times.get(seq) or _between(known_times, seq)).reason
-    pair_channels = {cid for cid, ch in state.channels.items() if ch.topic == topics.PAIR}
-    last_time = max((t for _, t in pair_records.values()), default=-1)
-    after = sorted((t, d.reason) for d in damages for cid in pair_channels for t in d.lost.get(cid, ())
-                   if t > last_time)
-    last_record = max(pair_records, default=0)  # pair records after it: the next numbers, in time order
-    for k, (_, why) in enumerate(after, start=1):
-        result.lost[last_record + k] = why
+            result.lost[seq] = by_record.get(seq) or _which(damages, known_times.get(seq) or
+                                                            _between(known_times, seq)).reason
     if any(d.lost_messages is None and d.offset > last_pair_chunk for d in damages):
-        result.unknown_after = max(last, last_record + len(after))
+        result.unknown_after = last
     return result
 
 

@@ -272,10 +272,17 @@ def _damage(mm, pos: int, why: str, known: dict[int, ChunkIndex | None], state: 
     return damage
 
 
+def _header_ok(mm, pos: int) -> bool:
+    if len(mm) - pos < 9:
+        return False
+    opcode, length = struct.unpack_from("<BQ", mm, pos)
+    return 0 < opcode <= 0x7F and length <= len(mm) - pos - 9
+
+
 def _resync(mm, pos: int, known: dict[int, ChunkIndex | None]) -> int | None:
     """The first position after pos where an intact record starts."""
-    if known:
-        return next((s for s in known if s > pos and _record_at(mm, s)[2] is None), None)
+    if known:  # the next start the summary gives whose record header is sane; a damaged chunk there is its own damage
+        return next((s for s in known if s > pos and _header_ok(mm, s)), None)
     if mm[pos] == Opcode.CHUNK:  # a chunk damaged inside, its length intact: its message index follows
         length = struct.unpack_from("<Q", mm, pos + 1)[0] if len(mm) - pos >= 9 else len(mm)
         record, _, why = _record_at(mm, pos + 9 + length) if length < len(mm) - pos - 9 else (None, 0, "")

@@ -147,3 +147,19 @@ def test_batch_fails_a_damaged_log_and_lists_its_lost_pairs_when_allowed(sim_log
     assert proc.returncode == 0, proc.stderr
     found = list((root / "batch" / "logs").glob("*/damaged.csv"))
     assert len(found) == 1 and [int(r["pair"]) for r in read_rows(found[0])] == sorted(lost)
+
+
+def test_two_damaged_chunks_in_a_row_are_two_damages_each_with_its_pairs(tmp_path):
+    path = write_log(tmp_path / "a.mcap")
+    flip_bits(path, tmp_path / "one.mcap", 2)
+    flip_bits(tmp_path / "one.mcap", tmp_path / "two.mcap", 3)
+    damage = check_log(tmp_path / "two.mcap")
+    with open(path, "rb") as f:
+        index = make_reader(f).get_summary().chunk_indexes
+    assert [d.offset for d in damage.state.damages] == [index[2].chunk_start_offset, index[3].chunk_start_offset]
+    assert set(damage.lost) == pairs_in_chunk(path, 2) | pairs_in_chunk(path, 3)
+    for chunk, other in ((2, 3), (3, 2)):  # a pair wholly in one chunk is put down to that chunk's damage
+        for seq in pairs_in_chunk(path, chunk) - pairs_in_chunk(path, other):
+            assert f"byte {index[chunk].chunk_start_offset}" in damage.lost[seq], seq
+    whole = chunk_messages(path)
+    assert [d.lost_messages for d in damage.state.damages] == [len(whole[2][1]), len(whole[3][1])]
