@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol.errors import UserError
+from protocol.outpath import check_output
 
 from .logdamage import DAMAGED_CSV, read_damaged
 
@@ -422,6 +423,8 @@ def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, 
     if not jobs:
         raise UserError("no logs given")
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("results.csv", "results.parquet", "truth.csv", "truth.parquet", "failures.csv"):
+        check_output(out / name, inputs=[j.path for j in jobs], force=True)  # its own, but never a FIFO or a log
     state = BatchState(out)
     try:
         return _run(jobs, out, state, workers, scheduler, echo, t0, allow_damaged)

@@ -210,3 +210,17 @@ def test_the_demo_replaces_its_own_files_but_not_a_fifo_among_them(tmp_path):
     assert_one_line_error(phenorig("demo", "--out", str(tmp_path), "--views", "1", "--size", "160x128"),
                           "scan.mcap", "a FIFO")
     assert_untouched(tmp_path / "scan.mcap", "fifo")
+
+
+def test_batch_rewrites_its_own_tables_but_not_a_fifo_or_a_log_in_their_place(tmp_path):
+    write_log(tmp_path / "x.mcap")
+    (tmp_path / "out").mkdir()
+    fifo(tmp_path / "out" / "results.csv")
+    proc = phenorig("batch", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "out"), "--workers", "1")
+    assert_one_line_error(proc, "results.csv", "a FIFO")
+    assert_untouched(tmp_path / "out" / "results.csv", "fifo")
+    (tmp_path / "b").mkdir()
+    os.link(tmp_path / "x.mcap", tmp_path / "b" / "failures.csv")  # the log itself under a table's name
+    proc = phenorig("batch", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "b"), "--workers", "1")
+    assert_one_line_error(proc, "failures.csv", "one of the command's inputs")
+    assert (tmp_path / "b" / "failures.csv").read_bytes() == (tmp_path / "x.mcap").read_bytes()
