@@ -6,7 +6,8 @@ named from what is intact around it: a pair whose record or an image is missing,
 between two intact ones, and the pair records that the damaged chunk's message index lists after
 the last intact one. Images the recorder itself dropped on a full queue are its own `/rig/fault`
 records, not damage. The analysis refuses a damaged log unless asked (`--allow-damaged`), and then
-lists the lost pairs in `damaged.csv`.
+lists the lost pairs in `damaged.csv`. The same pass keeps the session metadata, the attachments and
+the simulator's truth record, so what the analysis reads besides the pairs is intact too.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.records import Message
+from mcap.records import Attachment, Message, Metadata
 
 from protocol import topics
 from protocol.mcapscan import Damage, ScanState, read_records
@@ -34,6 +35,9 @@ class LogDamage:
     state: ScanState
     lost: dict[int, str] = field(default_factory=dict)  # pair number -> the damage that took it
     unknown_after: int | None = None  # pairs after this one may be lost too (a damaged end, no index left)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> fields (the last record)
+    attachments: dict[str, bytes] = field(default_factory=dict)  # name -> data (the last one)
+    sim_truth: bytes | None = None  # the last /sim/truth message (truth.csv only)
 
     @property
     def damaged(self) -> bool:
@@ -42,10 +46,10 @@ class LogDamage:
     def describe(self) -> str:
         """One line: what is damaged and which pairs were lost."""
         parts = "; ".join(dict.fromkeys(d.reason for d in self.state.damages))
-        lost = number_ranges(sorted(self.lost)) if self.lost else "none"
+        lost = number_ranges(sorted(self.lost))
         if self.unknown_after is not None:
-            lost += f"{', and' if self.lost else ''} any after pair {self.unknown_after}"
-        return f"{self.path}: damaged log ({parts}); pairs lost: {lost}"
+            lost += f"{', and ' if lost else ''}any after pair {self.unknown_after}"
+        return f"{self.path}: damaged log ({parts}); pairs lost: {lost or 'none'}"
 
     def write_csv(self, out: str | Path) -> Path:
         """out/damaged.csv: pair,reason, one row per lost pair."""
@@ -80,11 +84,18 @@ def check_log(path: str | Path) -> LogDamage:
     image_topics = {topics.image_topic(s): s for s in SIDES}
     queue_drops: set[tuple[str, int]] = set()
     last_pair_chunk = -1
+    result = LogDamage(Path(path), state)
     for rec in read_records(path, state):
+        if isinstance(rec, Metadata):
+            result.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Attachment):
+            result.attachments[rec.name] = rec.data
         if not isinstance(rec, Message) or rec.channel_id not in state.channels:
             continue
         topic = state.channels[rec.channel_id].topic
-        if topic in image_topics:
+        if topic == topics.SIM_TRUTH:
+            result.sim_truth = rec.data
+        elif topic in image_topics:
             images[image_topics[topic]][rec.sequence] = rec.log_time
         elif topic == topics.PAIR:
             pair_records[rec.sequence] = (bool(_json(rec.data).get("dropped")), rec.log_time)
@@ -93,7 +104,6 @@ def check_log(path: str | Path) -> LogDamage:
             m = _QUEUE_DROP.search(str(_json(rec.data).get("reason", "")))
             if m and m.group(1) in image_topics:
                 queue_drops.add((image_topics[m.group(1)], int(m.group(2))))
-    result = LogDamage(Path(path), state)
     damages = [d for d in state.damages if d.end > d.offset]
     if not damages:
         return result

@@ -113,6 +113,16 @@ class LogReader:
         return LogError(f"{self.path}: not a readable MCAP log, it may be truncated or corrupt ({what})")
 
     def info(self) -> LogInfo:
+        """Calibration, session and truth; from the intact records only once the log has been checked."""
+        if self._damage is not None:
+            d = self._damage
+            data = d.attachments.get(topics.ATTACH_CALIBRATION)
+            try:
+                truth = json.loads(d.sim_truth) if d.sim_truth is not None else None
+                return self._info(None if data is None else data.decode(), d.metadata.get(topics.META_SESSION, {}),
+                                  truth)
+            except ValueError as e:  # an intact record that is not the text or JSON it should be
+                raise self._fail(e) from None
         try:
             with open(self.path, "rb") as f:
                 reader = make_reader(f)
@@ -129,6 +139,9 @@ class LogReader:
                     truth = json.loads(message.data)
         except Exception as e:  # the mcap library raises many types for one cause: a bad file
             raise self._fail(e) from None
+        return self._info(calib_text, session, truth)
+
+    def _info(self, calib_text: str | None, session: dict, truth: dict | None) -> LogInfo:
         if calib_text is None:
             raise LogError(f"{self.path}: the log has no {topics.ATTACH_CALIBRATION} attachment")
         try:

@@ -362,11 +362,11 @@ def analyze(log: str | Path, out: str | Path, settings: AnalysisSettings | None 
     import importlib
 
     reader = LogReader(log, allow_damaged=allow_damaged)
-    info = reader.info()
     try:
-        damage = reader.check()
+        damage = reader.check()  # first: info() then comes from the intact records only
     except LogDamaged as e:
         raise LogDamaged(f"{e}; --allow-damaged analyses the intact pairs") from None
+    info = reader.info()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if damage.damaged:

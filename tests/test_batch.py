@@ -121,7 +121,7 @@ def test_one_table_of_every_log_and_a_line_per_failure(logs, reference):
                                     for r in height)
     failures = {r["log"]: r["reason"] for r in read_csv(out / "failures.csv")}
     assert set(failures) == {str(logs["cut"]), str(logs["nopairs"])}
-    assert "truncated or corrupt" in failures[str(logs["cut"])]
+    assert "damaged log (truncated" in failures[str(logs["cut"])]
     assert "no complete stereo pairs" in failures[str(logs["nopairs"])]
     assert all("\n" not in reason and str(log) in reason for log, reason in failures.items())
     assert sorted(p.stem for p in (out / "batch-state").glob("*.json")) == sorted(log_name(p) for p in logs["good"])

@@ -25,7 +25,7 @@ def test_analyze_truncated_log(tmp_path):
     data = (tmp_path / "a.mcap").read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 2 // 3])
     proc = phenorig("analyze", str(tmp_path / "cut.mcap"), "--out", str(tmp_path / "o"))
-    assert_one_line_error(proc, "cut.mcap", "truncated or corrupt")
+    assert_one_line_error(proc, "cut.mcap", "damaged log (truncated", "pairs lost: any after pair", "--allow-damaged")
 
 
 def test_analyze_missing_log(tmp_path):

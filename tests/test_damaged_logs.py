@@ -163,3 +163,18 @@ def test_two_damaged_chunks_in_a_row_are_two_damages_each_with_its_pairs(tmp_pat
             assert f"byte {index[chunk].chunk_start_offset}" in damage.lost[seq], seq
     whole = chunk_messages(path)
     assert [d.lost_messages for d in damage.state.damages] == [len(whole[2][1]), len(whole[3][1])]
+
+
+def test_a_truncated_log_is_damage_too_and_its_intact_part_is_analysed_when_allowed(sim_logs):
+    root, _ = sim_logs
+    with open(root / "good.mcap", "rb") as f:
+        index = make_reader(f).get_summary().chunk_indexes
+    last_pair = max(k for k in range(len(index)) if pairs_in_chunk(root / "good.mcap", k))
+    (root / "cut.mcap").write_bytes((root / "good.mcap").read_bytes()[:index[last_pair].chunk_start_offset + 100])
+    proc = phenorig("analyze", str(root / "cut.mcap"), "--out", str(root / "cut"), "--no-rrd")
+    assert_one_line_error(proc, "cut.mcap", "truncated", "--allow-damaged")
+    proc = phenorig("analyze", str(root / "cut.mcap"), "--out", str(root / "cut"), "--no-rrd", "--allow-damaged")
+    assert proc.returncode == 0, proc.stderr
+    rows = read_rows(root / "cut" / "damaged.csv")
+    assert rows[-1]["pair"].startswith("after ") and "truncated" in rows[-1]["reason"]
+    assert (root / "cut" / "truth.csv").is_file()  # the truth record was in an intact chunk
