@@ -107,8 +107,10 @@ def open_mcap(path: str | Path):
     path = Path(path)
     if path.is_dir():
         raise NotMcapError(f"{path}: is a folder, not a log file")
-    if not path.is_file():
+    if not path.exists():
         raise NotMcapError(f"{path}: no such log file")
+    if not path.is_file():
+        raise NotMcapError(f"{path}: not a regular file, not a log")
     f = open(path, "rb")  # noqa: SIM115 - returned to the caller, who closes it
     if f.read(len(MAGIC)) != MAGIC:
         f.close()
@@ -124,8 +126,8 @@ def read_records(path: str | Path, state: ScanState) -> Iterator[object]:
     chunks and every schema and channel seen.
     """
     with open_mcap(path) as f:
-        state.size = size = Path(path).stat().st_size
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:  # the file as it is now, if still growing
+            state.size = size = len(mm)
             known, summary = _summary(mm)
             for rec in summary:
                 _note(state, rec)
