@@ -191,13 +191,13 @@ def main(args) -> int:
     out, force = Path(args.out), getattr(args, "force", False)
     if args.log:
         inputs = [args.log]
-        check_output(out, inputs=inputs, force=force)
+        check_output(args.out, inputs=inputs, force=force)
         source, pairs = args.log, log_pairs(args.log)
     elif args.left and args.right:
         from analysis.importer import paired_files
 
         inputs = [p for pair in paired_files([args.left], [args.right]) for p in pair]
-        check_output(out, inputs=inputs, force=force)
+        check_output(args.out, inputs=inputs, force=force)
         source, pairs = f"{args.left} / {args.right}", folder_pairs([args.left], [args.right])
     else:
         raise CalibrationInputError("give a LOG with chessboard pairs, or both --left and --right image folders")

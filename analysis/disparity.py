@@ -578,7 +578,7 @@ def main(args) -> int:
     if out.suffix.lower() not in (".pfm", ".npy"):
         raise DisparityFileError(f"{out}: the output must end in .pfm or .npy")
     inputs, force = (args.left, args.right), getattr(args, "force", False)
-    check_output(out, inputs=inputs, force=force)  # before the matching, which takes seconds
+    check_output(args.out, inputs=inputs, force=force)  # before the matching, which takes seconds
     left, right = read_image(args.left), read_image(args.right)
     if left.shape[:2] != right.shape[:2]:
         raise ImageSizeError(f"{args.left} is {left.shape[1]}x{left.shape[0]} but {args.right} is "

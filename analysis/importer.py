@@ -27,6 +27,7 @@ from protocol import topics
 from protocol.calibration import StereoCalibration
 from protocol.errors import UserError
 from protocol.logwrite import LogWriter
+from protocol.outpath import check_output
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".pnm", ".webp")
 KINDS = ("turntable", "canopy", "row", "seedling")
@@ -161,6 +162,7 @@ def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: 
 def main(args) -> int:
     """`phenorig import --left L... --right R... --calib CALIB.json --out LOG.mcap [--kind K]`."""
     t0 = time.monotonic()
+    check_output(args.out, inputs=[args.calib], force=getattr(args, "force", False))  # early; checked again on writing
     calib = StereoCalibration.load(args.calib)
     pairs = paired_files(args.left, args.right)
     kind = getattr(args, "kind", None)

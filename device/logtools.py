@@ -187,8 +187,8 @@ def recover(input: str | Path, output: str | Path, force: bool = False) -> Recov
     """Copy every intact message, schema, channel, metadata and attachment of `input` into a new,
     complete MCAP `output` (LZ4 chunks), dropping what is damaged. `output` is never `input`, never
     a folder, FIFO or device, and an existing file only with `force`; it appears only when complete."""
-    input, output = Path(input), Path(output)
     check_output(output, inputs=[input], force=force)
+    input, output = Path(input), Path(output)
     result = RecoverResult(input, output, ScanState())
     records = read_records(input, result.state)
     first = next(records, None)  # raises NotMcapError before the output is created

@@ -123,10 +123,11 @@ def main(args) -> int:
 def check_scan_output(out: str | Path, cfg: RigConfig, force: bool) -> None:
     """Refuse an output that is the config or its calibration, not a regular file, or (without
     force) an earlier recording: the name itself or, when the config rotates files, NAME-0001.mcap, ..."""
-    out = Path(out)
     inputs = [cfg.source, *filter(None, [cfg.calibration_path()])]
+    check_output(out, inputs=inputs, force=force)
+    out = Path(out)
     pattern = f"{glob.escape(out.stem)}-[0-9][0-9][0-9][0-9]{glob.escape(out.suffix or '.mcap')}"
-    for path in [out, *sorted(out.parent.glob(pattern))]:
+    for path in sorted(out.parent.glob(pattern)):
         check_output(path, inputs=inputs, force=force)
 
 

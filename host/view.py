@@ -133,7 +133,7 @@ def main(args) -> int:
         save, force = Path(args.save), getattr(args, "force", False)
         if not save.parent.is_dir():
             raise UserError(f"{save}: cannot write the recording there (no such folder)")
-        save = check_output(save, inputs=[path], force=force)
+        save = check_output(args.save, inputs=[path], force=force)
         tmp = temp_beside(save)
         live = LiveRecording.to_file(tmp)
     elif os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):

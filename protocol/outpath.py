@@ -37,6 +37,8 @@ def _same(a: os.stat_result, b: os.stat_result) -> bool:
 
 def check_output(path: str | Path, *, inputs: Iterable[str | Path] = (), force: bool = False) -> Path:
     """The path to write for `path` (a symbolic link's target), or OutputError saying why not."""
+    if isinstance(path, str) and path.endswith(os.sep):
+        raise OutputError(f"{path}: ends in {os.sep}, a folder's name; give a file name")
     path = Path(path)
     try:
         st = os.stat(path)  # follows a link: what would be written is its target

@@ -142,6 +142,7 @@ def test_recover_into_a_folder_or_a_fifo_writes_nothing_anywhere(tmp_path):
     assert_one_line_error(phenorig("recover", str(tmp_path / "x.mcap"), str(tmp_path / "dir") + "/"), "a folder")
     assert_one_line_error(phenorig("recover", str(tmp_path / "x.mcap"), str(tmp_path / "pipe.mcap"), "--force"),
                           "a FIFO")
+    assert_one_line_error(phenorig("recover", str(tmp_path / "x.mcap"), str(tmp_path / "new") + "/"), "a folder's name")
     no_stray_files(tmp_path, ["x.mcap", "dir", "pipe.mcap"])
     assert list((tmp_path / "dir").iterdir()) == []
 
