@@ -6,7 +6,8 @@ distributed cluster with `--scheduler tcp://HOST:PORT`. The command line
 process alone writes the batch's bookkeeping, so an interruption (Ctrl-C,
 SIGTERM, a killed worker) never leaves half a record. Layout of DIR:
 
-    logs/<name>/           analyze's outputs for one log (traits.csv, truth.csv, cloud.ply)
+    logs/<name>/           analyze's outputs for one log (traits.csv, truth.csv, cloud.ply; damaged.csv,
+                           the pairs a damaged log lost, when analysed with --allow-damaged)
     batch-state/<name>.json  written atomically once the log is finished: the log's path, size and
                            mtime (a changed log is redone) and its trait and truth rows
     results.csv, results.parquet   log,sample,trait,value,unit,method of every finished log
@@ -46,6 +47,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol.errors import UserError
+from protocol.outpath import check_output
+
+from .logdamage import DAMAGED_CSV, read_damaged
 
 from .pairpool import (
     WAIT_TURN_S,
@@ -132,7 +136,8 @@ def make_jobs(paths: Iterable[Path]) -> list[LogJob]:
 
 # ---------------------------------------------------------------------------------------------- worker side
 
-def analyse_one(log: str, out_dir: str, single_thread: bool = True, settings_values: dict | None = None) -> dict:
+def analyse_one(log: str, out_dir: str, single_thread: bool = True, settings_values: dict | None = None,
+                allow_damaged: bool = False) -> dict:
     """Analyse one log into out_dir and return its record; a failure is a record too (with its one-line reason).
     ``settings_values``: the analysis settings given ({kind: {name: value}}, analysis.settings).
 
@@ -153,7 +158,8 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True, settings_val
     try:
         from analysis.pipeline import analyze
 
-        result = analyze(log, out, rrd=False, workers=1 if single_thread else None, settings_values=settings_values)
+        result = analyze(log, out, rrd=False, workers=1 if single_thread else None, settings_values=settings_values,
+                         allow_damaged=allow_damaged)
     except UserError as e:
         with contextlib.suppress(OSError):
             out.rmdir()  # nothing written: no empty folder left behind
@@ -166,7 +172,7 @@ def analyse_one(log: str, out_dir: str, single_thread: bool = True, settings_val
         return {"ok": False, "reason": reason, "seconds": time.perf_counter() - t0}
     traits = [[str(t.sample), str(t.trait), float(t.value), str(t.unit), str(t.method)] for t in result.traits]
     truth = [_truth_row(r) for r in result.truth_rows]
-    return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs),
+    return {"ok": True, "traits": traits, "truth": truth, "pairs": int(result.pairs), "damaged": read_damaged(out),
             "settings": settings_values or {}, "seconds": time.perf_counter() - t0}
 
 
@@ -259,6 +265,8 @@ def _write_log_tables(out_dir: Path, record: dict) -> None:
         _write_csv(out_dir / "traits.csv", TRAIT_COLUMNS, record["traits"])
     if record["truth"] and not (out_dir / "truth.csv").is_file():
         _write_csv(out_dir / "truth.csv", TRUTH_COLUMNS, record["truth"])
+    if record.get("damaged") and not (out_dir / DAMAGED_CSV).is_file():
+        _write_csv(out_dir / DAMAGED_CSV, ("pair", "reason"), record["damaged"])
 
 
 def _fmt(v) -> str:
@@ -406,9 +414,10 @@ def _say(text: str) -> None:
 
 
 def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, scheduler: str | None = None,
-              echo=_say, settings_values: dict | None = None) -> BatchSummary:
+              echo=_say, settings_values: dict | None = None, allow_damaged: bool = False) -> BatchSummary:
     """Analyse every log not finished yet (with these analysis settings), then write the combined tables and
-    plots of all of them."""
+    plots of all of them. A damaged log fails unless ``allow_damaged``; then its lost pairs are in
+    logs/<name>/damaged.csv."""
     t0 = time.monotonic()
     out = Path(out)
     if workers is not None and workers < 1:
@@ -417,15 +426,17 @@ def run_batch(logs: Iterable[str], out: str | Path, workers: int | None = None, 
     if not jobs:
         raise UserError("no logs given")
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("results.csv", "results.parquet", "truth.csv", "truth.parquet", "failures.csv"):
+        check_output(out / name, inputs=[j.path for j in jobs], force=True)  # its own, but never a FIFO or a log
     state = BatchState(out)
     try:
-        return _run(jobs, out, state, workers, scheduler, echo, t0, settings_values or {})
+        return _run(jobs, out, state, workers, scheduler, echo, t0, settings_values or {}, allow_damaged)
     finally:
         state.close()
 
 
 def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, scheduler: str | None, echo,
-         t0: float, settings_values: dict) -> BatchSummary:
+         t0: float, settings_values: dict, allow_damaged: bool = False) -> BatchSummary:
     summary = BatchSummary(out, logs=len(jobs))
     records: dict[str, dict] = {}
     failures: dict[str, str] = {}
@@ -438,7 +449,9 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
             state.forget(job)  # a record of an older version of the file
             todo.append(job)
     summary.skipped = len(records)
-    task = functools.partial(analyse_one, settings_values=settings_values) if settings_values else analyse_one
+    options = {**({"settings_values": settings_values} if settings_values else {}),
+               **({"allow_damaged": True} if allow_damaged else {})}
+    task = functools.partial(analyse_one, **options) if options else analyse_one
 
     workers = workers or cores()
     where = (f"on the Dask cluster at {scheduler}" if scheduler else
@@ -457,6 +470,9 @@ def _run(jobs: list[LogJob], out: Path, state: BatchState, workers: int | None, 
             summary.analysed += 1
             line = (f"{job.path}: {len(record['traits'])} traits from {record['pairs']} pairs "
                     f"({record['seconds']:.1f} s)")
+            if record.get("damaged"):
+                line += (f"; DAMAGED: {len(record['damaged'])} pairs lost "
+                         f"({out / LOGS_DIR / job.name / DAMAGED_CSV})")
         else:
             failures[job.name] = record["reason"]
             line = f"FAILED: {record['reason']}"
@@ -586,5 +602,6 @@ def main(args) -> int:
     from .settings import gather
 
     values = gather(getattr(args, "settings", None), getattr(args, "set", None))  # checked before any work
-    summary = run_batch(args.logs, args.out, workers=args.workers, scheduler=args.scheduler, settings_values=values)
+    summary = run_batch(args.logs, args.out, workers=args.workers, scheduler=args.scheduler, settings_values=values,
+                        allow_damaged=getattr(args, "allow_damaged", False))
     return 1 if summary.failures else 0

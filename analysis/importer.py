@@ -32,6 +32,7 @@ from protocol import topics
 from protocol.calibration import StereoCalibration
 from protocol.errors import UserError
 from protocol.logwrite import LogWriter
+from protocol.outpath import check_output
 
 from . import pairs_csv as parse
 from .pairs_csv import PairRow
@@ -132,9 +133,11 @@ def read_raw_image(path: Path) -> np.ndarray:
 
 
 def import_pairs(pairs: list[tuple[Path, Path]], calib: StereoCalibration, out: str | Path,
-                 kind: str | None = None, calib_source: str = "calibration") -> Path:
+                 kind: str | None = None, calib_source: str = "calibration", *, force: bool = False,
+                 inputs=()) -> Path:
     """Write the pairs (left, right files) as a phenorig log at out; see import_rows."""
-    return import_rows([PairRow(left=Path(lp), right=Path(rp)) for lp, rp in pairs], calib, out, kind, calib_source)
+    return import_rows([PairRow(left=Path(lp), right=Path(rp)) for lp, rp in pairs], calib, out, kind, calib_source,
+                       force=force, inputs=inputs)
 
 
 def _record(row: PairRow, seq: int, index: int) -> dict:
@@ -157,9 +160,11 @@ def _record(row: PairRow, seq: int, index: int) -> dict:
 
 
 def import_rows(rows: list[PairRow], calib: StereoCalibration, out: str | Path, kind: str | None = None,
-                calib_source: str = "calibration", source: str | None = None) -> Path:
+                calib_source: str = "calibration", source: str | None = None, *, force: bool = False,
+                inputs=()) -> Path:
     """Write the rows (analysis/pairs_csv.py) as a phenorig log at out; nothing is written under that name on
-    an error.
+    an error. out is never one of the images or ``inputs`` (the calibration file), and replaces an existing
+    log only with ``force``.
 
     A pair's log time is its ``time_ns`` where given; else its left file's modification time, kept
     strictly increasing in the rows' order (1 ms at least between pairs), so `phenorig info` shows
@@ -169,9 +174,7 @@ def import_rows(rows: list[PairRow], calib: StereoCalibration, out: str | Path, 
     if not rows:
         raise ImportInputError("no image pairs to import")
     out = Path(out)
-    inputs = {p.resolve() for r in rows for p in (r.left, r.right) if p is not None}
-    if out.resolve() in inputs:
-        raise ImportInputError(f"{out}: the output would overwrite one of the input images")
+    inputs = [*inputs, *(p for r in rows for p in (r.left, r.right) if p is not None)]
     given = [r.sequence for r in rows if r.sequence is not None]
     if given and len(given) != len(rows):
         raise ImportInputError("the sequence column is given for some pairs but not all: give it for every pair or none")
@@ -187,7 +190,7 @@ def import_rows(rows: list[PairRow], calib: StereoCalibration, out: str | Path, 
         if kind not in KINDS:
             raise ImportInputError(f"unknown kind '{kind}' (known: {', '.join(KINDS)})")
         session["kind"] = kind
-    with LogWriter(out) as log:
+    with LogWriter(out, force=force, inputs=inputs) as log:
         log.metadata(topics.META_SESSION, session)
         t_prev = None
         for index, row in enumerate(rows):
@@ -236,17 +239,20 @@ def main(args) -> int:
         raise ImportInputError("give either --pairs or --left/--right, not both")
     if not pairs_csv and not (args.left and args.right):
         raise ImportInputError("give the pairs: --pairs pairs.csv, or --left and --right images")
+    check_output(args.out, inputs=[args.calib], force=getattr(args, "force", False))  # early; checked again on writing
     calib = StereoCalibration.load(args.calib)
     kind = getattr(args, "kind", None)
     kind = None if kind in (None, "auto") else kind
     if pairs_csv:
         rows = parse.read_pairs_csv(pairs_csv)
-        out = import_rows(rows, calib, args.out, kind, str(args.calib), source=str(pairs_csv))
+        out = import_rows(rows, calib, args.out, kind, str(args.calib), source=str(pairs_csv),
+                          force=getattr(args, "force", False), inputs=[args.calib, pairs_csv])
         where = f"the pairs of {pairs_csv}"
         n = sum(1 for r in rows if not r.dropped)
     else:
         pairs = paired_files(args.left, args.right)
-        out = import_pairs(pairs, calib, args.out, kind, str(args.calib))
+        out = import_pairs(pairs, calib, args.out, kind, str(args.calib), force=getattr(args, "force", False),
+                           inputs=[args.calib])
         where = f"{pairs[0][0].parent} and {pairs[0][1].parent}"
         n = len(pairs)
     w, h = calib.image_size

@@ -15,6 +15,7 @@ traits. Other kinds of log go to their own module through KINDS.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +25,11 @@ from scipy.spatial import cKDTree
 
 from protocol import labels as L
 from protocol.errors import UserError
+from protocol.outpath import check_output
 
 from . import cloud, segment, traits
-from .logread import LogError, LogReader, StereoPair
+from .logdamage import DAMAGED_CSV, read_damaged
+from .logread import LogDamaged, LogError, LogReader, StereoPair
 from .results import Result, truth_rows, write_truth_csv
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 
@@ -364,21 +367,27 @@ def detect_kind(info) -> str:
     return "turntable" if cfg.get("plan", {}).get("mode") == "turntable" else "canopy"
 
 
-def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True,
-            kind: str = "auto", workers: int | None = None, settings_values: dict | None = None) -> Result:
+def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True, kind: str = "auto",
+            workers: int | None = None, settings_values: dict | None = None, allow_damaged: bool = False) -> Result:
     """Traits of one log into OUT (traits.csv, truth.csv where the log has simulator truth, and the
     settings in force as settings.toml).
 
     ``settings``: the kind's settings dataclass; else built from ``settings_values`` ({kind: {name:
     value}}, analysis.settings) over the kind's defaults. ``workers``: processes for the kinds whose
     pairs are analysed one by one (canopy, row, seedling; analysis.pairpool), default every core; 1
-    keeps everything in this process (batch's workers)."""
+    keeps everything in this process (batch's workers). A log with damaged chunks is a LogDamaged error
+    naming the lost pairs, unless ``allow_damaged``: then its intact pairs are analysed and the lost ones
+    listed in OUT/damaged.csv."""
     import importlib
 
     from . import inputs
     from . import settings as user_settings
 
-    reader = LogReader(log)
+    reader = LogReader(log, allow_damaged=allow_damaged)
+    try:
+        damage = reader.check()  # first: info() then comes from the intact records only
+    except LogDamaged as e:
+        raise LogDamaged(f"{e}; --allow-damaged analyses the intact pairs") from None
     info = reader.info()
     out = Path(out)
     kind = detect_kind(info) if kind == "auto" else kind
@@ -390,6 +399,10 @@ def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True,
         raise TypeError(f"a {kind} analysis takes {user_settings.KINDS[kind]}, not {type(settings).__name__}")
     inputs.check(reader, info, kind)
     out.mkdir(parents=True, exist_ok=True)
+    if damage.damaged:
+        damage.write_csv(out)
+    elif (out / DAMAGED_CSV).is_file():
+        (out / DAMAGED_CSV).unlink()  # an earlier analysis's, of a log since mended
     (out / "settings.toml").write_text(user_settings.to_toml(kind, settings))
     if kind == "turntable":
         return analyze_turntable(reader, info, out, rrd=rrd, settings=settings)
@@ -568,8 +581,11 @@ def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict,
     return out
 
 
+OUTPUT_FILES = ("traits.csv", "truth.csv", "cloud.ply", "analysis.rrd", "settings.toml", DAMAGED_CSV)
+
+
 def main(args) -> int:
-    """`phenorig analyze LOG --out DIR [--settings FILE.toml] [--set KIND.NAME=VALUE]...`, or
+    """`phenorig analyze LOG --out DIR [--force] [--allow-damaged] [--settings FILE.toml] [--set KIND.NAME=VALUE]...`, or
     `phenorig analyze --print-settings --kind K`."""
     from . import settings as user_settings
 
@@ -588,6 +604,16 @@ def main(args) -> int:
     if getattr(args, "keypoints", None):
         set_items.append(f"row.keypoints={args.keypoints}")
     values = user_settings.gather(getattr(args, "settings", None), set_items)
-    res = analyze(args.log, args.out, rrd=not args.no_rrd, kind=kind, workers=workers, settings_values=values)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: is a file, not a folder; --out names the folder the analysis writes into")
+    for name in OUTPUT_FILES:  # an earlier analysis is replaced only when asked; a FIFO or device never
+        check_output(out / name, inputs=[args.log], force=getattr(args, "force", False))
+    allow = getattr(args, "allow_damaged", False)
+    res = analyze(args.log, out, rrd=not args.no_rrd, kind=kind, workers=workers, settings_values=values,
+                  allow_damaged=allow)
+    if allow and (out / DAMAGED_CSV).is_file():
+        print(f"phenorig analyze: warning: {args.log} is damaged: {len(read_damaged(out))} pairs lost, listed in "
+              f"{out / DAMAGED_CSV}", file=sys.stderr)
     print(f"analysed {res.pairs} pairs of {args.log} -> {args.out}/traits.csv")
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import select
 import sys
 
 from protocol.errors import UserError
@@ -42,6 +43,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "scan":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
         p.add_argument("--out", required=True, help="MCAP log to write")
+        p.add_argument("--force", action="store_true", help="replace an existing log")
     elif name == "doctor":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
     elif name == "info":
@@ -49,6 +51,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "recover":
         p.add_argument("input", help="truncated or damaged MCAP log")
         p.add_argument("output", help="new MCAP log to write")
+        p.add_argument("--force", action="store_true", help="replace an existing file")
     elif name == "logger":
         p.add_argument("--config", required=True, help="rig configuration (TOML)")
         p.add_argument("--bind", default="127.0.0.1:7400", help="control endpoint HOST:PORT (default 127.0.0.1:7400)")
@@ -69,6 +72,9 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--keypoints", default=None, choices=("detector", "annotations"),
                        help="row leaves' C-M-S keypoints: detected from the images (default), or the simulator's "
                             "annotations as an oracle (the same as --set row.keypoints=...)")
+        p.add_argument("--force", action="store_true", help="replace an existing analysis in the output folder")
+        p.add_argument("--allow-damaged", action="store_true",
+                       help="analyse what is intact of a damaged log (lost pairs listed in damaged.csv)")
     elif name == "console":
         p.add_argument("--rig", default="127.0.0.1:7400", help="the rig logger's endpoint HOST[:PORT] (default 127.0.0.1:7400)")
         p.add_argument("--token", default=None, help="token for the rig's endpoint and for the page off loopback "
@@ -78,6 +84,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "view":
         p.add_argument("log", help="MCAP log")
         p.add_argument("--save", default=None, help="write the recording to this .rrd instead of opening a viewer")
+        p.add_argument("--force", action="store_true", help="replace an existing recording")
     elif name == "calibrate":
         p.add_argument("log", nargs="?", help="MCAP log with chessboard pairs")
         p.add_argument("--left", default=None, help="folder (or glob) of left chessboard images")
@@ -85,6 +92,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
         p.add_argument("--square", type=float, default=0.0254, help="square side in metres (default 0.0254)")
         p.add_argument("--out", required=True, help="calibration JSON to write")
+        p.add_argument("--force", action="store_true", help="replace an existing calibration")
     elif name == "import":
         p.add_argument("--pairs", default=None, help="pairs CSV: one row per pair (files, angle, distance, poses, ...; "
                        "see the README), instead of --left/--right")
@@ -94,6 +102,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", required=True, help="MCAP log to write")
         p.add_argument("--kind", default=None, choices=("auto", "turntable", "canopy", "row", "seedling"),
                        help="what the images show, stored for `phenorig analyze` (default: unset, analysis decides)")
+        p.add_argument("--force", action="store_true", help="replace an existing log")
     elif name == "export":
         p.add_argument("log", help="MCAP log")
         p.add_argument("out", help="folder to write (new or empty)")
@@ -103,6 +112,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("left", help="rectified left image")
         p.add_argument("right", help="rectified right image")
         p.add_argument("--out", required=True, help="disparity to write (.pfm or .npy)")
+        p.add_argument("--force", action="store_true", help="replace an existing file")
         p.add_argument("--min-disparity", type=int, default=0, help="smallest disparity searched (px)")
         p.add_argument("--num-disparities", type=int, default=None,
                        help="disparities searched, a multiple of 16 (default: a quarter of the width, rounded up)")
@@ -120,6 +130,8 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per core)")
         p.add_argument("--scheduler", default=None, help="a Dask distributed scheduler, tcp://HOST:PORT")
         _add_settings_arguments(p)
+        p.add_argument("--allow-damaged", action="store_true",
+                       help="analyse what is intact of damaged logs (lost pairs in each log's damaged.csv)")
 
 
 def _add_settings_arguments(p: argparse.ArgumentParser) -> None:
@@ -141,7 +153,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module, func = COMMANDS[args.command][0].split(":")
     try:
-        return int(getattr(importlib.import_module(module), func)(args) or 0)
+        code = int(getattr(importlib.import_module(module), func)(args) or 0)
+        sys.stdout.flush()  # a reader gone (`| head`) shows here, not at exit
+        return code
+    except BrokenPipeError:
+        if not _stdout_gone():
+            raise
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing more to say, nor at exit
+        return 141  # as a command stopped by SIGPIPE
     except UserError as e:
         if os.environ.get("PHENORIG_DEBUG"):
             raise
@@ -156,6 +175,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"phenorig {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _stdout_gone() -> bool:
+    """Whether stdout is a pipe or socket whose reader has closed it."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poll.poll(0))
+    except (AttributeError, OSError, ValueError):
+        return False
 
 
 if __name__ == "__main__":
