@@ -9,9 +9,7 @@ the soil starts from the camera's height above it).
 
 from __future__ import annotations
 
-import json
 
-from mcap.reader import make_reader
 
 from protocol import topics
 
@@ -22,13 +20,8 @@ IMPORT_HINT = "`phenorig import --pairs` reads it from the pairs CSV's {column} 
 
 def pair_records(reader) -> list[dict]:
     """The /rig/pair record of every complete (not dropped) pair, in log order."""
-    try:
-        with open(reader.path, "rb") as f:
-            records = [json.loads(m.data) for _, _, m in
-                       make_reader(f).iter_messages(topics=[topics.PAIR], log_time_order=True)]
-    except Exception as e:  # noqa: BLE001 - the mcap library raises many types for one cause: a bad file
-        raise LogError(f"{reader.path}: cannot read its pair records ({str(e).splitlines()[0] if str(e) else e})") from None
-    return [r for r in records if not r.get("dropped")]
+    records = reader.records(topics.PAIR)
+    return [records[k] for k in sorted(records) if not records[k].get("dropped")]
 
 
 def _lacking(records: list[dict], key: str) -> int:

@@ -175,6 +175,17 @@ class LogReader:
         except Exception as e:
             raise self._fail(e) from None
 
+    def records(self, topic: str) -> dict[int, dict]:
+        """The JSON messages of one topic (``/rig/pair``, ``/sim/pair_truth``) from the intact chunks, by
+        sequence."""
+        state = self.check().state
+        try:
+            return {m.sequence: json.loads(m.data) for _, _, m in self._messages(state, [topic])}
+        except LogError:
+            raise
+        except Exception as e:
+            raise self._fail(e) from None
+
     def _messages(self, state, wanted: list[str]):
         """(schema, channel, message) of the wanted topics from the intact chunks, in log-time order:
         a chunk's messages wait in a heap until no later chunk can hold an earlier one."""

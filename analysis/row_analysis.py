@@ -75,16 +75,13 @@ RANSAC ground.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
 
 import cv2
 import numpy as np
-from mcap.reader import make_reader
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
@@ -877,18 +874,9 @@ def _tick(timings: dict, name: str, t0: float) -> float:
 
 # ---------------------------------------------------------------- the pass
 
-def read_pair_records(path: Path) -> dict[int, dict]:
-    """The /rig/pair record of every pair, by sequence (its travelled distance places the pair along the row)."""
-    recs = {}
-    with open(path, "rb") as f:
-        for _, _, message in make_reader(f).iter_messages(topics=[topics.PAIR]):
-            recs[message.sequence] = json.loads(message.data)
-    return recs
-
-
 def read_pass_records(path: Path) -> tuple[dict[int, dict], dict[int, dict]]:
     """(/rig/pair record, /sim/pair_truth) of every pair, by sequence: for evaluation and benchmarks."""
-    return read_pair_records(path), row_truth.read_pair_truths(path)
+    return LogReader(path, allow_damaged=True).records(topics.PAIR), row_truth.read_pair_truths(path)
 
 
 @dataclass
@@ -923,18 +911,14 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
         RowPairProcessor(rect, settings, keypoints)  # a settings error here, in one line, not in a worker
     except ValueError as e:
         raise LogError(f"{reader.path}: {e}") from None
-    try:
-        records = read_pair_records(reader.path)
-    except Exception as e:  # noqa: BLE001 - the mcap library raises many types for one cause: a bad file
-        raise LogError(f"{reader.path}: cannot read its pair records ({e})") from None
     oracle = isinstance(keypoints, AnnotationKeypoints)
     timings: dict = {}
     results, offsets = [], []
     rec = _Recording(out / "analysis.rrd") if rrd else None
-    job = (info.calibration, settings, keypoints, row_truth.read_pair_truths(reader.path) if oracle else {})
+    job = (info.calibration, settings, keypoints, reader.records(topics.SIM_PAIR_TRUTH) if oracle else {})
     for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(), workers, timings):
         results.append(r)
-        offsets.append(float(records.get(pair.sequence, {}).get("distance_m", 0.0)))
+        offsets.append(float(pair.record.get("distance_m", 0.0)))
         if rec:
             rec.log_pair(len(results) - 1, r, offsets[-1])
     if not results:
@@ -956,7 +940,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
             (row_keypoints.ANNOTATIONS if oracle else row_keypoints.DETECTOR)}
     result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
     result.pair_results = results
-    pair_truths = row_truth.read_pair_truths(reader.path)
+    pair_truths = reader.records(topics.SIM_PAIR_TRUTH)
     if pair_truths:  # evaluation: the measured samples joined with the simulator's truth at their pairs
         truth, at_chosen = row_truth.truth_of(results, sources, pair_truths, rect)
         diag["plant_height_truth_at_chosen_pair"] = at_chosen

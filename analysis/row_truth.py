@@ -10,11 +10,9 @@ triplets against the annotated, visible ones.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 
 from protocol import topics
 
@@ -26,11 +24,9 @@ PLANT_MATCH_M = 0.05
 
 def read_pair_truths(path: Path) -> dict[int, dict]:
     """The simulator's /sim/pair_truth of every pair, by sequence (empty for a log without it)."""
-    out = {}
-    with open(path, "rb") as f:
-        for _, _, message in make_reader(f).iter_messages(topics=[topics.SIM_PAIR_TRUTH]):
-            out[message.sequence] = json.loads(message.data)
-    return out
+    from .logread import LogReader
+
+    return LogReader(path, allow_damaged=True).records(topics.SIM_PAIR_TRUTH)
 
 
 def truth_plant(pt: dict | None, x_head: float, tol: float = PLANT_MATCH_M) -> dict | None:
