@@ -81,6 +81,7 @@ class BladeSettings:
     max_miss_m: float = 0.008  # the line passes this close to the stem's surface
     angle_range_deg: tuple = (3.0, 88.0)  # from the stem's up direction, rising outwards
     straight_m: float = 0.08  # M this far from C along the blade's line (nearer where its points end)
+    min_node_gap_across_m: float = 0.008  # ... or this, for collars on opposite sides of the stem (two ranks)
     min_node_gap_m: float = 0.02  # two collars on one stem closer than this in height are one leaf
     stem_segment_m: float = 0.04  # |CS|, at most half the gap to the collar below
     margin_px: int = 8  # keypoints this close to the image border are dropped
@@ -117,10 +118,12 @@ class StemBladeKeypoints:
             blades.sort(key=lambda b: b[0])
             kept: list = []
             for b in blades:  # one leaf per collar height (a blade split by a crossing leaf is found twice)
-                if kept and b[0] - kept[-1][0] < s.min_node_gap_m:
-                    if b[3] > kept[-1][3]:
-                        kept[-1] = b
-                    continue
+                if kept:
+                    same_side = float((b[2] - b[1]) @ (kept[-1][2] - kept[-1][1])) > 0
+                    if b[0] - kept[-1][0] < (s.min_node_gap_m if same_side else s.min_node_gap_across_m):
+                        if b[3] > kept[-1][3]:
+                            kept[-1] = b
+                        continue
                 kept.append(b)
             below = 0.0
             for hc, c3, m3, _ in kept:
