@@ -342,7 +342,7 @@ def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: 
 KINDS = {
     "turntable": "analysis.pipeline:analyze_turntable",  # paper 004: one plant, views merged by turntable angle
     "canopy": "analysis.canopy_analysis:analyze_log",  # paper 000: nadir pairs over a plot, traits per pair
-    "row": "analysis.row_analysis:analyze_log",  # papers 001/002: side view along a row, traits per plant
+    "row": "analysis.row.analyze:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }
 PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling")  # their analyze_log takes workers=

@@ -26,7 +26,7 @@ from protocol.errors import UserError
 KINDS = {
     "turntable": "analysis.pipeline:AnalysisSettings",
     "canopy": "analysis.canopy_analysis:CanopySettings",
-    "row": "analysis.row_analysis:RowSettings",
+    "row": "analysis.row.settings:RowSettings",
     "seedling": "analysis.seedling_analysis:SeedlingSettings",
 }
 NONE = "none"  # how an unset optional setting is written (TOML has no null)

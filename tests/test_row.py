@@ -1,12 +1,12 @@
-"""Row traits (analysis/row.py) on geometric objects with exact answers."""
+"""Row traits (analysis/row/geometry.py) and the row analysis's steps on geometric objects with exact answers."""
 
 import math
 
 import numpy as np
 import pytest
 
-from analysis import row
-from analysis.row_analysis import _segment_points, stem_axis, voxelize
+from analysis.row import geometry as row
+from analysis.row.voxels import segment_points, stem_axis, voxelize
 
 FLAT = row.GroundPlane(np.array([0.0, 0.0, 1.0]), 0.0)
 
@@ -160,7 +160,7 @@ def test_silhouette_half_widths_ignore_a_leaf_touching_one_side():
 def test_segment_sampling_and_voxel_map():
     P = np.full((50, 60, 3), np.nan)
     P[20, 10:50] = np.c_[np.arange(40) * 0.001, np.zeros(40), np.full(40, 0.5)]
-    pts, t, uv = _segment_points(P, (10, 20), (49, 20), 0.0, 1.0, 1)
+    pts, t, uv = segment_points(P, (10, 20), (49, 20), 0.0, 1.0, 1)
     assert len(pts) == 40 and np.all(uv[:, 1] == 20) and t.min() >= 0 and t.max() <= 1
     rng = np.random.default_rng(0)
     p = rng.uniform(0, 0.05, (1000, 3))
@@ -174,7 +174,7 @@ def test_segment_sampling_and_voxel_map():
 def test_regrow_brings_back_a_thin_tip_but_not_a_stray():
     """The outlier filter rejects a leaf tip one voxel wide along with a stray; regrow returns the tip only."""
     from analysis import cloud
-    from analysis.row_analysis import regrow
+    from analysis.row.voxels import regrow
 
     blade = box_points((0.0, 0.0, 0.0), (0.2, 0.2, 0.01), n=21)[:, :3]  # 1 cm grid, two layers deep
     tip = np.stack([np.full(15, 0.1), np.full(15, 0.1), 0.02 + 0.01 * np.arange(15)], -1)  # 15 cm up, 1 voxel wide
@@ -190,7 +190,7 @@ def test_regrow_brings_back_a_thin_tip_but_not_a_stray():
 
 
 def test_views_combine_to_the_highest_but_one_with_enough_views():
-    from analysis.row_analysis import _extreme
+    from analysis.row.selection import _extreme
 
     assert _extreme([0.5], 1) == 0.5
     assert _extreme([0.5, 0.7, 0.6], 1) == 0.7  # 3 views: the highest
@@ -199,7 +199,8 @@ def test_views_combine_to_the_highest_but_one_with_enough_views():
 
 
 def test_a_leaf_top_raises_the_height_over_the_views_but_not_far():
-    from analysis.row_analysis import RowSettings, height_over_views
+    from analysis.row.selection import height_over_views
+    from analysis.row.settings import RowSettings
 
     s = RowSettings(leaf_top_max_rise=0.2, top_min_from_stem_m=0.1, views_skip_highest=1)
     # (height, pair, plant, top's distance from the stem): pair 2's view has a neighbour's leaf
@@ -213,7 +214,8 @@ def test_a_leaf_top_raises_the_height_over_the_views_but_not_far():
 
 
 def test_only_a_leaf_from_high_enough_up_the_stem_gives_the_top():
-    from analysis.row_analysis import RowSettings, height_over_views
+    from analysis.row.selection import height_over_views
+    from analysis.row.settings import RowSettings
 
     s = RowSettings(leaf_top_max_rise=0.2, leaf_top_min_node=0.4, views_skip_highest=0)
     views = [(0.60, 0, 0, 0.2), (0.55, 1, 0, 0.3)]
@@ -226,7 +228,8 @@ def test_only_a_leaf_from_high_enough_up_the_stem_gives_the_top():
 
 
 def test_a_view_whose_top_is_over_the_stem_gives_no_height_unless_all_do():
-    from analysis.row_analysis import RowSettings, height_over_views
+    from analysis.row.selection import height_over_views
+    from analysis.row.settings import RowSettings
 
     s = RowSettings(top_min_from_stem_m=0.1)
     over_stem = [(0.72, 0, 0, 0.03), (0.55, 1, 0, 0.0)]  # a neighbour's leaf over the stem; the whorl
@@ -249,7 +252,7 @@ def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its
     """A plant in a 100 px wide image: a stem column and a blade rising from it to 0.60 m at column 50. A
     blade leaving the image's side low down still shows the top; one leaving near the top might climb out of
     view, and a plant cut by the top edge has no top at all."""
-    from analysis.row_analysis import height_cut_at_sides
+    from analysis.row.voxels import height_cut_at_sides
 
     rows = np.arange(40, 100)
     cols = np.full(60, 50)
@@ -273,7 +276,8 @@ def test_a_view_cutting_a_plant_at_the_side_gives_its_height_only_well_below_its
 def test_views_of_one_plant_merge_on_its_stem():
     """Two pairs see the two halves of a box-shaped plant from head positions 0.2 m apart (and 1 cm off in y, as
     a pair's pose error would put it): aligned on the stem, they make the whole box."""
-    from analysis.row_analysis import PairResult, PlantView, _merged_points
+    from analysis.row.pair import PairResult, PlantView
+    from analysis.row.selection import _merged_points
 
     def view(x_stem, dy, half):
         pts = box_points((-0.1, 0.0, 0.0), (0.1, 0.1, 0.5), n=11)
@@ -323,7 +327,8 @@ def test_an_echo_stem_beside_a_plant_in_one_pair_is_not_a_plant():
     """A leaf's upright base found as a second stem 4.7 cm from a plant's in one pair makes a track of its own
     (that pair's plant is taken); seen in one pair of six it is an echo and goes. A real neighbour 10 cm away,
     seen in about as many pairs, stays."""
-    from analysis.row_analysis import PairResult, PlantView, _track_plants
+    from analysis.row.pair import PairResult, PlantView
+    from analysis.row.selection import _track_plants
 
     line = row.Line3D(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.ones(2, bool), 1.0)
 
@@ -367,7 +372,8 @@ def test_a_top_blade_given_to_the_neighbour_goes_back_to_the_stem_it_comes_down_
     """Shortest paths gave A's arch (over B's stem) to B: followed down from the top, one end of the blade comes
     down onto A's stem at its collar, the other hangs free; B's stem line passes under the arch, but no cloud
     goes on down it there (B is shorter), so it is not the blade's stem."""
-    from analysis.row_analysis import RowSettings, claim_tops
+    from analysis.row.settings import RowSettings
+    from analysis.row.voxels import claim_tops
 
     V, owner, stems, ground = _arching_blade_scene()
     vox_top = owner.copy()
@@ -385,7 +391,7 @@ def test_a_top_blade_given_to_the_neighbour_goes_back_to_the_stem_it_comes_down_
 def test_rejected_pieces_bring_back_a_long_chain_beside_the_plant_not_strays_or_far_ones():
     """A blade's top stretch beyond a hidden middle (a chain the outlier filter rejects whole, 5 cm from the
     plant) comes back; a clump of strays as near, and a chain 10 cm away, stay out."""
-    from analysis.row_analysis import rejected_pieces
+    from analysis.row.voxels import rejected_pieces
 
     plant = box_points((0.0, 0.0, 0.0), (0.2, 0.02, 0.3), n=21)[:, :3]
     chain = np.stack([np.full(25, 0.25), np.full(25, 0.01), 0.30 + 0.01 * np.arange(25)], -1)  # 5 cm off, 25 long
@@ -404,7 +410,8 @@ def test_a_loose_top_piece_goes_to_the_stem_its_blade_comes_down_onto_across_the
     """A's blade rises straight from its collar (x=0, z=0.40), then curves over B's stem to its arch at
     x=0.37, z=0.67; from x=0.06 to 0.16 it is hidden (behind a nearer leaf), so its top is a loose piece.
     Followed across the hidden stretch it comes down onto A's stem; only the piece is claimed."""
-    from analysis.row_analysis import RowSettings, claim_tops
+    from analysis.row.settings import RowSettings
+    from analysis.row.voxels import claim_tops
 
     ys = np.arange(0.54, 0.565, 0.01)
     stem_a = np.array([(0.0, 0.55, z) for z in np.arange(0.0, 0.455, 0.01)])

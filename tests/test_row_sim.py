@@ -6,7 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from analysis import row_analysis as ra, row_truth
+from analysis.row import keypoints as rk, pair as ra, truth as row_truth
+from analysis.row.settings import RowSettings
+from analysis.row.voxels import stem_point_at
 from analysis import segment
 from analysis.logread import StereoPair
 from analysis.stereo import Rectifier
@@ -26,7 +28,7 @@ def view():
     pair = StereoPair(1, 0, 0.0, out.left.image, out.right.image,
                       {"left_depth": out.left.depth, "left_labels": out.left.labels})
     rect = Rectifier.from_calibration(rig.calibration)
-    proc = ra.RowPairProcessor(rect, ra.RowSettings(), ra.AnnotationKeypoints())
+    proc = ra.RowPairProcessor(rect, RowSettings(), rk.AnnotationKeypoints())
     left, right = rect.rectify(pair.left, pair.right)
     gl, gr = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (left, right))
     disp = ra.sgbm_disparity(gl, gr, proc.sgbm)
@@ -79,7 +81,7 @@ def test_stems_are_found_where_the_plants_stand(view, pre):
     _, _, _, ground, stems = pre
     pt = view["pt"]
     proc = view["proc"]
-    xs = [float(ra.stem_point_at(s, ground, 0.1)[0]) for s in stems]
+    xs = [float(stem_point_at(s, ground, 0.1)[0]) for s in stems]
     truth_x = {p["plant_id"]: p["position"][0] - TRAVEL for p in pt["plants"]}
     for x in xs:
         assert min(abs(x - t) for t in truth_x.values()) < 0.015
@@ -97,7 +99,7 @@ def test_most_plant_points_go_to_their_own_plant(view, pre):
     ids = view["truth_ids"].reshape(-1)[pix]
     right = 0
     for k, s in enumerate(stems):
-        tp = row_truth.truth_plant(view["pt"], float(ra.stem_point_at(s, ground, 0.1)[0]))
+        tp = row_truth.truth_plant(view["pt"], float(stem_point_at(s, ground, 0.1)[0]))
         right += int(((plant_of == k) & (ids == tp["plant_id"])).sum())
     assert right / max(1, (plant_of >= 0).sum()) > 0.6
 
@@ -107,7 +109,7 @@ def test_stem_diameter_of_the_stems_in_view(view, pre):
     proc, errs = view["proc"], []
     for s in stems:
         r = proc.stem_radius(view["colour"], view["P"], ground, s)
-        tp = row_truth.truth_plant(view["pt"], float(ra.stem_point_at(s, ground, 0.1)[0]))
+        tp = row_truth.truth_plant(view["pt"], float(stem_point_at(s, ground, 0.1)[0]))
         if r is not None:
             errs.append(2 * r - tp["stem_diameter"])
     assert len(errs) >= 3
@@ -116,7 +118,7 @@ def test_stem_diameter_of_the_stems_in_view(view, pre):
 
 def test_annotated_keypoints_lie_on_their_leaf(view):
     proc = view["proc"]
-    trips = proc.keypoints.triplets(ra.PairContext(view["pair"], proc.rect, view["left"], pair_truth=view["pt"]))
+    trips = proc.keypoints.triplets(rk.PairContext(view["pair"], proc.rect, view["left"], pair_truth=view["pt"]))
     assert len(trips) >= 10
     labels, ids = view["truth_labels"], view["truth_ids"]
     on = 0
@@ -146,7 +148,7 @@ def test_the_processor_needs_the_heads_pose():
 
     calib = dataclasses.replace(SimStereoRig.field_side_view(320, 256).calibration, world_from_left=None)
     with pytest.raises(ValueError, match="world_from_left"):
-        ra.RowPairProcessor(Rectifier.from_calibration(calib), ra.RowSettings())
+        ra.RowPairProcessor(Rectifier.from_calibration(calib), RowSettings())
 
 
 @pytest.mark.slow
@@ -181,7 +183,6 @@ def test_scan_then_analyze_a_field_pass(tmp_path):
     assert len(angle) >= 5 and np.median(errors) < 5.0 and np.mean(errors) < 12.0
     assert (tmp_path / "out" / "truth.csv").exists() and (tmp_path / "out" / "cloud.ply").exists()
     # the offline re-selection (tests/bench/row_reselect.py) gives what analyze gave, from its cached pairs too
-    from analysis.row_analysis import RowSettings
     from tests.bench.row_reselect import pair_results, truth_rows
 
     for _ in range(2):

@@ -43,10 +43,10 @@ def fig(name, value, unit, command=CMD, note=None) -> dict:
 def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | None = None):
     """(result, (pairs, drops), scan s or NaN when ``log`` already existed, analysis s, height sway, keypoint
     scores, the oracle's result)."""
-    from analysis import row_truth
+    from analysis.row import truth as row_truth
     from analysis.logread import LogReader
     from analysis.pipeline import analyze
-    from analysis.row_analysis import read_pass_records
+    from analysis.row.analyze import read_pass_records
     from device import config
     from device.rig import Rig
     from device.scan import run_scan
@@ -93,7 +93,7 @@ def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
     """Per front-row plant, the mean absolute deviation of its TRUE height over the pairs that see it (within
     seen_m of the head along the row), relative to its mean: the wind moves the top between pairs, so a height
     combined over pairs differs from the truth at one pair's instant by about this much even when exact."""
-    from analysis.row_analysis import read_pass_records
+    from analysis.row.analyze import read_pass_records
 
     _, truths = read_pass_records(path)
     by: dict[int, list[float]] = {}

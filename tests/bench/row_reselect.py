@@ -25,7 +25,8 @@ from protocol.errors import UserError
 
 def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
     """(pair results, odometry offsets, per-pair truth) of one recorded pass, processed once and then read back."""
-    from analysis import row_analysis as ra, row_keypoints
+    from analysis.row import analyze as ra, keypoints as row_keypoints
+    from analysis.row.settings import RowSettings
     from analysis.logread import LogReader
     from analysis.pairpool import analysed_pairs
 
@@ -36,7 +37,7 @@ def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
     reader = LogReader(log)
     calibration = reader.info().calibration  # a LogError (one line) for a file that is not a readable log
     records, truths = ra.read_pass_records(log)
-    settings = ra.RowSettings()
+    settings = RowSettings()
     job = (calibration, settings, row_keypoints.source(settings.keypoints), {})
     results, offsets = [], []
     for pair, r in analysed_pairs(ra.RowPairJob, job, reader.pairs(), None, {}):
@@ -50,11 +51,11 @@ def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
 
 def truth_rows(results, offsets, truths, calibration, settings) -> list[dict]:
     """Measured against truth, per sample and trait, as `phenorig analyze` would write truth.csv."""
-    from analysis import row_analysis as ra, row_truth
+    from analysis.row import selection, truth as row_truth
     from analysis.results import truth_rows as pair_up
     from analysis.stereo import Rectifier
 
-    _, measured, sources = ra.select_pass(results, offsets, "", settings)
+    _, measured, sources = selection.select_pass(results, offsets, "", settings)
     truth, _ = row_truth.truth_of(results, sources, truths, Rectifier.from_calibration(calibration))
     return pair_up(measured, truth)
 
@@ -85,7 +86,7 @@ def seed_list(text: str) -> list[int]:
 
 
 def settings_with(pairs: list[str]):
-    from analysis.row_analysis import RowSettings
+    from analysis.row.settings import RowSettings
 
     s = RowSettings()
     names = {f.name for f in dataclasses.fields(s)}

@@ -16,7 +16,7 @@ import numpy as np
 
 from protocol import topics
 
-from . import cloud
+from .. import cloud
 
 LEAF_MATCH_PX = 15.0  # a detection is an annotated leaf when its C lies this close to the annotation's C
 PLANT_MATCH_M = 0.05
@@ -24,7 +24,7 @@ PLANT_MATCH_M = 0.05
 
 def read_pair_truths(path: Path) -> dict[int, dict]:
     """The simulator's /sim/pair_truth of every pair, by sequence (empty for a log without it)."""
-    from .logread import LogReader
+    from ..logread import LogReader
 
     return LogReader(path, allow_damaged=True).records(topics.SIM_PAIR_TRUTH)
 
@@ -113,9 +113,9 @@ def keypoint_scores(log: Path, results: list, calibration) -> dict:
     """Recall, precision and pixel errors (C, M, S) of the triplets the analysis measured leaves from, against
     the annotated leaves visible in each pair's left image (``row_keypoints.AnnotationKeypoints``). A detection
     of an annotated leaf that is not visible there is neither right nor wrong: it counts in neither figure."""
-    from .logread import LogReader
-    from .row_keypoints import AnnotationKeypoints, PairContext
-    from .stereo import Rectifier
+    from ..logread import LogReader
+    from .keypoints import AnnotationKeypoints, PairContext
+    from ..stereo import Rectifier
 
     rect = Rectifier.from_calibration(calibration)
     truths = read_pair_truths(log)

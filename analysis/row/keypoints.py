@@ -27,7 +27,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from . import cloud, row
+from .. import cloud
+from . import geometry
 
 DETECTOR, ANNOTATIONS = "detector", "annotations"
 
@@ -52,9 +53,9 @@ class PairContext:
     left_rectified: np.ndarray
     points: np.ndarray | None = None  # HxWx3 stereo points, head frame (NaN: none)
     plant_pixels: np.ndarray | None = None  # flat pixel indices the preprocessing kept as plant
-    stems: list = field(default_factory=list)  # row.Line3D per stem (front surface line, pointing up)
+    stems: list = field(default_factory=list)  # geometry.Line3D per stem (front surface line, pointing up)
     radii: list = field(default_factory=list)  # measured stem radius per stem (m), or None
-    ground: row.GroundPlane | None = None
+    ground: geometry.GroundPlane | None = None
     origin: np.ndarray | None = None  # the left camera centre, head frame
     world_from_rectified: np.ndarray | None = None
     pair_truth: dict | None = None  # the simulator's per-pair truth: for the annotation oracle only
@@ -135,7 +136,7 @@ class StemBladeKeypoints:
                     out.append(Triplet(uv[0], uv[1], uv[2], stem=k))
         return out
 
-    def _blades(self, pts: np.ndarray, axis: row.Line3D, r: float, ground: row.GroundPlane) -> list[tuple]:
+    def _blades(self, pts: np.ndarray, axis: geometry.Line3D, r: float, ground: geometry.GroundPlane) -> list[tuple]:
         """(collar height, C, M, inlier count) of every blade start among one stem's points near it."""
         s = self.s
         if len(pts) < s.min_points:
@@ -166,7 +167,7 @@ class StemBladeKeypoints:
         """One RANSAC line of the part: ((collar height, C, M, inliers) or None if it is no blade start, inlier
         mask), or None when no line holds enough of the part."""
         s = self.s
-        ln = row.fit_line_ransac(part, s.line_m, 200, rng=rng)
+        ln = geometry.fit_line_ransac(part, s.line_m, 200, rng=rng)
         if ln.inliers.sum() < s.min_points:
             return None
         inl = part[ln.inliers]
@@ -175,8 +176,8 @@ class StemBladeKeypoints:
         span = float(np.ptp(t))
         up = axis.direction
         angle = math.degrees(math.acos(max(-1.0, min(1.0, float(out_dir @ up)))))
-        line = row.Line3D(ln.point, out_dir, ln.inliers, ln.score)
-        c3 = row.line_meets_cylinder(line, axis, r)
+        line = geometry.Line3D(ln.point, out_dir, ln.inliers, ln.score)
+        c3 = geometry.line_meets_cylinder(line, axis, r)
         miss = float(axis.distance(c3[None])[0]) - r
         lo, hi = s.angle_range_deg
         if span < s.min_span_m or not lo <= angle <= hi or miss > s.max_miss_m:
@@ -184,22 +185,22 @@ class StemBladeKeypoints:
         hc = float(ground.height(c3[None])[0])
         return ((hc, c3, c3 + self._straight(line, part, c3) * out_dir, int(ln.inliers.sum())), ln.inliers)
 
-    def _straight(self, line: row.Line3D, part: np.ndarray, c3: np.ndarray) -> float:
+    def _straight(self, line: geometry.Line3D, part: np.ndarray, c3: np.ndarray) -> float:
         """How far from C to put M: ``straight_m``, or less where the blade's points on its line end."""
         t = (part[line.inliers] - c3) @ line.direction
         return min(self.s.straight_m, float(t.max())) if len(t) else 0.0
 
 
-def _axis(front: row.Line3D, radius: float, origin: np.ndarray) -> row.Line3D:
+def _axis(front: geometry.Line3D, radius: float, origin: np.ndarray) -> geometry.Line3D:
     """The stem's axis: its front line moved back by the radius, away from the camera."""
     e = front.direction
     away = front.point - origin
     away = away - (away @ e) * e
     away /= np.linalg.norm(away)
-    return row.Line3D(front.point + radius * away, e, front.inliers, front.score)
+    return geometry.Line3D(front.point + radius * away, e, front.inliers, front.score)
 
 
-def _outwards(direction: np.ndarray, point: np.ndarray, axis: row.Line3D) -> np.ndarray:
+def _outwards(direction: np.ndarray, point: np.ndarray, axis: geometry.Line3D) -> np.ndarray:
     """The line's direction pointing away from the stem's axis."""
     d = direction / np.linalg.norm(direction)
     w = point - axis.point
@@ -207,7 +208,7 @@ def _outwards(direction: np.ndarray, point: np.ndarray, axis: row.Line3D) -> np.
     return d if float(d @ radial) >= 0 else -d
 
 
-def _at_height(axis: row.Line3D, ground: row.GroundPlane, height: float) -> np.ndarray:
+def _at_height(axis: geometry.Line3D, ground: geometry.GroundPlane, height: float) -> np.ndarray:
     h0 = float(ground.height(axis.point[None])[0])
     return axis.point + (height - h0) / float(axis.direction @ ground.normal) * axis.direction
 
