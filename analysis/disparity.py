@@ -12,7 +12,7 @@ Usage (what analysis/pipeline.py needs)::
 
     from analysis.disparity import DisparitySettings, compute_disparity
     disp = compute_disparity(left_rect, right_rect, DisparitySettings(min_disparity=lo, num_disparities=num))
-    # or: rectifier.disparity_settings(z_min_m, z_max_m) for the range of a depth interval
+    # or: settings_for_depths(rectifier, z_min_m, z_max_m) for the range of a depth interval
 
 Steps (defaults; each measured on the tuning views, figures in tests/bench/bench_stereo.py):
 
@@ -147,6 +147,12 @@ class DisparityResult:
     # border band without), the share that agreed: low for a swapped or unrectified pair, whose SGBM map is
     # consistent with its own costs all the same
     right_view_agreement: float = 1.0
+
+
+def settings_for_depths(rect, depth_min_m: float, depth_max_m: float, **overrides) -> DisparitySettings:
+    """DisparitySettings searching the disparities of that depth range for a ``stereo.Rectifier``."""
+    lo, num = rect.disparity_range(depth_min_m, depth_max_m)
+    return DisparitySettings(min_disparity=lo, num_disparities=num, **overrides)
 
 
 def compute_disparity(left: np.ndarray, right: np.ndarray, settings: DisparitySettings | None = None) -> np.ndarray:

@@ -80,13 +80,6 @@ class Rectifier:
         num = max(16, int(math.ceil((d_hi - lo) / 16.0)) * 16)
         return lo, num
 
-    def disparity_settings(self, depth_min_m: float, depth_max_m: float, **overrides):
-        """analysis.disparity.DisparitySettings searching the disparities of that depth range."""
-        from .disparity import DisparitySettings  # disparity.py imports this module
-
-        lo, num = self.disparity_range(depth_min_m, depth_max_m)
-        return DisparitySettings(min_disparity=lo, num_disparities=num, **overrides)
-
 
 @dataclass
 class SgbmParams:

@@ -280,7 +280,8 @@ def test_cli_weighted_median_option(pair_files, tmp_path):
     assert np.mean(np.abs(read_pfm(tmp_path / "d.pfm") - gt) > 1) < 0.01
 
 
-def test_rectifier_gives_settings_for_a_depth_range():
+def test_settings_for_a_depth_range_of_a_rectifier():
+    from analysis.disparity import settings_for_depths
     from analysis.stereo import Rectifier
     from protocol.calibration import CameraIntrinsics, StereoCalibration
 
@@ -288,6 +289,6 @@ def test_rectifier_gives_settings_for_a_depth_range():
     cam = CameraIntrinsics(K, np.zeros(5))
     rect = Rectifier.from_calibration(StereoCalibration((1280, 1024), cam, cam, np.eye(3), np.array([-0.089, 0, 0]),
                                                         np.eye(4)))
-    s = rect.disparity_settings(0.5, 1.0, edge_filter="wmf")
+    s = settings_for_depths(rect, 0.5, 1.0, edge_filter="wmf")
     # f*b = 1600 px * 0.089 m = 142.4 px m: 284.8 px at 0.5 m, 142.4 px at 1 m -> 142..285 searched
     assert s.min_disparity == 142 and s.num_disparities == 144 and s.edge_filter == "wmf"
