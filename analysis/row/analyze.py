@@ -119,7 +119,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     processed on ``workers`` processes (default: every core; analysis.pairpool), then tracked and selected here."""
     settings = settings or RowSettings()
     try:
-        keypoints = keypoints if keypoints is not None else row_keypoints.source(settings.keypoints)
+        keypoints = keypoints if keypoints is not None else row_keypoints.source(settings.keypoints, settings.detector)
     except ValueError as e:
         raise LogError(f"row.keypoints: {e}") from None
     rect = Rectifier.from_calibration(info.calibration)

@@ -69,7 +69,7 @@ class KeypointSource(Protocol):
 
 @dataclass
 class BladeSettings:
-    """The geometric detector's settings (``row.detector_*``)."""
+    """The geometric detector's settings (``--set row.detector.NAME=VALUE``)."""
 
     inner_gap_m: float = 0.006  # points this far out from the stem's surface and more are blade, not stem
     reach_m: float = 0.09  # ... up to this far out: the straight start of a blade
@@ -280,10 +280,10 @@ def _project_camera(cam_points: np.ndarray, rect) -> tuple[np.ndarray, np.ndarra
     return hom[:, :2] / hom[:, 2:3], pr[:, 2]
 
 
-def source(name: str) -> KeypointSource:
-    """The keypoint source a ``row.keypoints`` setting names."""
+def source(name: str, detector: BladeSettings | None = None) -> KeypointSource:
+    """The keypoint source a ``row.keypoints`` setting names (the detector with ``row.detector.*``)."""
     if name == DETECTOR:
-        return StemBladeKeypoints()
+        return StemBladeKeypoints(detector)
     if name == ANNOTATIONS:
         return AnnotationKeypoints()
     raise ValueError(f"unknown keypoint source {name!r} (choose {DETECTOR} or {ANNOTATIONS})")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from .keypoints import BladeSettings
 
 
 @dataclass
@@ -71,5 +73,6 @@ class RowSettings:
     # views' height up the stem (a low leaf's path that reaches the top has strayed); 0: every leaf counts
     keypoints: str = "detector"  # the leaves' C-M-S keypoints: "detector" (from the images) or "annotations"
     # (the simulator's truth: an oracle for the 3D stage's upper bound, never a measurement)
+    detector: BladeSettings = field(default_factory=BladeSettings)  # the keypoint detector's own settings
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one

@@ -38,7 +38,7 @@ def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
     calibration = reader.info().calibration  # a LogError (one line) for a file that is not a readable log
     records, truths = ra.read_pass_records(log)
     settings = RowSettings()
-    job = (calibration, settings, row_keypoints.source(settings.keypoints), {})
+    job = (calibration, settings, row_keypoints.source(settings.keypoints, settings.detector), {})
     results, offsets = [], []
     for pair, r in analysed_pairs(ra.RowPairJob, job, reader.pairs(), None, {}):
         results.append(r)
