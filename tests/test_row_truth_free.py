@@ -59,3 +59,12 @@ def test_the_annotation_oracle_is_asked_for_and_said(passes, tmp_path):
     assert leaf_methods and all("annotations" in m for m in leaf_methods)
     with pytest.raises(Exception, match="row.keypoints"):
         analyze(log, tmp_path / "c", rrd=False, kind="row", workers=1, settings_values={"row": {"keypoints": "x"}})
+
+
+@pytest.mark.slow
+def test_a_detector_setting_reaches_the_detector(passes, tmp_path):
+    log, _ = passes
+    a = analyze(log, tmp_path / "a", rrd=False, kind="row", workers=1,
+                settings_values={"row": {"detector.min_points": 10**6}})
+    assert not [t for t in a.traits if t.trait == "leaf_angle"]
+    assert "detector.min_points = 1000000" in (tmp_path / "a" / "settings.toml").read_text()
