@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from analysis.row import geometry as row
-from analysis.row.voxels import segment_points, stem_axis, voxelize
+from analysis.row.voxels import segment_points, voxelize
 
 FLAT = row.GroundPlane(np.array([0.0, 0.0, 1.0]), 0.0)
 
@@ -143,7 +143,7 @@ def test_stem_radius_from_silhouette_rays_is_exact(centre_x):
     front = row.Line3D(centre - r * towards, np.array([0.0, 0.0, 1.0]), np.ones(1, bool), 1.0)  # the front line
     got = row.stem_radius_from_edges(origin, left[None], right[None], front)
     assert got == pytest.approx(r, rel=1e-6)
-    axis = stem_axis(front, r, origin)
+    axis = row.stem_axis(front, r, origin)
     np.testing.assert_allclose(axis.point[:2], centre[:2], atol=1e-12)
 
 

@@ -357,3 +357,12 @@ def trace_leaf(points: np.ndarray, start: np.ndarray, tangent: np.ndarray, later
         out.append(x.copy())
         gap = 0.0
     return np.array(out)
+
+
+def stem_axis(front: Line3D, radius: float, origin: np.ndarray) -> Line3D:
+    """The stem's axis: its front line moved back by the radius, away from the camera."""
+    e = front.direction
+    away = front.point - origin
+    away = away - (away @ e) * e
+    away /= np.linalg.norm(away)
+    return Line3D(front.point + radius * away, e, front.inliers, front.score)

@@ -9,7 +9,7 @@ has to say where a leaf is.
 each stem the pair's stereo points found, the plant points a few centimetres out from the stem's surface fall
 into blades (the stem itself taken away, the blades of one plant no longer touch); the straight start of each
 blade is a RANSAC line that must come back to the stem, rising outwards, and where it meets the stem's surface
-is C. M is where the blade's points leave that line (the blade starts to arch), S the stem axis below C.
+is C. M lies 8 cm out along that line (or where the blade's points on it end), S on the stem axis below C.
 
 ``AnnotationKeypoints`` (``--keypoints annotations``) projects the simulator's truth triplets instead: an oracle
 for the 3D stage's upper bound, and the reference the detector is scored against. Only it reads truth.
@@ -82,8 +82,8 @@ class BladeSettings:
     max_miss_m: float = 0.008  # the line passes this close to the stem's surface
     angle_range_deg: tuple = (3.0, 88.0)  # from the stem's up direction, rising outwards
     straight_m: float = 0.08  # M this far from C along the blade's line (nearer where its points end)
-    min_node_gap_across_m: float = 0.008  # ... or this, for collars on opposite sides of the stem (two ranks)
-    min_node_gap_m: float = 0.02  # two collars on one stem closer than this in height are one leaf
+    min_node_gap_m: float = 0.02  # two collars on one side of a stem closer than this in height are one leaf
+    min_node_gap_across_m: float = 0.008  # ... and on opposite sides (a maize plant's two ranks of leaves)
     stem_segment_m: float = 0.04  # |CS|, at most half the gap to the collar below
     margin_px: int = 8  # keypoints this close to the image border are dropped
 
@@ -92,7 +92,7 @@ class StemBladeKeypoints:
     """The C-M-S triplets from the stems and blades in the pair's stereo points (see the module docstring)."""
 
     method = ("C-M-S keypoints detected from the stereo points: blade starts (RANSAC lines) leaving the stem's "
-              "surface, C where they meet it, M where the blade leaves its line")
+              "surface, C where they meet it, M 8 cm out along them")
 
     def __init__(self, settings: BladeSettings | None = None):
         self.s = settings or BladeSettings()
@@ -105,7 +105,7 @@ class StemBladeKeypoints:
         axes, radii = [], []
         for ln, r in zip(ctx.stems, ctx.radii or [None] * len(ctx.stems)):
             r = r if r else s.default_radius_m
-            axes.append(_axis(ln, r, ctx.origin))
+            axes.append(geometry.stem_axis(ln, r, ctx.origin))
             radii.append(r)
         rho = np.stack([ax.distance(pts) for ax in axes])  # distance from each stem's axis
         own = np.argmin(rho, axis=0)
@@ -189,15 +189,6 @@ class StemBladeKeypoints:
         """How far from C to put M: ``straight_m``, or less where the blade's points on its line end."""
         t = (part[line.inliers] - c3) @ line.direction
         return min(self.s.straight_m, float(t.max())) if len(t) else 0.0
-
-
-def _axis(front: geometry.Line3D, radius: float, origin: np.ndarray) -> geometry.Line3D:
-    """The stem's axis: its front line moved back by the radius, away from the camera."""
-    e = front.direction
-    away = front.point - origin
-    away = away - (away @ e) * e
-    away /= np.linalg.norm(away)
-    return geometry.Line3D(front.point + radius * away, e, front.inliers, front.score)
 
 
 def _outwards(direction: np.ndarray, point: np.ndarray, axis: geometry.Line3D) -> np.ndarray:

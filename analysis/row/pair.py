@@ -20,7 +20,7 @@ from ..stereo import Rectifier, SgbmParams, sgbm_disparity
 from . import geometry
 from .keypoints import KeypointSource, PairContext, Triplet
 from .settings import RowSettings
-from .voxels import (claim_tops, height_cut_at_sides, regrow, rejected_pieces, segment_points, stem_axis, stem_foot,
+from .voxels import (claim_tops, height_cut_at_sides, regrow, rejected_pieces, segment_points, stem_foot,
                      stem_point_at, tick, voxel_normals, voxelize)
 
 
@@ -416,7 +416,7 @@ class RowPairProcessor:
                 k = self._plant_of_pixel(trip.c, stems)
                 axis, r_px = None, None
                 if k is not None and radii[k]:
-                    axis = stem_axis(stems[k], radii[k], self.origin)
+                    axis = geometry.stem_axis(stems[k], radii[k], self.origin)
                     dist = float(np.linalg.norm(axis.point - self.origin))
                     r_px = radii[k] * self.rect.focal_px / dist
                 res = self.measure_leaf(P, trip, ground, axis, radii[k] if axis is not None else 0.0, r_px)
@@ -466,7 +466,7 @@ class RowPairProcessor:
                     tr["plant_height"] = geometry.plant_height(top_pts, ground)
                 top_from_stem = abs(float(geometry.top_point(top_pts, ground)[0]) - x_stem)
             across = geometry.trimmed_range(P.reshape(-1, 3)[own] @ ground.across(), 5) if whole else None
-            axis = stem_axis(stem, radius, self.origin) if radius else stem
+            axis = geometry.stem_axis(stem, radius, self.origin) if radius else stem
             foot = stem_point_at(axis, ground, 0.0)
             plants.append(PlantView(x_stem, centring, whole, tr, radius, stem, across, top_from_stem,
                                     (float(foot[0]), float(foot[1]))))

@@ -123,15 +123,6 @@ def stem_foot(stem: geometry.Line3D, ground: geometry.GroundPlane) -> np.ndarray
     return stem_point_at(stem, ground, 0.0)
 
 
-def stem_axis(front: geometry.Line3D, radius: float, origin: np.ndarray) -> geometry.Line3D:
-    """The stem's axis: its front line moved back by the radius, away from the camera."""
-    e = front.direction
-    away = front.point - origin
-    away = away - (away @ e) * e
-    away /= np.linalg.norm(away)
-    return geometry.Line3D(front.point + radius * away, e, front.inliers, front.score)
-
-
 def regrow(V: np.ndarray, keep: np.ndarray, radius: float, steps: int) -> np.ndarray:
     """The kept mask grown back over rejected voxels within radius of a kept one, up to steps times.
 
