@@ -152,8 +152,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     diag = {"pairs": len(results), "tracks": len(tracks),
             "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
             "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
-            "per_pair": [r.diagnostics for r in results], "keypoints": settings.keypoints if keypoints is None else
-            (row_keypoints.ANNOTATIONS if oracle else row_keypoints.DETECTOR)}
+            "per_pair": [r.diagnostics for r in results],
+            "keypoints": row_keypoints.ANNOTATIONS if oracle else row_keypoints.DETECTOR}
     result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
     result.pair_results = results
     pair_truths = reader.records(topics.SIM_PAIR_TRUTH)
