@@ -38,7 +38,7 @@ from . import pairs_csv as parse
 from .pairs_csv import PairRow
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".pnm", ".webp")
-KINDS = ("turntable", "canopy", "row", "seedling")
+KINDS = ("turntable", "canopy", "row", "seedling", "multiview")
 
 
 class ImportInputError(UserError, ValueError):
@@ -234,9 +234,13 @@ def main(args) -> int:
     """`phenorig import --left L... --right R... --calib CALIB.json --out LOG.mcap [--kind K]`, or
     `phenorig import --pairs pairs.csv --calib CALIB.json --out LOG.mcap [--kind K]`."""
     t0 = time.monotonic()
-    pairs_csv = getattr(args, "pairs", None)
-    if pairs_csv and (args.left or args.right):
-        raise ImportInputError("give either --pairs or --left/--right, not both")
+    pairs_csv, romi_dir = getattr(args, "pairs", None), getattr(args, "romi", None)
+    if sum(bool(x) for x in (pairs_csv, romi_dir, args.left or args.right)) > 1:
+        raise ImportInputError("give one of --pairs, --romi or --left/--right")
+    if romi_dir:
+        return _main_romi(args, t0)
+    if not args.calib:
+        raise ImportInputError("--calib CALIB.json is needed (the cameras' calibration)")
     if not pairs_csv and not (args.left and args.right):
         raise ImportInputError("give the pairs: --pairs pairs.csv, or --left and --right images")
     check_output(args.out, inputs=[args.calib], force=getattr(args, "force", False))  # early; checked again on writing
@@ -258,4 +262,23 @@ def main(args) -> int:
     w, h = calib.image_size
     mb = out.stat().st_size / 1e6
     print(f"wrote {out} ({mb:.1f} MB): {n} pairs of {w}x{h} from {where}, {time.monotonic() - t0:.1f} s")
+    return 0
+
+
+def _main_romi(args, t0: float) -> int:
+    """`phenorig import --romi DIR [--colmap-metadata DIR2] --out LOG.mcap`: kind multiview."""
+    from . import romi
+
+    if args.calib:
+        raise ImportInputError("--romi takes the camera from the scan's COLMAP metadata, not --calib")
+    kind = getattr(args, "kind", None)
+    if kind not in (None, "auto", romi.MULTIVIEW):
+        raise ImportInputError(f"a ROMI scan is a {romi.MULTIVIEW} log, not {kind}")
+    check_output(args.out, force=getattr(args, "force", False))
+    calib, rows = romi.read_scan(args.romi, getattr(args, "colmap_metadata", None))
+    out = import_rows(rows, calib, args.out, romi.MULTIVIEW, "the scan's COLMAP camera", source=str(args.romi),
+                      force=getattr(args, "force", False))
+    w, h = calib.image_size
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {len(rows)} pairs of consecutive views of {w}x{h} from "
+          f"{args.romi}, {time.monotonic() - t0:.1f} s")
     return 0

@@ -345,6 +345,9 @@ KINDS = {
     "row": "analysis.row.analyze:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }
+# A multi-view scan (one camera moved around the plant, each pair at its own poses) merges its views at their
+# poses as the turntable analysis does, and gets the turntable's plant and leaf traits.
+MERGED_AS = {"multiview": "turntable"}
 PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling")  # their analyze_log takes workers=
 _SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 
@@ -391,6 +394,7 @@ def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True, k
     info = reader.info()
     out = Path(out)
     kind = detect_kind(info) if kind == "auto" else kind
+    kind = MERGED_AS.get(kind, kind)
     if kind not in KINDS:
         raise LogError(f"{reader.path}: unknown analysis kind '{kind}' (known: {', '.join(KINDS)})")
     if settings is None:

@@ -65,7 +65,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         _add_settings_arguments(p)
         p.add_argument("--print-settings", action="store_true",
                        help="print every setting of --kind with its default and meaning, and exit (no LOG needed)")
-        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling"),
+        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling", "multiview"),
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
                        help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
@@ -94,13 +94,18 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         p.add_argument("--out", required=True, help="calibration JSON to write")
         p.add_argument("--force", action="store_true", help="replace an existing calibration")
     elif name == "import":
+        p.add_argument("--romi", default=None, metavar="DIR",
+                       help="a ROMI plant-imager scan (images/, metadata/images/): consecutive views as pairs, each at "
+                            "its own pose; recorded as kind multiview")
+        p.add_argument("--colmap-metadata", default=None, metavar="DIR",
+                       help="with --romi: the folder of ROMI's per-image colmap_camera metadata, if apart")
         p.add_argument("--pairs", default=None, help="pairs CSV: one row per pair (files, angle, distance, poses, ...; "
                        "see the README), instead of --left/--right")
         p.add_argument("--left", default=None, nargs="+", help="left images (files, folders or globs)")
         p.add_argument("--right", default=None, nargs="+", help="right images, in the same order")
-        p.add_argument("--calib", required=True, help="calibration JSON of the cameras that took them")
+        p.add_argument("--calib", default=None, help="calibration JSON of the cameras that took them (not with --romi)")
         p.add_argument("--out", required=True, help="MCAP log to write")
-        p.add_argument("--kind", default=None, choices=("auto", "turntable", "canopy", "row", "seedling"),
+        p.add_argument("--kind", default=None, choices=("auto", "turntable", "canopy", "row", "seedling", "multiview"),
                        help="what the images show, stored for `phenorig analyze` (default: unset, analysis decides)")
         p.add_argument("--force", action="store_true", help="replace an existing log")
     elif name == "export":
