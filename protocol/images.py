@@ -149,10 +149,16 @@ def camera_calibration(K: np.ndarray, D: np.ndarray, size: tuple[int, int], fram
 
 
 def turntable_transform(angle_rad: float, stamp_ns: int) -> FrameTransform:
-    """world -> turntable: a rotation by angle about z."""
+    """world -> turntable: a rotation by angle about z.
+
+    Translation and rotation are always present on the wire: protobuf leaves out a sub-message
+    nobody set, and a reader (rerun) then takes the missing translation for null, not zero.
+    """
     import math
 
     tf = FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id="world", child_frame_id="turntable")
+    tf.translation.SetInParent()  # (0, 0, 0): the turntable turns about the world origin
+    tf.rotation.SetInParent()
     tf.rotation.z = math.sin(angle_rad / 2)
     tf.rotation.w = math.cos(angle_rad / 2)
     return tf

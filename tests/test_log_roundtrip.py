@@ -61,3 +61,20 @@ def test_garbage_is_a_clear_error(tmp_path):
     (tmp_path / "x.mcap").write_bytes(b"hello, not mcap" * 10)
     with pytest.raises(LogError, match="x.mcap"):
         LogReader(tmp_path / "x.mcap").info()
+
+
+@pytest.mark.parametrize("angle_rad", [0.0, 1.2])
+def test_turntable_transforms_always_carry_translation_and_rotation(tmp_path, angle_rad):
+    """A zero translation (and, at 0 rad, a rotation with z = 0) is still on the wire, as a reader wants it."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from protocol import images
+
+    with McapRecorder(tmp_path / "tf.mcap", disk_reserve_bytes=0) as rec:
+        rec.write_protobuf(topics.TF, images.turntable_transform(angle_rad, 1000), 1000)
+    with open(tmp_path / "tf.mcap", "rb") as f:
+        [(_, _, _, tf)] = make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topics.TF])
+    assert tf.HasField("translation") and tf.HasField("rotation")
+    assert (tf.translation.x, tf.translation.y, tf.translation.z) == (0.0, 0.0, 0.0)
+    assert tf.rotation.w == pytest.approx(np.cos(angle_rad / 2)) and tf.rotation.z == pytest.approx(np.sin(angle_rad / 2))
