@@ -150,6 +150,30 @@ class ViewerError(UserError):
     """rerun's viewer could not be started (its ports taken, no `rerun` executable)."""
 
 
+NATIVE_VIEWER_PORT = 9876  # rerun's own default, so `rerun` started by hand finds the same viewer
+
+
+def _wait_listening(proc: subprocess.Popen, host: str, ports, what: str, timeout_s: float = 30.0) -> None:
+    """Return once every port accepts on host; ViewerError (the process killed) if it exits or times out."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise ViewerError(f"{what} did not start (port {', '.join(map(str, ports))} in use, or no display?)")
+        try:
+            for port in ports:
+                socket.create_connection((host, port), timeout=0.5).close()
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                proc.kill()
+                proc.wait(5)
+                raise ViewerError(f"{what} did not listen within {timeout_s:g} s") from None
+            time.sleep(0.1)
+
+
 class LiveRecording:
     """One rerun recording stream with the live layout; where it goes is chosen by the constructors."""
 
@@ -169,15 +193,29 @@ class LiveRecording:
 
     @classmethod
     def spawn_viewer(cls, calibration=None) -> "LiveRecording":
-        """A native viewer on this machine (needs a display)."""
-        import shutil
-        import sys
-        from pathlib import Path
+        """A native viewer on this machine (needs a display), its gRPC server on loopback only.
 
+        rr.spawn takes no address, and rerun then listens on every interface; this starts the
+        viewer as rr.spawn would (detached, app only), with `--bind 127.0.0.1`. A viewer already
+        listening on the port is reused, as rr.spawn does.
+        """
+        import os
+        import socket
+
+        port = NATIVE_VIEWER_PORT
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+        except OSError:  # none there yet: start one
+            try:
+                proc = subprocess.Popen([_viewer_binary(), "--bind", "127.0.0.1", "--port", str(port),
+                                         "--memory-limit", "75%", "--server-memory-limit", "1GiB"],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                        env={**os.environ, "RERUN_APP_ONLY": "true"})
+            except OSError as e:
+                raise ViewerError(f"cannot run rerun's viewer ({e})") from None
+            _wait_listening(proc, "127.0.0.1", (port,), f"rerun's viewer on 127.0.0.1:{port}")
         rec = rr.RecordingStream(APP_ID)
-        beside = Path(sys.executable).with_name("rerun")  # the venv's viewer, also when the venv is not on PATH
-        rr.spawn(recording=rec, default_blueprint=blueprint(),
-                 executable_path=str(beside) if beside.exists() else shutil.which("rerun"))
+        rec.connect_grpc(f"rerun+http://127.0.0.1:{port}/proxy", default_blueprint=blueprint())
         return cls(rec, calibration)
 
     @classmethod
@@ -186,9 +224,6 @@ class LiveRecording:
         """rerun's web viewer and gRPC proxy as a `rerun --serve-web` process bound to `bind` only
         (the SDK's own serve_grpc/serve_web_viewer listen on every interface and take no address);
         returns the recording and the viewer's URL. ViewerError when it does not come up."""
-        import socket
-        import time
-
         try:
             proc = subprocess.Popen([_viewer_binary(), "--serve-web", "--bind", bind,
                                      "--web-viewer-port", str(web_port), "--port", str(grpc_port),
@@ -197,21 +232,7 @@ class LiveRecording:
         except OSError as e:
             raise ViewerError(f"cannot run rerun's viewer ({e})") from None
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
-        deadline = time.monotonic() + 30.0
-        while True:  # ready when both ports accept
-            if proc.poll() is not None:
-                raise ViewerError(f"rerun's web viewer did not start on {bind} (ports {web_port}, {grpc_port} "
-                                  "in use?)")
-            try:
-                for port in (grpc_port, web_port):
-                    socket.create_connection((host, port), timeout=0.5).close()
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    proc.kill()
-                    proc.wait(5)
-                    raise ViewerError(f"rerun's web viewer did not listen on {bind}:{web_port} within 30 s")
-                time.sleep(0.1)
+        _wait_listening(proc, host, (grpc_port, web_port), f"rerun's web viewer on {bind}:{web_port}")
         uri = f"rerun+http://{host}:{grpc_port}/proxy"
         rec = rr.RecordingStream(APP_ID)
         rec.connect_grpc(uri, default_blueprint=blueprint())

@@ -214,3 +214,53 @@ def test_the_web_viewer_listens_on_loopback_only_and_goes_with_its_recording():
     assert live._viewer_process.poll() is not None
     for port in (web, grpc):  # nor its viewer binary (a child of the wrapper)
         assert not _listening_on(port), port
+
+
+FAKE_RERUN = """#!{python}
+# Listens as rerun's viewer does: on --bind (default 0.0.0.0, like rerun) and --port (default 9876).
+import json, os, socket, sys
+args = sys.argv[1:]
+if "--version" in args:
+    sys.exit(print("rerun-cli 0.41.0"))
+bind = args[args.index("--bind") + 1] if "--bind" in args else "0.0.0.0"
+port = int(args[args.index("--port") + 1]) if "--port" in args else 9876
+s = socket.socket()
+s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+s.bind((bind, port))
+s.listen()
+with open({log!r}, "w") as f:
+    json.dump({{"pid": os.getpid(), "port": port, "args": args}}, f)
+while True:
+    s.accept()
+"""
+
+
+def test_the_native_viewer_listens_on_loopback_only(tmp_path, monkeypatch):
+    """The console's (and `phenorig view`'s) native viewer: rerun's default would be every interface."""
+    import json
+    import os
+    import signal
+    import socket
+
+    import host.live
+    from tests.logger_process import free_port, wait_for
+
+    fake = tmp_path / "rerun"
+    fake.write_text(FAKE_RERUN.format(python=sys.executable, log=str(tmp_path / "viewer.json")))
+    fake.chmod(0o755)
+    monkeypatch.setattr(host.live, "_viewer_binary", lambda: str(fake))
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))  # where rerun is looked for beside Python
+    monkeypatch.setattr(host.live, "NATIVE_VIEWER_PORT", free_port(), raising=False)
+    live = None
+    try:
+        live = LiveRecording.spawn_viewer()
+        wait_for(lambda: (tmp_path / "viewer.json").exists(), 30, "the viewer to start")
+        started = json.loads((tmp_path / "viewer.json").read_text())
+        assert _listening_on(started["port"]) == {"0100007F"}  # 127.0.0.1, not 0.0.0.0
+        with socket.create_connection(("127.0.0.1", started["port"]), timeout=5):
+            pass
+    finally:
+        if live is not None:
+            live.rec.disconnect()
+        if (tmp_path / "viewer.json").exists():
+            os.kill(json.loads((tmp_path / "viewer.json").read_text())["pid"], signal.SIGKILL)
