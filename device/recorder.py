@@ -144,6 +144,8 @@ class McapRecorder:
         self._tick_s = tick_s
 
         self.counts: dict[str, int] = {}  # messages written to the file(s), by topic
+        self.tallies: dict[str, int] = {}  # tallied messages (write_json's tally) known to be on disk
+        self._unsynced_tallies: dict[str, int] = {}  # tallied since the last fsync
         self.dropped: dict[str, int] = {}  # messages dropped on a full queue, by topic
         self.paths: list[Path] = []
         self.flushes = 0  # forced chunk closes (+ fsync)
@@ -196,17 +198,20 @@ class McapRecorder:
         if self._closed:
             raise RuntimeError(f"{self.path}: recorder already closed")
 
-    def _msg(self, topic, data, schema, log_time_ns, sequence, nbytes) -> None:
+    def _msg(self, topic, data, schema, log_time_ns, sequence, nbytes, tally: str | None = None) -> None:
         t = time.monotonic_ns() if log_time_ns is None else int(log_time_ns)
-        self._put(_Item("msg", topic, data, schema, t, int(sequence), nbytes))
+        self._put(_Item("msg", topic, data, schema, t, int(sequence), nbytes, {"tally": tally} if tally else {}))
 
     def write_protobuf(self, topic: str, message, log_time_ns: int | None = None, sequence: int = 0) -> None:
         data = message.SerializeToString()
         self._msg(topic, data, ("protobuf", type(message)), log_time_ns, sequence, len(data))
 
-    def write_json(self, topic: str, message: dict, log_time_ns: int | None = None, sequence: int = 0) -> None:
+    def write_json(self, topic: str, message: dict, log_time_ns: int | None = None, sequence: int = 0,
+                   tally: str | None = None) -> None:
+        """tally: a name under which `tallies` counts this message once it is synced to disk (a
+        recording that stops early then says how many pairs it really holds)."""
         data = topics.encode_json(message)
-        self._msg(topic, data, ("json", topics.TOPIC_SCHEMAS[topic]), log_time_ns, sequence, len(data))
+        self._msg(topic, data, ("json", topics.TOPIC_SCHEMAS[topic]), log_time_ns, sequence, len(data), tally)
 
     def write_image(self, camera: str, image: np.ndarray, stamp_ns: int, log_time_ns: int | None = None,
                     sequence: int = 0, encoding: str | None = None) -> None:
@@ -242,6 +247,11 @@ class McapRecorder:
     def request_stop(self, reason: str) -> None:
         """Ask the writer thread to drain, log `reason` as a fault and close; safe in a signal handler."""
         self._stop_request = reason
+
+    @property
+    def halt_reason(self) -> str | None:
+        """Why the recorder stopped (or was asked to stop) before close(), else None."""
+        return self.stopped_reason or self._stop_request
 
     def state(self) -> dict:
         """The figures of a /rig/recorder record (queue, drops, bytes, free disk)."""
@@ -302,8 +312,14 @@ class McapRecorder:
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
+        self._synced()
         self._bytes_done += self._file.tell()
         self._file.close()
+
+    def _synced(self) -> None:
+        for name, n in self._unsynced_tallies.items():
+            self.tallies[name] = self.tallies.get(name, 0) + n
+        self._unsynced_tallies.clear()
 
     def _file_bytes(self) -> int:
         try:
@@ -348,6 +364,8 @@ class McapRecorder:
             if replay:
                 return
             self.counts[item.topic] = self.counts.get(item.topic, 0) + 1
+            if "tally" in item.extra:
+                self._unsynced_tallies[item.extra["tally"]] = self._unsynced_tallies.get(item.extra["tally"], 0) + 1
             if item.topic in LATCHED_TOPICS:
                 self._latched[item.topic] = _Item("msg", item.topic, data, item.schema, item.log_time, item.sequence)
             if item.topic == topics.PAIR:
@@ -363,6 +381,7 @@ class McapRecorder:
     def _flush(self) -> None:
         self._writer.flush()
         os.fsync(self._file.fileno())
+        self._synced()
         self.flushes += 1
 
     def _periodic(self, now: float) -> None:
@@ -463,6 +482,7 @@ class McapRecorder:
                 self._write_item(item)
         except BaseException as e:  # noqa: BLE001 - a write error: keep it for close() and refuse further writes
             self._error = e
+            self._unsynced_tallies.clear()  # written since the last sync: maybe lost with the failed write
             self.stopped_reason = self.stopped_reason or f"write error: {e}"
         finally:
             with self._cond:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import platform
+import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -22,7 +24,7 @@ from . import __version__
 from .acquisition.engine import AcquisitionEngine
 from .acquisition.modes import runner_for
 from .config import ConfigError, RigConfig
-from .recorder import McapRecorder, install_signal_handlers
+from .recorder import McapRecorder, RecorderStopped, install_signal_handlers
 from .rig import Rig
 
 
@@ -39,13 +41,15 @@ class ScanPlan:
 @dataclass
 class ScanSummary:
     path: Path
-    pairs: int = 0
+    pairs: int = 0  # complete pairs; after an early stop, those the log holds on disk
     drops: int = 0
     seconds: float = 0.0
     angles_deg: list[float] = field(default_factory=list)
     resumes: int = 0  # views repeated after a device dropped off and came back
     mode: str = "turntable"
     status: dict = field(default_factory=dict)  # the engine's counters at the end
+    stopped: str | None = None  # why recording stopped before the plan's end (disk full, a signal, a write error)
+    exit_status: int | None = None  # a signal's exit status (128 + signal number, 130 for SIGINT)
 
 
 def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=None,
@@ -57,6 +61,8 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
     config: the session's configuration when it differs from the rig's (the logger's per-session
     plan); on_engine(engine): called once the engine runs, so a caller can change settings live;
     install_signals: SIGTERM/SIGINT close the log cleanly (the command line; the logger has its own).
+    A recorder that stops early (disk full, a signal, a write error) ends the session: the summary
+    says why in `stopped` and counts what the log holds.
     """
     cfg = config or rig.config
     mode = "turntable" if plan is not None else cfg["plan"]["mode"]
@@ -69,40 +75,64 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
     r, mib = cfg["recorder"], 1 << 20
     recorder = McapRecorder(out, queue_bytes=int(r["queue_mb"] * mib), disk_reserve_bytes=int(r["disk_reserve_mb"] * mib),
                             max_file_bytes=int(r["max_file_mb"] * mib) or None, max_file_seconds=r["max_file_s"] or None)
-    if install_signals:
-        install_signal_handlers(recorder)
-    with recorder as rec:
-        plan_record = {"mode": mode, **({"angles_deg": plan.angles_deg} if plan else {}),
-                       **{k: cfg["plan"][k] for k in ("rate_hz", "spacing_m", "pairs", "duration_s", "projection")}}
-        rec.metadata(topics.META_SESSION, {
-            "config": cfg.text, "config_source": cfg.source, "phenorig": __version__,
-            "python": platform.python_version(), "log_format": topics.LOG_FORMAT_VERSION,
-            "plan": json.dumps(plan_record),
-        })
-        if rig.calibration is not None:
-            rec.write_calibration(rig.calibration)
-        else:
-            rec.write_json(topics.FAULT, {"device": "rig", "reason": "no calibration configured: the log cannot be "
-                                          "analysed until one is given ([rig] calibration)", "recovered": False})
-        if rig.sim is not None:
-            truth = rig.sim.truth()
-            rec.write_json(topics.SIM_TRUTH, {"traits": {k: v for k, v in truth.items() if k != "params"},
-                                              "scene": truth.get("params", {})})
-        engine = AcquisitionEngine(rig, rec, mode=mode, config=cfg)
-        if on_pair is not None:
-            engine.on_pair(on_pair)
-        engine.start()
-        if on_engine is not None:
-            on_engine(engine)
+    previous_handlers: dict = {}
+    try:
+        if install_signals:
+            previous_handlers = install_signal_handlers(recorder)
+        _record(rig, recorder, cfg, mode, plan, summary, progress, stop_event, on_pair, on_engine)
+    except RecorderStopped:
+        if recorder.halt_reason is None:
+            raise
+    except (SystemExit, KeyboardInterrupt) as e:  # the handlers' way out of a blocking wait
+        if not install_signals or recorder.halt_reason is None:
+            raise
+        summary.exit_status = 130 if isinstance(e, KeyboardInterrupt) else int(e.code or 1)
+    finally:
         try:
-            result = runner_for(engine, cfg["plan"], plan.angles_deg if plan else None, progress).run(stop_event)
-        finally:
-            engine.stop()  # also on Ctrl-C: the recorder's with-block then closes the file cleanly
-        summary.pairs, summary.drops = result.pairs, result.drops
-        summary.angles_deg, summary.resumes = result.angles_deg, result.resumes
-        summary.status = engine.status()
+            recorder.close()
+        except RecorderStopped:  # a write error: halt_reason names it
+            pass
+        for signum, handler in previous_handlers.items():
+            signal.signal(signum, handler)
+    summary.stopped = recorder.halt_reason
+    if summary.stopped:  # what the log holds, not what was triggered
+        summary.pairs, summary.drops = recorder.tallies.get("pairs", 0), recorder.tallies.get("drops", 0)
     summary.seconds = time.monotonic() - t0
     return summary
+
+
+def _record(rig, rec, cfg, mode, plan, summary, progress, stop_event, on_pair, on_engine) -> None:
+    """The session's metadata, calibration and truth, then the engine under the mode's runner."""
+    plan_record = {"mode": mode, **({"angles_deg": plan.angles_deg} if plan else {}),
+                   **{k: cfg["plan"][k] for k in ("rate_hz", "spacing_m", "pairs", "duration_s", "projection")}}
+    rec.metadata(topics.META_SESSION, {
+        "config": cfg.text, "config_source": cfg.source, "phenorig": __version__,
+        "python": platform.python_version(), "log_format": topics.LOG_FORMAT_VERSION,
+        "plan": json.dumps(plan_record),
+    })
+    if rig.calibration is not None:
+        rec.write_calibration(rig.calibration)
+    else:
+        rec.write_json(topics.FAULT, {"device": "rig", "reason": "no calibration configured: the log cannot be "
+                                      "analysed until one is given ([rig] calibration)", "recovered": False})
+    if rig.sim is not None:
+        truth = rig.sim.truth()
+        rec.write_json(topics.SIM_TRUTH, {"traits": {k: v for k, v in truth.items() if k != "params"},
+                                          "scene": truth.get("params", {})})
+    engine = AcquisitionEngine(rig, rec, mode=mode, config=cfg)
+    if on_pair is not None:
+        engine.on_pair(on_pair)
+    engine.start()
+    if on_engine is not None:
+        on_engine(engine)
+    try:
+        result = runner_for(engine, cfg["plan"], plan.angles_deg if plan else None, progress).run(stop_event)
+        summary.pairs, summary.drops = result.pairs, result.drops
+        summary.angles_deg, summary.resumes = result.angles_deg, result.resumes
+    finally:
+        engine.stop()  # also on Ctrl-C: the caller then closes the file cleanly
+        engine.report_recording_stopped()
+        summary.status = engine.status()
 
 
 def main(args) -> int:
@@ -112,6 +142,10 @@ def main(args) -> int:
     cfg = load(args.config)
     with Rig(cfg) as rig:
         s = run_scan(rig, args.out, progress=_print_progress, install_signals=True)
+    if s.stopped:
+        print(f"phenorig scan: recording stopped ({s.stopped}): {s.path} holds {s.pairs} pairs, {s.drops} drops",
+              file=sys.stderr)
+        return s.exit_status or 2
     print(f"wrote {s.path}: {s.mode}, {s.pairs} pairs, {s.drops} drops in {s.seconds:.1f} s "
           f"({s.status.get('duplicates', 0)} duplicate, {s.status.get('late', 0)} late frames)")
     return 0 if s.drops == 0 else 1

@@ -174,6 +174,12 @@ class SimWorld:
         return max(0.0, min(end, (delay + width) * 1e-6) - max(start, delay * 1e-6))
 
     def close(self) -> None:
+        """Stop rendering: exposures still queued are discarded (nobody takes their frames any more)."""
+        while True:
+            try:
+                self._jobs.get_nowait()
+            except queue.Empty:
+                break
         self._jobs.put(None)
         self._worker.join(timeout=5)
 

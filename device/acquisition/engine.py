@@ -28,6 +28,7 @@ from ..cameras.base import CameraError, FrameTimeout
 from ..config import ConfigError
 from ..drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from ..drivers.trigger_controller import ControllerFault
+from ..recorder import RecorderStopped
 from .light import DEFAULT_TRIGGER_LATENCY_US, Light
 from .exposure import ExposureLoop
 from .pairing import Drop, Pair, Pairer
@@ -62,7 +63,9 @@ class AcquisitionEngine:
         self.light.exposure_s = self.cfg["cameras"]["exposure_s"]
         self.sequence = 0
         self.stream_context: dict = {}
-        self.counters = {"recorded": 0, "record_errors": 0, "events": 0, "controller_faults": 0, "camera_errors": 0}
+        self.counters = {"recorded": 0, "record_errors": 0, "events": 0, "controller_faults": 0, "camera_errors": 0,
+                         "unrecorded": 0}  # unrecorded: outcomes after the recorder stopped (disk full, signal)
+        self._stop_reported = False
         self._callbacks: list[Callable] = []
         self._lock = threading.Lock()
         self._tickets: collections.deque[_Ticket] = collections.deque()
@@ -155,6 +158,9 @@ class AcquisitionEngine:
             self.trigger.disarm()
         except DeviceError:
             pass  # gone already: nothing more will fire
+        if self.recording_stopped:  # frames in flight could not be recorded: do not wait for them
+            self.pairer.seal(self.last_trigger_id)
+            drain_s = 0.0
         self.wait_idle(self.pairer.timeout_s if drain_s is None else drain_s)
         self.pairer.flush("acquisition stopped before its frames came")
         self.wait_idle(2.0)
@@ -186,6 +192,21 @@ class AcquisitionEngine:
 
     _writing = False
 
+    @property
+    def recording_stopped(self) -> str | None:
+        """Why the recorder takes no more writes (disk full, a signal, a write error), else None."""
+        return self.rec.halt_reason
+
+    def report_recording_stopped(self) -> None:
+        """Tell the fault listeners, once, that the recording stopped (the recorder logs it in the file)."""
+        with self._lock:
+            if self._stop_reported or self.recording_stopped is None:
+                return
+            self._stop_reported = True
+        reason = f"recording stopped: {self.recording_stopped}"
+        log.info("acquisition: %s; the session ends", reason)
+        self._notify("recorder", reason, False)
+
     def _spawn(self, fn, name, *args) -> None:
         t = threading.Thread(target=fn, args=args, name=name, daemon=True)
         self._threads.append(t)
@@ -197,6 +218,7 @@ class AcquisitionEngine:
         LinkClosed / DeviceTimeout when the controller is gone or never answered the fire."""
         if self.streaming:
             raise DeviceError("acquisition: a single capture cannot be fired while free-running; stop it first")
+        self._check_recording()
         self.pairer.unseal()  # a stream stopped for a pause sealed the pairer; this trigger is a new one
         ticket = self.queue_capture(context or {})
         try:
@@ -208,6 +230,9 @@ class AcquisitionEngine:
         result_deadline = event_deadline + 2 * self.pairer.timeout_s + 1.0
         while not ticket.done.wait(0.02):
             now = time.monotonic()
+            if self.recording_stopped:
+                self._forget(ticket)
+                self._check_recording()
             if ticket.trigger_id is None:
                 if not self.trigger.connected:
                     self._forget(ticket)
@@ -218,8 +243,15 @@ class AcquisitionEngine:
             elif now > result_deadline:
                 raise DeviceTimeout(f"acquisition: trigger {ticket.trigger_id} never resolved")
         if ticket.result is None:
+            self._check_recording()
             raise LinkClosed(f"{self.trigger.name}: controller re-armed before trigger {ticket.trigger_id} resolved")
         return ticket.result
+
+    def _check_recording(self) -> None:
+        """RecorderStopped once the recorder takes no more writes: a capture then cannot be recorded."""
+        if self.recording_stopped:
+            self.report_recording_stopped()
+            raise RecorderStopped(f"{self.rec.path}: recording stopped: {self.recording_stopped}")
 
     def shoot_once(self, context: dict | None = None) -> Pair | Drop:
         """One pair now (the console's button)."""
@@ -328,7 +360,7 @@ class AcquisitionEngine:
         self.paused.set()
         try:
             while not self._resumed.wait(0.05):
-                if stop_event is not None and stop_event.is_set():
+                if (stop_event is not None and stop_event.is_set()) or self.recording_stopped:
                     break
         finally:
             self.paused.clear()
@@ -342,6 +374,8 @@ class AcquisitionEngine:
     def _session_state(self, state: str, **fields) -> None:
         try:
             self.rec.write_json(topics.SESSION, {"state": state, "time_unix_s": time.time(), **fields})
+        except RecorderStopped:
+            self.report_recording_stopped()
         except Exception:
             log.exception("acquisition: cannot log session state %s", state)
 
@@ -443,6 +477,9 @@ class AcquisitionEngine:
             self._writing = True
             try:
                 self._record(result)
+            except RecorderStopped:  # disk full, a signal: the session ends; the outcome is counted, not logged
+                self.counters["unrecorded"] += 1
+                self.report_recording_stopped()
             except Exception as e:  # a record that cannot be written must not stop the session
                 self.counters["record_errors"] += 1
                 log.exception("acquisition: recording trigger %s failed: %s", result.trigger_id, e)
@@ -452,6 +489,14 @@ class AcquisitionEngine:
     def _record(self, result: Pair | Drop) -> None:
         with self._lock:
             ticket = self._by_trigger.pop(result.trigger_id, None)
+        try:
+            self._write_outcome(result, ticket)
+        except RecorderStopped:
+            if ticket is not None:  # its capture() gets no outcome and says why
+                ticket.done.set()
+            raise
+
+    def _write_outcome(self, result: Pair | Drop, ticket: _Ticket | None) -> None:
         context = ticket.context if ticket is not None else self.stream_context
         self.sequence += 1
         seq = self.sequence
@@ -490,7 +535,7 @@ class AcquisitionEngine:
                                               "reason": f"no frame for trigger {result.trigger_id}: {result.reason}"
                                               if name != "trigger" else f"no event for trigger {result.trigger_id}",
                                               "recovered": True})
-        rec.write_json(topics.PAIR, record, sequence=seq)
+        rec.write_json(topics.PAIR, record, sequence=seq, tally="pairs" if isinstance(result, Pair) else "drops")
         self.counters["recorded"] += 1
         if isinstance(result, Pair):
             with self._lock:
@@ -498,19 +543,26 @@ class AcquisitionEngine:
             for cb in list(self._callbacks):
                 try:
                     cb(result, record)
+                except RecorderStopped:
+                    self.report_recording_stopped()
                 except Exception:
                     log.exception("acquisition: on_pair callback %r failed", cb)
         if ticket is not None:
             ticket.result = result
             ticket.done.set()
 
-    def _fault(self, device: str, reason: str, recovered: bool) -> None:
+    def _notify(self, device: str, reason: str, recovered: bool) -> None:
         for listener in list(self.fault_listeners):
             try:
                 listener(device, reason, recovered)
             except Exception:
                 log.exception("acquisition: fault listener failed")
+
+    def _fault(self, device: str, reason: str, recovered: bool) -> None:
+        self._notify(device, reason, recovered)
         try:
             self.rec.write_json(topics.FAULT, {"device": device, "reason": reason, "recovered": recovered})
+        except RecorderStopped:
+            self.report_recording_stopped()
         except Exception:
             log.exception("acquisition: cannot log fault %s: %s", device, reason)

@@ -37,8 +37,11 @@ class ModeResult:
         return ok
 
 
-def _limits_reached(plan: dict, t0: float, done: int, stop_event: threading.Event | None) -> bool:
+def _limits_reached(plan: dict, t0: float, done: int, stop_event: threading.Event | None, eng=None) -> bool:
+    """The plan's end, a stop asked for, or (eng given) a recorder that takes no more writes."""
     if stop_event is not None and stop_event.is_set():
+        return True
+    if eng is not None and eng.recording_stopped:
         return True
     if plan["pairs"] and done >= plan["pairs"]:
         return True
@@ -88,7 +91,7 @@ class TurntableRunner:
     def run(self, stop_event=None) -> ModeResult:
         for view, angle in enumerate(self.angles_deg):
             self.engine.hold_if_paused(stop_event, self.result.pairs)  # a pause holds between views
-            if stop_event is not None and stop_event.is_set():
+            if (stop_event is not None and stop_event.is_set()) or self.engine.recording_stopped:
                 break
             ok_all, pos = True, angle
             for projection in self.states:
@@ -147,7 +150,7 @@ class FreeRunRunner:
         eng.start_streaming(plan["rate_hz"], plan["pairs"])
         resumes = 0
         try:
-            while not (eng.budget_spent.is_set() or _limits_reached({**plan, "pairs": 0}, t0, 0, stop_event)):
+            while not (eng.budget_spent.is_set() or _limits_reached({**plan, "pairs": 0}, t0, 0, stop_event, eng)):
                 if links_lost(eng):  # unplugged: log it, wait for it, carry on streaming
                     eng._fault("rig", "a device link was lost during free-run", False)
                     eng.stop_streaming()
@@ -170,7 +173,8 @@ class FreeRunRunner:
                 time.sleep(0.02)
         finally:
             eng.stop_streaming()
-        eng.wait_idle(eng.pairer.timeout_s + 1.0)
+        if not eng.recording_stopped:
+            eng.wait_idle(eng.pairer.timeout_s + 1.0)
         result = _counted(eng, before)
         result.resumes = resumes
         return result
@@ -215,7 +219,7 @@ class DistanceRunner:
         t0 = time.monotonic()
         fired, start, step, resumes = 0, None, 1, 0
         getattr(getattr(eng.rig, "sim", None), "start_pass", lambda: None)()  # a simulated vehicle sets off now
-        while not _limits_reached(plan, t0, fired, stop_event):
+        while not _limits_reached(plan, t0, fired, stop_event, eng):
             if eng.pause_requested.is_set():  # the steps count on from where the vehicle is at resume
                 at_pause = self.distance_now()
                 t0 += eng.hold_if_paused(stop_event, fired)
@@ -248,7 +252,8 @@ class DistanceRunner:
                 eng._fault("trigger controller", f"distance step {step} at {estimate - start:.3f} m not fired: {e}",
                            True)
             step += 1
-        eng.wait_idle(eng.pairer.timeout_s + 1.0)
+        if not eng.recording_stopped:  # frames still in flight could not be recorded: do not wait for them
+            eng.wait_idle(eng.pairer.timeout_s + 1.0)
         result = _counted(eng, before)
         result.resumes = resumes
         return result
@@ -265,7 +270,7 @@ class SingleRunner:
         result, t0, shots = ModeResult(), time.monotonic(), 0
         while True:
             t0 += eng.hold_if_paused(stop_event, result.pairs)
-            if _limits_reached(plan, t0, shots, stop_event):
+            if _limits_reached(plan, t0, shots, stop_event, eng):
                 break
             for projection in self.states:
                 context = {}

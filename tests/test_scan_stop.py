@@ -1,0 +1,100 @@
+"""A scan whose recorder stops before the plan's end (disk full, SIGTERM): it ends at once, in one line,
+with the pairs the log holds."""
+
+import argparse
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from device import config, logtools
+from device import scan as scan_cli
+from device.rig import Rig
+from device.scan import run_scan
+
+MiB = 1 << 20
+
+
+def sim_config(**plan):
+    return config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "record_pixel_truth": False}, cameras={"frame_timeout_s": 5.0},
+        plan=plan)
+
+
+def small_disk(monkeypatch, folder, free_mb):
+    """The disk under `folder` has free_mb less what the logs there hold (the recorder's view of it)."""
+    def disk_usage(path):
+        free = int(free_mb * MiB) - sum(f.stat().st_size for f in folder.glob("*.mcap"))
+        return shutil._ntuple_diskusage(1 << 40, (1 << 40) - free, free)
+
+    monkeypatch.setattr(shutil, "disk_usage", disk_usage)
+
+
+@pytest.mark.parametrize("mode", ["free_run", "distance"])
+def test_a_scan_that_fills_the_disk_stops_in_one_line_with_the_pairs_the_log_holds(
+        tmp_path, monkeypatch, capsys, caplog, mode):
+    cfg = sim_config(mode=mode, rate_hz=10.0, spacing_m=0.1, pairs=400).with_values(recorder={"disk_reserve_mb": 8})
+    (tmp_path / "rig.toml").write_text(cfg.text)
+    out = tmp_path / "run.mcap"
+    small_disk(monkeypatch, tmp_path, free_mb=10)  # 2 MB above the reserve: a few dozen small pairs
+    code = scan_cli.main(argparse.Namespace(config=str(tmp_path / "rig.toml"), out=str(out)))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "recording stopped (disk nearly full" in err[0]
+    kept = logtools.summarise(out)
+    assert f"holds {kept.complete_pairs} pairs" in err[0] and 0 < kept.complete_pairs < 400
+    assert not [r for r in caplog.records if r.exc_info], "no traceback per trigger in flight"
+
+
+def test_in_flight_triggers_are_not_rendered_once_the_recorder_stopped(tmp_path):
+    """Frames that could no longer be recorded are neither waited for nor rendered."""
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 640, "height": 512, "record_pixel_truth": False}, cameras={"frame_timeout_s": 60.0},
+        plan={"mode": "distance", "spacing_m": 0.03, "pairs": 0}, odometry={"speed_m_s": 3.0})
+    at_stop = {}
+
+    def stop_when_busy(engine):
+        world = engine.rig.sim.world
+
+        def stop():
+            deadline = time.monotonic() + 60
+            while world._jobs.qsize() < 5 and time.monotonic() < deadline:  # triggers waiting for their render
+                time.sleep(0.02)
+            at_stop.update(queued=world._jobs.qsize(), renders=world.renders)
+            engine.rec.request_stop("SIGTERM received")  # what the signal handler does
+
+        import threading
+        threading.Thread(target=stop, daemon=True).start()
+
+    with Rig(cfg) as rig:
+        summary = run_scan(rig, tmp_path / "d.mcap", on_engine=stop_when_busy)
+        world = rig.sim.world
+    assert summary.stopped == "SIGTERM received" and at_stop["queued"] >= 5
+    assert world.renders - at_stop["renders"] <= 2  # at most the render under way (and one just taken)
+    assert summary.pairs == logtools.summarise(tmp_path / "d.mcap").complete_pairs
+
+
+def test_sigterm_of_a_distance_scan_exits_in_one_line_without_tracebacks(tmp_path):
+    cfg = sim_config(mode="distance", spacing_m=0.05, pairs=0)
+    (tmp_path / "rig.toml").write_text(cfg.text)
+    out = tmp_path / "field.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "scan", "--config", str(tmp_path / "rig.toml"),
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out.exists() and out.stat().st_size > 200_000):  # pairs are being written
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    kept = logtools.summarise(out)
+    assert "recording stopped (SIGTERM received)" in stderr and f"holds {kept.complete_pairs} pairs" in stderr
+    assert kept.state.complete  # closed cleanly
