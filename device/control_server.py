@@ -13,6 +13,7 @@ from __future__ import annotations
 import hmac
 import ipaddress
 import logging
+import socket
 import threading
 import time
 from http import HTTPStatus
@@ -36,6 +37,9 @@ class CommandRefused(UserError):
 
 
 def is_loopback(host: str) -> bool:
+    """localhost, 127.0.0.0/8 or ::1 (also written [::1], as in a URL)."""
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
     if host in ("localhost",):
         return True
     try:
@@ -59,8 +63,9 @@ class ControlServer:
 
     # -- lifecycle ----------------------------------------------------------
     def start(self) -> "ControlServer":
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET  # create_server's default is IPv4 only
         self._server = serve(self._handle, self.host, self.port, process_request=self._authenticate,
-                             max_size=64 * 1024, compression=None)
+                             max_size=64 * 1024, compression=None, family=family)
         self.port = self._server.socket.getsockname()[1]  # port 0 picks a free one (tests)
         self._thread = threading.Thread(target=self._server.serve_forever, name="control-endpoint", daemon=True)
         self._thread.start()
@@ -74,7 +79,7 @@ class ControlServer:
 
     @property
     def url(self) -> str:
-        return f"ws://{self.host}:{self.port}/"
+        return f"ws://[{self.host}]:{self.port}/" if ":" in self.host else f"ws://{self.host}:{self.port}/"
 
     # -- connection handling ------------------------------------------------
     def _authenticate(self, connection, request):

@@ -8,8 +8,9 @@ naming each device that failed.
 from __future__ import annotations
 
 import sys
+import tomllib
 
-from .config import load
+from .config import SCHEMA, RigConfig, load
 from .devices import check_part, configured_parts
 
 
@@ -26,8 +27,19 @@ def run_doctor(cfg) -> list:
             sim.close()
 
 
+def implicit_sim(cfg: RigConfig) -> list[str]:
+    """Sections with no `backend` line that the simulator stands in for (the schema's default)."""
+    raw = tomllib.loads(cfg.text)
+    return [name for name, spec in SCHEMA.items()
+            if "backend" in spec and "backend" not in raw.get(name, {}) and cfg[name]["backend"] == "sim"]
+
+
 def main(args) -> int:
     cfg = load(args.config)
+    implicit = implicit_sim(cfg)
+    if implicit:
+        print(f"note: {cfg.source}: no backend line in {', '.join(f'[{n}]' for n in implicit)}: the simulator "
+              "stands in for them (write backend = \"sim\" to mean it, or the real link's backend)")
     checks = run_doctor(cfg)
     widths = [max(len(r) for r in col) for col in zip(("device", "backend", "link"),
                                                         *[(c.part, c.backend, c.link) for c in checks])]

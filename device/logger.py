@@ -154,8 +154,9 @@ class LoggerService:
             try:
                 summary = run_scan(rig, path, stop_event=stop, on_pair=self._on_pair, on_engine=on_engine,
                                    config=cfg)
-                result = {"state": "finished", "pairs": summary.pairs, "drops": summary.drops,
-                          "seconds": round(summary.seconds, 2)}
+                result = {"state": "stopped" if summary.stopped else "finished", "pairs": summary.pairs,
+                          "drops": summary.drops, "seconds": round(summary.seconds, 2),
+                          **({"reason": f"recording stopped: {summary.stopped}"} if summary.stopped else {})}
             except Exception as e:  # the session ends; the logger and its endpoint live on
                 log.exception("session %s failed", path)
                 result = {"state": "failed", "reason": str(e).splitlines()[0] if str(e) else type(e).__name__}
@@ -193,7 +194,9 @@ class LoggerService:
 
     def _cmd_stop_session(self):
         if self.session is None:
-            raise CommandRefused("no session is running")
+            ended = self.last_session
+            why = f" (the last one {ended['state']}: {ended['reason']})" if ended.get("reason") else ""
+            raise CommandRefused(f"no session is running{why}")
         return self._stop_session()
 
     def _cmd_pause_session(self, note: str | None = None):
@@ -299,6 +302,7 @@ class LoggerService:
             "uptime_s": round(time.monotonic() - self.started, 1),
             "disk_free_bytes": disk.free, "disk_total_bytes": disk.total,
             "temperatures_c": read_temperatures(), "session": self.session,
+            "last_session": self.last_session or None,  # how the previous session ended (the console says so)
         }
         engine = self.engine
         if engine is not None:
@@ -433,8 +437,10 @@ def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cfg = load(args.config)
     host, _, port = (args.bind or "127.0.0.1:7400").rpartition(":")
+    if host.startswith("[") and host.endswith("]"):  # an IPv6 address as in a URL: [::1]:7400
+        host = host[1:-1]
     if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise EndpointConfigError(f"--bind must be HOST:PORT, e.g. 127.0.0.1:7400, got {args.bind!r}")
+        raise EndpointConfigError(f"--bind must be HOST:PORT, e.g. 127.0.0.1:7400 or [::1]:7400, got {args.bind!r}")
     token = args.token or os.environ.get("PHENORIG_TOKEN")
     service = LoggerService(cfg, args.log_dir)
     server = ControlServer(service, host, int(port), token)

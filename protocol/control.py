@@ -47,6 +47,24 @@ def _int(lo: int, hi: int):
 _BOOL = (bool, None, "true or false")
 _TEXT = (str, lambda v: 0 < len(v) <= 2000, "a text of 1 .. 2000 characters")
 _MODES = ("turntable", "free_run", "distance", "single")
+SESSION_NAME_BYTES = 80  # the log's file name adds a time stamp, a counter and a rotation index (255-byte limit)
+SHOWN_CHARS = 80  # how much of a rejected value a refusal quotes
+
+
+def _session_name(v: str) -> bool:
+    """A plain, visible file name: 1 .. 80 bytes of UTF-8, no leading '.', no '/', '\\' or control characters."""
+    try:
+        size = len(v.encode("utf-8"))
+    except UnicodeEncodeError:  # a lone surrogate from JSON's \ud800
+        return False
+    return (0 < size <= SESSION_NAME_BYTES and v.strip() == v and not v.startswith(".")
+            and not any(c in "/\\" or ord(c) < 32 or ord(c) == 127 for c in v))
+
+
+def _shown(v) -> str:
+    """repr(v), cut to SHOWN_CHARS: a refusal names the value without echoing megabytes of it."""
+    text = repr(v)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text)} characters)"
 _PROJECTION = ("off", "on", "both")  # random-dot projectors per view or shot: off, on, or one pair of each
 
 # cmd -> {arg: (types, check, what, required)}
@@ -60,7 +78,9 @@ COMMANDS: dict[str, dict[str, tuple]] = {
                       "views": (*_int(1, 360), False), "step_deg": (*_num(0.01, 360), False),
                       "start_deg": (*_num(-3600, 3600), False),
                       "projection": (str, lambda v: v in _PROJECTION, " or ".join(_PROJECTION), False),
-                      "name": (str, lambda v: 0 < len(v) <= 80 and "/" not in v, "a file name without '/'", False)},
+                      "name": (str, _session_name, f"a visible file name of 1 .. {SESSION_NAME_BYTES} bytes (UTF-8), "
+                               "not starting with '.', without '/', '\\', control characters or spaces at the ends",
+                               False)},
     "stop_session": {},
     "pause_session": {"note": (*_TEXT, False)},
     "resume_session": {},
@@ -95,6 +115,8 @@ def parse_request(text: str | bytes) -> dict:
         msg = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ProtocolError(f"malformed request: not JSON ({e})") from None
+    except RecursionError:
+        raise ProtocolError("malformed request: nested too deeply") from None
     if not isinstance(msg, dict):
         raise ProtocolError("malformed request: not a JSON object")
     req_id = msg.get("id")
@@ -102,14 +124,15 @@ def parse_request(text: str | bytes) -> dict:
         raise ProtocolError("malformed request: 'id' must be an integer or a string")
     cmd = msg.get("cmd")
     if cmd not in COMMANDS:
-        raise ProtocolError(f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})", req_id)
+        raise ProtocolError(f"unknown command {_shown(cmd)} (known: {', '.join(COMMANDS)})", req_id)
     args = msg.get("args", {})
     if not isinstance(args, dict):
         raise ProtocolError(f"{cmd}: 'args' must be a JSON object", req_id)
     spec = COMMANDS[cmd]
     unknown = sorted(set(args) - set(spec))
     if unknown:
-        raise ProtocolError(f"{cmd}: unknown argument '{unknown[0]}' (known: {', '.join(spec) or 'none'})", req_id)
+        raise ProtocolError(f"{cmd}: unknown argument {_shown(unknown[0])} (known: {', '.join(spec) or 'none'})",
+                            req_id)
     for name, (types, check, what, required) in spec.items():
         if name not in args:
             if required:
@@ -120,7 +143,7 @@ def parse_request(text: str | bytes) -> dict:
         if ok and isinstance(v, float) and not math.isfinite(v):
             ok = False
         if not ok or (check is not None and not check(v)):
-            raise ProtocolError(f"{cmd}: {name} must be {what}, got {v!r}", req_id)
+            raise ProtocolError(f"{cmd}: {name} must be {what}, got {_shown(v)}", req_id)
     return {"id": req_id, "cmd": cmd, "args": args}
 
 

@@ -316,3 +316,9 @@ def test_history_keeps_the_window_and_marks_gaps():
     assert pts["exposure_us_left"] == 300.0 and pts["saturated_pct_left"] == 3.1 and pts["gain_left"] == 2.0
     assert pts["exposure_us_right"] is None and pts["queue_depth"] == 4 and pts["disk_free_gb"] == 5.0
     assert pts["pair_rate_hz"] == 9.877 and pts["temperature_max_c"] == 51.0
+
+
+def test_a_deeply_nested_request_from_the_page_is_refused_with_a_reason():
+    console = Console("ws://127.0.0.1:9/", None)  # the request never reaches the rig
+    reply = asyncio.run(console.command("[" * 30_000 + "]" * 30_000))
+    assert reply["ok"] is False and reply["error"] == "malformed request: nested too deeply"

@@ -30,7 +30,8 @@ def test_a_valid_request():
     ('{"cmd": "set_dimming", "args": {"levels": [0.5, 2]}}', "levels must be a list of 1 .. 8 levels in 0 .. 1"),
     ('{"cmd": "status", "args": {"verbose": true}}', "status: unknown argument 'verbose'"),
     ('{"cmd": "start_session", "args": {"mode": "warp"}}', "mode must be turntable or free_run"),
-    ('{"cmd": "start_session", "args": {"name": "../etc/passwd"}}', "a file name without '/'"),
+    ('{"cmd": "start_session", "args": {"name": "../etc/passwd"}}', "name must be a visible file name"),
+    ("[" * 30_000 + "]" * 30_000, "malformed request: nested too deeply"),
     ('{"cmd": "mark_event", "args": {"note": ""}}', "note must be a text"),
 ])
 def test_malformed_requests_are_refused_with_a_reason(text, message):
@@ -81,3 +82,23 @@ def test_the_console_commands_parse():
                       ("set_gain", {"gain": 2.5}), ("set_auto_exposure", {"on": True}), ("calibration", {}),
                       ("turntable_step", {"delta_deg": -45.0})):
         assert parse_request(json.dumps({"id": 1, "cmd": cmd, "args": args}))["args"] == args
+
+
+@pytest.mark.parametrize("name", ["\U0001f331" * 21, "..", ".", ".hidden", " plot", "plot ", "a\\b", "bell\x07",
+                                  "x" * 81, "\ud800"])
+def test_a_session_name_must_be_a_visible_file_name_of_at_most_80_bytes(name):
+    with pytest.raises(ProtocolError, match="name must be a visible file name of 1 .. 80 bytes"):
+        parse_request(json.dumps({"cmd": "start_session", "args": {"name": name}}))
+
+
+@pytest.mark.parametrize("name", ["\U0001f331" * 20, "plot 12", "x" * 80, "r\u00e9p\u00e9tition-2"])
+def test_session_names_that_make_plain_files_are_accepted(name):
+    assert parse_request(json.dumps({"cmd": "start_session", "args": {"name": name}}))["args"]["name"] == name
+
+
+@pytest.mark.parametrize("request_", [{"cmd": "set_gain", "args": {"gain": "x" * 60_000}},
+                                      {"cmd": "c" * 60_000}, {"cmd": "status", "args": {"a" * 60_000: 1}}])
+def test_a_refusal_quotes_only_the_start_of_a_huge_value(request_):
+    with pytest.raises(ProtocolError) as refused:
+        parse_request(json.dumps(request_))
+    assert len(str(refused.value)) < 400 and "(60002 characters)" in str(refused.value)

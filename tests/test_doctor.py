@@ -37,3 +37,17 @@ def test_missing_devices_are_named(tmp_path):
     assert fails == {"relay", "light_sensor"}
     assert "2 of 7 devices failed: relay, light_sensor" in proc.stderr
     assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_sections_without_a_backend_line_are_said_to_be_simulated(tmp_path):
+    text = small_sim_config(tmp_path).read_text()
+    for section in ("cameras", "trigger"):  # a rig file that forgot its backend lines
+        head = text.index(f"[{section}]\n")
+        line = text.index('backend = "sim"\n', head)
+        text = text[:line] + text[line + len('backend = "sim"\n'):]
+    (tmp_path / "forgot.toml").write_text(text)
+    proc = doctor(tmp_path / "forgot.toml")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    note = proc.stdout.splitlines()[0]
+    assert note.startswith("note: ") and "no backend line in [cameras], [trigger]: the simulator" in note
+    assert "note:" not in doctor(small_sim_config(tmp_path)).stdout  # every backend written: nothing to say

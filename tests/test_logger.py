@@ -1,6 +1,9 @@
 """The headless logger end to end: a real sim rig, the real endpoint, a real WebSocket client."""
 
+import errno
+import io
 import json
+import os
 import subprocess
 import sys
 import time
@@ -84,6 +87,35 @@ def test_malformed_and_refused_commands_get_a_reason(logger):
         assert "unknown command 'format_disk'" in json.loads(ws.recv(timeout=10))["error"]
         assert call(ws, "stop_session")["error"] == "stop_session: no session is running"
         assert "seconds must be a number" in call(ws, "set_exposure", seconds=-1)["error"]
+        ws.send("[" * 30_000 + "]" * 30_000)  # the connection lives on, with a reason
+        assert json.loads(ws.recv(timeout=10))["error"] == "malformed request: nested too deeply"
+        assert call(ws, "status")["ok"]
+
+
+def test_ipv6_loopback_is_loopback_and_needs_no_token(tmp_path):
+    """`--bind [::1]:PORT` serves on ::1 without a token, like 127.0.0.1."""
+    import signal
+    import socket
+
+    from tests.logger_process import Client, connect_when_up
+
+    with socket.socket(socket.AF_INET6) as s:
+        s.bind(("::1", 0))
+        port = s.getsockname()[1]
+    (tmp_path / "rig.toml").write_text(sim_config().text)
+    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "logger", "--config", str(tmp_path / "rig.toml"),
+                             "--bind", f"[::1]:{port}", "--log-dir", str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={k: v for k, v in os.environ.items() if k != "PHENORIG_TOKEN"})
+    try:
+        with connect_when_up(f"ws://[::1]:{port}/", proc) as ws:
+            assert Client(ws).call("hello")["ok"]
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0 and f"ws://[::1]:{port}/" in out, out
 
 
 def test_a_token_is_required_off_loopback_and_checked(tmp_path):
@@ -144,3 +176,50 @@ def test_logger_refuses_a_bad_or_open_endpoint_in_one_line(tmp_path, bind, messa
                           timeout=60, env={k: v for k, v in __import__("os").environ.items() if k != "PHENORIG_TOKEN"})
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+class _FullDisk(io.FileIO):
+    """A log file on a disk that fills up after `room` bytes: writes then fail with ENOSPC."""
+
+    room = 2_000_000  # a few chunks of the small sim frames fit
+
+    def write(self, data):
+        if self.tell() + len(data) > self.room:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self.name)
+        return super().write(data)
+
+
+def test_a_full_disk_ends_the_session_with_a_fault_and_the_pairs_the_log_holds(tmp_path, monkeypatch, caplog):
+    from device import logtools, recorder
+
+    monkeypatch.setattr(recorder, "open", lambda path, mode: io.BufferedWriter(_FullDisk(path, mode)), raising=False)
+    service = LoggerService(sim_config(rate_hz=10.0), tmp_path / "logs")
+    service.open_rig()
+    server = ControlServer(service, "127.0.0.1", 0, health_period_s=0.2).start()
+    events = []
+    try:
+        with connect(server.url) as ws:
+            assert call(ws, "subscribe", health=True)["ok"]
+            log = call(ws, "start_session", mode="free_run", rate_hz=10.0)["result"]["log"]
+            deadline = time.monotonic() + 30
+            while not any(e.get("event") == "session" and e.get("state") not in ("started", None) for e in events):
+                assert time.monotonic() < deadline, events
+                msg = json.loads(ws.recv(timeout=10))
+                if msg.get("type") == "event":
+                    events.append(msg)
+            health = call(ws, "status")["result"]
+            refused = call(ws, "stop_session")
+    finally:
+        server.stop()
+        service.close()
+    ended = [e for e in events if e["event"] == "session"][-1]
+    assert ended["state"] == "stopped" and "No space left on device" in ended["reason"], ended
+    faults = [e for e in events if e["event"] == "fault" and e["device"] == "recorder"]
+    assert len(faults) == 1 and not faults[0]["recovered"] and "No space left" in faults[0]["reason"]
+    assert health["session"] is None and health["last_session"]["state"] == "stopped"
+    assert "No space left" in health["last_session"]["reason"]
+    assert any(f["device"] == "recorder" for f in health["faults"])
+    assert not refused["ok"] and "No space left" in refused["error"]  # why there is no session to stop
+    # the pairs reported are those the (truncated) log holds, not the triggers fired meanwhile
+    assert ended["pairs"] == logtools.summarise(log).complete_pairs > 0
+    assert not [r for r in caplog.records if r.exc_info], "no traceback for a full disk"

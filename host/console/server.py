@@ -151,7 +151,7 @@ class Console:
         except control.ProtocolError as e:  # never sent; logged like a refusal of the rig
             try:
                 raw = json.loads(text)
-            except ValueError:
+            except (ValueError, RecursionError):
                 raw = {}
             raw = raw if isinstance(raw, dict) else {}
             entry = {"time": time.time(), "cmd": str(raw.get("cmd", "?"))[:40], "args": {}, "ok": False,

@@ -131,16 +131,31 @@ function showPreview(p) {
   if (!img) return;
   img.src = `data:image/jpeg;base64,${p.jpeg}`;
   img.dataset.sequence = p.sequence;
+  img.hidden = false; $(`no-preview-${p.camera}`).hidden = true;
   $(`seq-${p.camera}`).textContent = `#${p.sequence}`;
+}
+
+function showPreviewNotes(h) {
+  // previews come from a session's pairs: until one has come, say why there is none (no broken images)
+  const why = !h.rig_open ? `the rig is not open${h.rig_error ? ` (${h.rig_error})` : ""}`
+    : !h.session ? "no session is running: previews come with a session's pairs" : "waiting for the first pair";
+  for (const cam of ["left", "right"]) {
+    const img = $(`preview-${cam}`), note = $(`no-preview-${cam}`);
+    if (img.dataset.sequence) continue;
+    img.hidden = true; note.hidden = false; note.textContent = `no preview: ${why}`;
+  }
 }
 
 function showHealth(h) {
   state.health = h;
   const acq = h.acquisition || {}, light = acq.light || {}, s = h.session;
-  // session
-  const st = s ? s.state || "running" : null;
-  setBadge($("session-state"), st || "idle", st ? `session ${st}` : (h.rig_open ? "no session" : "rig not open"));
-  $("session-state").dataset.state = st || "none";
+  // session; with none running, how the last one ended when it did not finish as planned
+  const st = s ? s.state || "running" : null, last = h.last_session;
+  const ended = !s && last && last.reason && last.state !== "finished" ? last : null;
+  setBadge($("session-state"), st || (ended ? "down" : "idle"), st ? `session ${st}`
+    : ended ? `last session ${ended.state}: ${ended.reason}` : (h.rig_open ? "no session" : "rig not open"));
+  $("session-state").dataset.state = st || (ended ? ended.state : "none");
+  showPreviewNotes(h);
   if (s) {
     const p = s.plan || {};
     const proj = p.projection && p.projection !== "off" && ["turntable", "single"].includes(p.mode)
@@ -164,6 +179,10 @@ function showHealth(h) {
     for (const id of ["session-plan", "session-elapsed", "session-log", "session-size", "session-pairs"])
       $(id).textContent = "–";
     $("session-progress").value = 0;
+    if (ended) {  // what its log holds
+      $("session-pairs").textContent = `${ended.pairs ?? 0} pairs, ${ended.drops ?? 0} drops in the log`;
+      $("session-log").textContent = ended.log || "–";
+    }
   }
   const running = !!s, paused = st === "paused" || st === "pausing";
   $("start").disabled = running; $("stop").disabled = !running; $("shoot").disabled = !running;
