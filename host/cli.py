@@ -34,6 +34,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# The extra that installs each optional module (pyproject.toml), for the error a missing one gets.
+EXTRA_OF_MODULE = {
+    "serial": "rig", "hid": "rig", "smbus2": "rig", "can": "rig", "cantools": "rig", "usb": "rig",
+    "libusb_package": "rig", "websockets": "rig",
+    "embreex": "sim",
+    "scipy": "analysis", "sklearn": "analysis", "threadpoolctl": "analysis", "rerun": "analysis",
+    "pyarrow": "analysis", "matplotlib": "analysis", "tqdm": "analysis",
+    "aiohttp": "console",
+    "distributed": "cluster", "dask": "cluster",
+}
+
+
 def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     if name == "demo":
         p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
@@ -175,6 +187,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"phenorig {args.command}: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as e:
+        extra = EXTRA_OF_MODULE.get((e.name or "").split(".")[0])
+        if extra is None or os.environ.get("PHENORIG_DEBUG"):
+            raise
+        print(f"phenorig {args.command}: error: needs the [{extra}] extra (module {e.name} is not installed): "
+              f"pip install 'phenorig[{extra}]'", file=sys.stderr)
+        return 2
 
 
 def _stdout_gone() -> bool:
