@@ -122,8 +122,10 @@ def test_a_nack_closes_the_link_and_reconnect_rewrites_the_setting():
             drv.read_raw()
         with pytest.raises(LinkClosed):
             drv.read_raw()  # refused at once: nothing more on the bus
+        assert not drv.connected and "register 0x04" in drv.link_fault
         drv.reconnect(timeout_s=1.0)
         assert drv.read_raw() == 0x1234
+        assert drv.connected and drv.counters == {"reconnects": 1}
     assert opened == [1, 1]
 
 

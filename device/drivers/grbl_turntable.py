@@ -25,8 +25,8 @@ import time
 
 import serial
 
+from .base import Driver
 from .errors import DeviceError, DeviceTimeout, DeviceUnavailable, LinkClosed
-from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,10 @@ def parse_status(line: str) -> tuple[str, dict[str, list[float] | str]]:
     return m.group(1), fields
 
 
-class GrblTurntable:
+class GrblTurntable(Driver):
+    """reconnect() reopens the same path with backoff and redoes the open handshake; a move that was
+    running when the link went away is lost: send it again."""
+
     def __init__(self, port: str, steps_per_degree: float | None = None, timeout_s: float = 2.0,
                  home_on_open: bool = False, unlock_on_open: bool = True, banner_wait_s: float = 0.25,
                  poll_s: float = 0.02, name: str = "turntable", baudrate: int = 115200,
@@ -131,9 +134,9 @@ class GrblTurntable:
         """steps_per_degree: if set and GRBL's $100 differs, $100 is rewritten on open.
         home_on_open: run $H at open (homing-required rigs); else unlock_on_open sends $X
         if GRBL starts in alarm. serial_factory(port, baudrate) lets tests pass a fake."""
+        super().__init__(name)
         self.port = port
         self.timeout_s = timeout_s
-        self.name = name
         self.home_on_open = home_on_open
         self.unlock_on_open = unlock_on_open
         self.banner_wait_s = banner_wait_s
@@ -144,7 +147,6 @@ class GrblTurntable:
         self._factory = serial_factory or (lambda p, b: serial.serial_for_url(
             p, baudrate=b, timeout=0.05, write_timeout=timeout_s))
         self._ser = None
-        self._link_error: str | None = None
         self._buf = bytearray()
         self._lock = threading.RLock()
         self._wco = [0.0, 0.0, 0.0]
@@ -155,7 +157,6 @@ class GrblTurntable:
         self.bad_status_reports = 0  # '<...>' that does not parse
         self.unexpected_replies = 0  # ok / error:N answering no command
         self.stray_reports = 0  # status reports nobody asked for (e.g. late answers)
-        self.reconnects = 0
 
     # ---- lifecycle ------------------------------------------------------
     def open(self) -> "GrblTurntable":
@@ -199,34 +200,14 @@ class GrblTurntable:
                 pass
         self._ser = None
 
-    @property
-    def connected(self) -> bool:
-        """True while the port is open and the link has not failed."""
-        return self._ser is not None and self._link_error is None
+    def _link_open(self) -> bool:
+        return self._ser is not None
 
-    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
-        """Reopen the port with exponential backoff and redo the open handshake.
-
-        DeviceTimeout if GRBL is not back within timeout_s. A move that was running
-        when the link went away is lost: send it again.
-        """
-        self.close()
-        retry_with_backoff(self.open, self._who(), timeout_s, backoff)
-        self.reconnects += 1
-        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
-
-    @property
-    def counters(self) -> dict[str, int]:
-        """Link health: noise and unexpected lines dropped, resets and reconnects seen."""
+    def _link_counters(self) -> dict[str, int]:
+        """Noise and unexpected lines dropped, resets seen."""
         return {"garbage_lines": self.garbage_lines, "bad_status_reports": self.bad_status_reports,
                 "unexpected_replies": self.unexpected_replies, "stray_reports": self.stray_reports,
-                "resets_seen": self.resets_seen, "reconnects": self.reconnects}
-
-    def __enter__(self):
-        return self.open()
-
-    def __exit__(self, *exc):
-        self.close()
+                "resets_seen": self.resets_seen}
 
     # ---- commands -------------------------------------------------------
     def move_to(self, angle_deg: float, feed_deg_min: float | None = None) -> None:

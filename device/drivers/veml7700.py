@@ -26,15 +26,12 @@ configuration (a sensor that lost power is back at its power-on defaults).
 
 from __future__ import annotations
 
-import logging
 import time
 
 import smbus2
 
+from .base import Driver
 from .errors import DeviceError, DeviceUnavailable, LinkClosed
-from .reconnect import retry_with_backoff
-
-log = logging.getLogger(__name__)
 
 ADDRESS = 0x10
 REG_ALS_CONF = 0x00
@@ -108,7 +105,7 @@ def counts_to_lux(raw: int, gain: float, integration_ms: int,
     return correct(raw * resolution(gain, integration_ms, max_resolution_lx))
 
 
-class Veml7700:
+class Veml7700(Driver):
     def __init__(self, bus, address: int = ADDRESS, bus_factory=smbus2.SMBus, gain: float = 0.125,
                  integration_ms: int = 100, name: str = "light sensor", sleep=time.sleep,
                  clock=time.monotonic, settle_factor: float = 2.0,
@@ -117,22 +114,19 @@ class Veml7700:
         smbus2.SMBus's calls (e.g. the twin; the caller keeps ownership). gain/integration_ms: the
         setting written at open(). sleep/clock are injectable so tests need not wait."""
         _check_setting(gain, integration_ms)
+        super().__init__(name, clock=clock, sleep=sleep)
         self.bus = bus
         self.address = address
-        self.name = name
         self.gain = gain
         self.integration_ms = integration_ms
         self.settle_factor = settle_factor
         self.max_resolution_lx = max_resolution_lx
         self._factory = bus_factory
-        self._sleep = sleep
-        self._clock = clock
         self._smbus = None
         self._owns_bus = False
-        self._link_error: str | None = None
-        self.reconnects = 0
         self._shut_down = True  # the sensor powers up with ALS_SD = 1
         self._shutdown_requested = False  # shutdown() was the last command: reconnect() keeps it off
+        self._keep_off = False
         self._ready_at = 0.0    # clock time when the ALS register holds a sample of the current setting
         self.last_raw: int | None = None
 
@@ -170,36 +164,23 @@ class Veml7700:
                 pass  # closing a bus whose adapter is gone: nothing left to release
         self._smbus = None
 
-    @property
-    def connected(self) -> bool:
-        """True while the bus is open and no transaction has failed since open()."""
-        return self._smbus is not None and self._link_error is None
+    def _link_open(self) -> bool:
+        return self._smbus is not None
 
     def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> Veml7700:
         """Reopen (exponential backoff), check the ID, rewrite power saving and gain / integration time.
 
         The sensor powers up shut down at x1, 100 ms, so without the rewrite lux would be computed
-        for the wrong setting. DeviceTimeout naming the sensor if it does not answer within
-        timeout_s; a wrong ID fails at once. Waits with the injected clock / sleep.
+        for the wrong setting; a sensor shut down by the last command is shut down again. DeviceTimeout
+        naming the sensor if it does not answer within timeout_s; a wrong ID fails at once.
         """
-        self.close()
-        keep_off = self._shutdown_requested
+        self._keep_off = self._shutdown_requested  # open() clears it: read it once, before any attempt
+        return super().reconnect(timeout_s, backoff)
 
-        def attempt():
-            self.open()  # closes again itself if any step fails
-            if keep_off:
-                self.shutdown()
-
-        retry_with_backoff(attempt, self._who(), timeout_s, backoff, clock=self._clock, sleep=self._sleep)
-        self.reconnects += 1
-        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
-        return self
-
-    def __enter__(self):
-        return self.open()
-
-    def __exit__(self, *exc):
-        self.close()
+    def _reconnect_attempt(self) -> None:
+        self.open()  # closes again itself if any step fails
+        if self._keep_off:
+            self.shutdown()
 
     # ---- commands -------------------------------------------------------
     def configure(self, gain: float, integration_ms: int) -> None:
@@ -276,9 +257,7 @@ class Veml7700:
     def _lost(self, e: LinkClosed) -> LinkClosed:
         """Remember the failure: the sensor may have lost power (and its setting), so later calls
         refuse until reconnect() has rewritten it, rather than read counts of an unknown setting."""
-        if self._link_error is None:
-            self._link_error = str(e)
-            log.error("%s", e)
+        self._link_lost(str(e))
         return e
 
     def _read(self, reg: int, what: str) -> int:
