@@ -95,6 +95,17 @@ def test_unplugged_then_reconnect_switches_back_on_what_was_on():
         assert relay.connected and relay.reconnects == 1
 
 
+def test_a_closed_board_is_found_again_at_its_path_by_a_with_block():
+    with expected_protocol(ExpectedHid(OPEN + [("open_path", (PATH,), None), ("get_product_string", (), "USBRelay4"),
+                                               read(0x00)])) as bus:
+        relay = board(bus)
+        relay.close()
+        assert not relay.connected
+        with relay:
+            assert relay.connected
+        assert not relay.connected and bus.closed == 2
+
+
 def test_two_boards_and_no_serial_configured_is_refused_by_name():
     two = ("enumerate", (0x16C0, 0x05DF), [{"path": b"/dev/hidraw2"}, {"path": b"/dev/hidraw5"}])
     with expected_protocol(ExpectedHid([

@@ -35,8 +35,8 @@ import time
 
 import hid
 
+from .base import Driver
 from .errors import DeviceError, DeviceUnavailable, LinkClosed
-from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ def channels_from_product(product: str | None, who: str) -> int:
     return int(m.group(1))
 
 
-class HidRelay:
+class HidRelay(Driver):
     """One relay board, opened by its serial (as printed by usbrelay) or its hidraw path."""
 
     def __init__(self, serial: str | None = None, path: bytes | str | None = None,
@@ -103,17 +103,13 @@ class HidRelay:
         """names maps configured relay names to channels 1..N. With neither serial nor path,
         the single board present is opened. device_factory / enumerate_fn let tests use twins;
         clock / sleep are what reconnect() waits with."""
-        self.name = name
+        super().__init__(name, clock=clock, sleep=sleep)
         self._factory = device_factory
         self._enumerate = enumerate_fn
-        self._clock = clock
-        self._sleep = sleep
         self._lock = threading.RLock()
         self._dev = None
-        self._link_error: str | None = None
         self._wanted: dict[int, bool] = {}  # what set()/all_off() last asked per channel, replayed by reconnect()
-        self.reconnects = 0
-        self.counters = {"corrupt_reads": 0}
+        self.corrupt_reads = 0
         self.path = path.encode() if isinstance(path, str) else path
         self.serial: str | None = serial
         self.channels = 0
@@ -141,40 +137,31 @@ class HidRelay:
                 pass
         self._dev = None
 
-    @property
-    def connected(self) -> bool:
-        """True while the board is open and no call has found it gone."""
-        return self._dev is not None and self._link_error is None
-
-    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
-        """Find the board again (exponential backoff), then switch its relays back to what was last set.
-
-        A re-plugged board powers up with every relay off, so acquisition could not resume without
-        the restore. DeviceTimeout naming the board if it is not back within timeout_s; a board
-        that comes back with another channel count fails at once.
-        """
-        with self._lock:
-            self.close()
-
-        def attempt():  # the lock is held per attempt, not across the backoff sleeps
-            with self._lock:
-                self._reopen()
-                self._link_error = None  # the restore's own set() calls need the link
-                try:
-                    self._restore_relays()
-                except BaseException:
-                    self.close()
-                    raise
-
-        retry_with_backoff(attempt, self._who(), timeout_s, backoff, clock=self._clock, sleep=self._sleep)
-        self.reconnects += 1
-        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
-
-    def __enter__(self):
+    def open(self) -> HidRelay:
+        """The board is opened by the constructor; open() finds it again after close()."""
+        if self._dev is None:
+            self._reconnect_attempt()
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def _link_open(self) -> bool:
+        return self._dev is not None
+
+    def _link_counters(self) -> dict[str, int]:
+        return {"corrupt_reads": self.corrupt_reads}
+
+    def _reconnect_attempt(self) -> None:
+        """Find the board again, then switch its relays back to what was last set: a re-plugged board
+        powers up with every relay off, so acquisition could not resume without the restore. A board
+        that comes back with another channel count fails at once. The lock is held per attempt, not
+        across the backoff sleeps."""
+        with self._lock:
+            self._reopen()
+            self._link_error = None  # the restore's own set() calls need the link
+            try:
+                self._restore_relays()
+            except BaseException:
+                self.close()
+                raise
 
     # ---- relays ---------------------------------------------------------
     def set(self, relay: str | int, on: bool) -> None:
@@ -352,7 +339,7 @@ class HidRelay:
                                           f"garbled read or wrong board")
                     return mask
                 except DeviceError as e:
-                    self.counters["corrupt_reads"] += 1
+                    self.corrupt_reads += 1
                     if attempts > retries:
                         raise
                     log.warning("%s: corrupt state report, reading again", e)
@@ -365,9 +352,7 @@ class HidRelay:
 
     def _lost(self, e: LinkClosed) -> LinkClosed:
         """Remember the first sign the board is gone, so later calls say so at once."""
-        if self._link_error is None:
-            self._link_error = str(e)
-            log.error("%s", e)
+        self._link_lost(str(e))
         return e
 
     def _send(self, report: bytes) -> None:
