@@ -58,12 +58,32 @@ print(json.dumps(sorted({m.split(".")[0] for m in set(sys.modules) - before})))
 """
 
 
+# The commands of the base install: the command line itself and the log tools.
+BASE_PROBE = """
+import json, sys
+before = set(sys.modules)
+import host.cli, device.logtools
+print(json.dumps(sorted({m.split(".")[0] for m in set(sys.modules) - before})))
+"""
+
+
+def _imported(probe: str, *args: str) -> set[str]:
+    proc = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return set(json.loads(proc.stdout))
+
+
 def _imported_by_a_real_rig(tmp_path) -> set[str]:
     path = tmp_path / "real.toml"
     path.write_text(REAL_RIG)
-    proc = subprocess.run([sys.executable, "-c", PROBE, str(path)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    return set(json.loads(proc.stdout))
+    return _imported(PROBE, str(path))
+
+
+def _not_installed_by(imported: set[str], installed: set[str]) -> dict:
+    providers = metadata.packages_distributions()
+    ours = {"device", "host", "protocol", "analysis", "hil_sim", "tests"}
+    return {m: providers[m] for m in imported - ours if m in providers
+            and not {d.lower().replace("_", "-") for d in providers[m]} & installed}
 
 
 def _closure(requirements: list[str], extras: set[str]) -> set[str]:
@@ -107,12 +127,25 @@ def test_a_real_device_rig_never_imports_the_simulator(tmp_path):
 
 def test_everything_a_real_device_rig_imports_comes_with_phenorig_rig(tmp_path):
     imported = _imported_by_a_real_rig(tmp_path)
-    installed = _closure(_project()["dependencies"] + _extra("rig"), set())
-    providers = metadata.packages_distributions()
-    ours = {"device", "host", "protocol", "analysis", "hil_sim", "tests"}
-    outside = {m: providers[m] for m in imported - ours if m in providers
-               and not {d.lower().replace("_", "-") for d in providers[m]} & installed}
+    outside = _not_installed_by(imported, _closure(_project()["dependencies"] + _extra("rig"), set()))
     assert not outside, f"imported by a real rig but not installed by phenorig[rig]: {outside}"
+
+
+def test_the_command_line_and_the_log_tools_need_only_the_base_install():
+    imported = _imported(BASE_PROBE)
+    assert "mcap" in imported  # the probe did load the log tools
+    outside = _not_installed_by(imported, _closure(_project()["dependencies"], set()))
+    assert not outside, f"imported by `phenorig info` / `recover` but not in the base install: {outside}"
+
+
+def test_each_optional_module_is_named_with_the_extra_that_installs_it():
+    from host.cli import EXTRA_OF_MODULE
+
+    providers = metadata.packages_distributions()
+    for module, extra in EXTRA_OF_MODULE.items():
+        dists = {d.lower().replace("_", "-") for d in providers[module]}
+        assert dists & _closure(_extra(extra), set()), f"{module} ({dists}) is not installed by [{extra}]"
+        assert not dists & _closure(_project()["dependencies"], set()), f"{module} is in the base install"
 
 
 def test_the_rig_extra_leaves_out_the_simulator_and_the_analysis():
