@@ -103,10 +103,14 @@ def test_a_nack_names_the_reason():
 
 
 def test_a_fault_message_stops_the_wait_for_events():
-    tc, port = scripted([(frame(ARM, 1), frame(ACK, 1) + frame(FAULT, 0, struct.pack("<H", 2) + text("host silent")))])
+    status = struct.pack("<BBIQH", 0, 0, 1, 7_000_000, 2)  # disarmed, fault 2 latched
+    tc, port = scripted([(frame(ARM, 1), frame(ACK, 1)),
+                         (frame(GET_STATUS, 2), frame(STATUS, 2, status)
+                          + frame(FAULT, 0, struct.pack("<H", 2) + text("host silent for 5000 ms")))])
     with expected_protocol(port), tc:
         tc.arm()
-        with pytest.raises(ControllerFault, match="host silent") as e:
+        assert tc.status()["fault"] == 2
+        with pytest.raises(ControllerFault, match="host silent for 5000 ms") as e:
             tc.wait_event(1.0)
         assert e.value.code == 2
 

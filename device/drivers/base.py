@@ -2,10 +2,11 @@
 
 A driver subclasses ``Driver``, implements ``open`` / ``close`` and
 ``_link_open`` (whether its handle is held), and records a lost link with
-``_link_lost`` (the first reason is kept; later calls refuse at once until a
-reconnect). ``reconnect`` closes, retries ``_reconnect_attempt`` (by default
-``open``) with the shared exponential backoff, and counts the reconnects.
-``counters`` adds ``reconnects`` to the driver's own ``_link_counters``.
+``_link_lost``: the first reason is kept (the driver logs it in its own words)
+and later calls refuse at once until a reconnect. ``reconnect`` closes, retries
+``_reconnect_attempt`` (by default ``open``) with the shared exponential
+backoff, and counts the reconnects. ``counters`` adds ``reconnects`` to the
+driver's own ``_link_counters``.
 """
 
 from __future__ import annotations
@@ -60,11 +61,10 @@ class Driver:
         return self._link_error
 
     def _link_lost(self, why: str) -> bool:
-        """Record that the link is gone; only the first reason is kept and logged. True if it was the first."""
+        """Record that the link is gone; only the first reason is kept. True if it was the first."""
         if self._link_error is not None:
             return False
         self._link_error = why
-        log.error("%s", why)
         return True
 
     def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)):

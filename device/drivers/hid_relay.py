@@ -352,7 +352,8 @@ class HidRelay(Driver):
 
     def _lost(self, e: LinkClosed) -> LinkClosed:
         """Remember the first sign the board is gone, so later calls say so at once."""
-        self._link_lost(str(e))
+        if self._link_lost(str(e)):
+            log.error("%s", e)
         return e
 
     def _send(self, report: bytes) -> None:

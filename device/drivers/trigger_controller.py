@@ -31,8 +31,8 @@ import serial
 from protocol import controller as c
 from protocol import framing
 
+from .base import Driver
 from .errors import DeviceError, DeviceTimeout, DeviceUnavailable, LinkClosed
-from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ class _Pending:
         self.reply: c.Message | None = None
 
 
-class TriggerController:
+class TriggerController(Driver):
     def __init__(self, port: str, timeout_s: float = 1.0, name: str = "trigger controller",
                  baudrate: int = 115200, serial_factory=None, max_events: int = 100_000,
                  keepalive_s: float | None = None):
@@ -92,11 +92,11 @@ class TriggerController:
         firmware's host-silence watchdog (safe state when the host dies) never trips on a
         healthy host that is only waiting, e.g. during a long free-run.
         """
+        super().__init__(name)
         self.port = port
         self.keepalive_s = keepalive_s
         self._last_write = time.monotonic()
         self.timeout_s = timeout_s
-        self.name = name
         self._baudrate = baudrate
         self._factory = serial_factory or (lambda p, b: serial.serial_for_url(
             p, baudrate=b, timeout=0.05, write_timeout=timeout_s))
@@ -110,7 +110,6 @@ class TriggerController:
         self._seq = 0
         self._events: queue.Queue[TriggerEvent] = queue.Queue(maxsize=max_events)
         self.faults: list[Fault] = []
-        self._link_error: str | None = None
         self._closing = False
         self._last_event_seq: int | None = None
         self._unreported_fault: Fault | None = None
@@ -118,7 +117,7 @@ class TriggerController:
         self.mismatched_replies = 0
         self.events_dropped = 0
         self.event_seq_gaps = 0
-        self.reconnects = 0
+        self._hello: dict | None = None  # the HELLO of the last reconnect
         # what was configured, replayed after a reconnect (the controller boots with defaults)
         self._lines: tuple[int, int] | None = None
         self._strobe: tuple[int, int] | None = None
@@ -165,10 +164,8 @@ class TriggerController:
                 pass
         self._ser = None
 
-    @property
-    def connected(self) -> bool:
-        """True while the port is open and the link has not failed."""
-        return self._ser is not None and self._link_error is None
+    def _link_open(self) -> bool:
+        return self._ser is not None
 
     def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> dict:
         """Reopen the port (with exponential backoff), check HELLO, restore lines/strobe/dimming.
@@ -177,24 +174,19 @@ class TriggerController:
         is not back within timeout_s; a wrong protocol version fails at once.
         Returns the HELLO information.
         """
-        self.close()
+        super().reconnect(timeout_s, backoff)
+        return self._hello
 
-        def attempt():
-            try:
-                self.open()
-                info = self.hello()
-                self._restore_configuration()
-            except BaseException:
-                self.close()
-                raise
-            return info
-
-        info = retry_with_backoff(attempt, self._who(), timeout_s, backoff)
+    def _reconnect_attempt(self) -> None:
+        try:
+            self.open()
+            self._hello = self.hello()
+            self._restore_configuration()
+        except BaseException:
+            self.close()
+            raise
         self._last_event_seq = None  # the controller's event counter restarted with it
         self._unreported_fault = None
-        self.reconnects += 1
-        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
-        return info
 
     def _restore_configuration(self) -> None:
         if self._lines is not None:
@@ -204,15 +196,8 @@ class TriggerController:
         for channel, level in sorted(self._dimming.items()):
             self.set_dimming(channel, level)
 
-    def __enter__(self):
-        return self.open()
-
-    def __exit__(self, *exc):
-        self.close()
-
-    @property
-    def counters(self) -> dict[str, int]:
-        """Link health: corrupt frames, undecodable messages, replies nobody waited for."""
+    def _link_counters(self) -> dict[str, int]:
+        """Corrupt frames, undecodable messages, replies nobody waited for, events lost, faults."""
         return {
             "frames": self._frames.frames,
             "corrupt_frames": self._frames.errors,
@@ -224,7 +209,6 @@ class TriggerController:
             "events_dropped": self.events_dropped,
             "event_seq_gaps": self.event_seq_gaps,
             "faults": len(self.faults),
-            "reconnects": self.reconnects,
         }
 
     # ---- requests -------------------------------------------------------
@@ -402,10 +386,10 @@ class TriggerController:
         else:  # a request type coming from the device
             self.unmatched_replies += 1
 
-    def _link_lost(self, why: str) -> None:
-        if self._link_error is None:
-            self._link_error = why
+    def _link_lost(self, why: str) -> bool:
+        first = super()._link_lost(why)
         self._fail_all(why)
+        return first
 
     def _fail_all(self, why: str) -> None:
         if self._link_error is None:

@@ -26,12 +26,15 @@ configuration (a sensor that lost power is back at its power-on defaults).
 
 from __future__ import annotations
 
+import logging
 import time
 
 import smbus2
 
 from .base import Driver
 from .errors import DeviceError, DeviceUnavailable, LinkClosed
+
+log = logging.getLogger(__name__)
 
 ADDRESS = 0x10
 REG_ALS_CONF = 0x00
@@ -257,7 +260,8 @@ class Veml7700(Driver):
     def _lost(self, e: LinkClosed) -> LinkClosed:
         """Remember the failure: the sensor may have lost power (and its setting), so later calls
         refuse until reconnect() has rewritten it, rather than read counts of an unknown setting."""
-        self._link_lost(str(e))
+        if self._link_lost(str(e)):
+            log.error("%s", e)
         return e
 
     def _read(self, reg: int, what: str) -> int:
