@@ -33,7 +33,7 @@ import numpy as np
 
 from protocol import labels as L
 
-from . import canopy, cloud, segment, traits
+from . import canopy, cloud, evaluation, segment, traits
 from .disparity import (
     LOW_MATCH_FRACTION,
     DisparitySettings,
@@ -42,7 +42,7 @@ from .disparity import (
 )
 from .logread import LogError
 from .pairpool import analysed_pairs
-from .results import Result, truth_rows, write_truth_csv
+from .results import Result
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 
 
@@ -258,13 +258,15 @@ def _tick(timings: dict, name: str, t0: float) -> float:
 
 
 def segmentation_accuracy(mask: np.ndarray, labels_raw: np.ndarray, rect: Rectifier) -> float:
-    """Rectified mask against the simulator's labels warped into the rectified frame, every pixel counted."""
+    """Rectified mask against the simulator's labels warped into the rectified frame, every pixel counted
+    (scoring only: the benchmarks' and analysis.evaluation's measure)."""
     return segment.accuracy(mask, L.is_plant(rect.rectify_left_labels(labels_raw)))
 
 
 class PairJob:
-    """One worker's canopy analysis of a pair (analysis.pairpool): the traits, the diagnostics and, for the
-    rrd, the view's images and a quarter of its points; only what analyze_log keeps crosses back."""
+    """One worker's canopy analysis of a pair (analysis.pairpool): the traits, the diagnostics, the plant mask
+    (packed, for scoring) and, for the rrd, the view's images and a quarter of its points; only what
+    analyze_log keeps crosses back."""
 
     def __init__(self, calibration, settings: CanopySettings | None, rrd: bool):
         self.rect = Rectifier.from_calibration(calibration)
@@ -274,15 +276,14 @@ class PairJob:
     def __call__(self, pair, timings: dict) -> dict:
         res = self.analyzer.analyze(pair.left, pair.right, timings)
         diag = dict(res["diagnostics"])
-        if "left_labels" in pair.truth and "skipped" not in diag:
-            diag["segmentation_accuracy"] = segmentation_accuracy(res["mask"], pair.truth["left_labels"], self.rect)
+        mask = evaluation.pack_mask(res["mask"]) if "skipped" not in diag and res.get("mask") is not None else None
         view = None
         if self.rrd:
             P = self.analyzer.points_map(res["disparity"])[::4, ::4]
             ok = np.isfinite(P[..., 2])
             view = {"left": res["left"], "disparity": res["disparity"], "mask": res["mask"], "points": P[ok],
                     "colors": res["left"][::4, ::4][ok]}
-        return {"traits": res["traits"], "diagnostics": diag, "view": view}
+        return {"traits": res["traits"], "diagnostics": diag, "view": view, "mask": mask}
 
 
 def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySettings | None = None,
@@ -297,8 +298,9 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
         from .rrd import AnalysisRecording
 
         rec = AnalysisRecording(Path(out) / "analysis.rrd", rect)
-    n, skipped = 0, []
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(), workers, timings):
+    n, skipped, evidence = 0, [], []
+    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
+                                    timings):
         sample = f"pair_{n:04d}"
         for name, (value, unit, method) in res["traits"].items():
             if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
@@ -307,6 +309,7 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
         if "skipped" in diag:
             skipped.append((sample, diag["skipped"]))
         diags.append(diag)
+        evidence.append({"sample": sample, "sequence": pair.sequence, "mask": res["mask"]})
         if rec:
             rec.log_view(n, pair, res["view"])
         n += 1
@@ -321,9 +324,7 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
     traits.write_traits_csv(Path(out) / "traits.csv", measured)
     result = Result(measured, timings=timings, pairs=n, diagnostics={"pairs": diags})
     if info.sim_truth is not None:
-        truth = {k: v for k, v in info.sim_truth.get("traits", {}).items() if isinstance(v, (int, float))}
-        result.truth_rows = truth_rows(measured, {f"pair_{i:04d}": truth for i in range(n)})
-        write_truth_csv(Path(out) / "truth.csv", result.truth_rows)
+        result.truth_rows = evaluation.score_canopy(reader, info, rect, measured, evidence, Path(out), diags)
     if rec:
         rec.close()
     return result

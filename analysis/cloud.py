@@ -92,18 +92,20 @@ def voxel_index(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return inverse.ravel()
 
 
-def voxel_downsample(points: np.ndarray, voxel_size: float, colors: np.ndarray | None = None):
+def voxel_downsample(points: np.ndarray, voxel_size: float, colors: np.ndarray | None = None,
+                     inverse: np.ndarray | None = None):
     """Centroid (and mean colour) of the points in each occupied voxel of a grid of ``voxel_size``.
 
     Returns ``(points, colors)``; ``colors`` is None when none were given.
     Voxel order follows the sorted voxel keys, so the result is deterministic.
+    ``inverse``: the points' ``voxel_index`` if the caller has it already.
     """
     if voxel_size <= 0:
         raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return points.reshape(0, 3), (None if colors is None else np.zeros((0, 3), np.uint8))
-    inverse = voxel_index(points, voxel_size)
+    inverse = voxel_index(points, voxel_size) if inverse is None else inverse
     counts = np.bincount(inverse)
 
     def mean_per_voxel(values):
@@ -251,7 +253,15 @@ def voxel_labels(points: np.ndarray, voxel_size: float, labels: np.ndarray) -> n
     labels = np.asarray(labels).astype(np.int64).ravel()
     if len(points) == 0:
         return np.zeros(0, np.int64)
-    inverse = voxel_index(points, voxel_size)
+    return majority_labels(voxel_index(points, voxel_size), labels)
+
+
+def majority_labels(inverse: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Most frequent label per group, groups numbered 0.. by ``inverse`` (as voxel_index numbers voxels)."""
+    inverse = np.asarray(inverse, np.int64).ravel()
+    labels = np.asarray(labels).astype(np.int64).ravel()
+    if len(inverse) == 0:
+        return np.zeros(0, np.int64)
     n_labels = int(labels.max()) + 1
     combo, counts = np.unique(inverse * n_labels + labels, return_counts=True)
     voxel, label = combo // n_labels, combo % n_labels

@@ -101,8 +101,10 @@ class LogReader:
             raise LogError(str(e)) from None
         return LogInfo(calib, session, truth)
 
-    def pairs(self) -> Iterator[StereoPair]:
-        wanted = [*self.IMAGE_TOPICS, *self.TRUTH_TOPICS, topics.PAIR]
+    def pairs(self, truth: bool = True) -> Iterator[StereoPair]:
+        """Complete pairs in log order; ``truth=False`` reads the rig's topics only (what measurement may read),
+        else each pair carries the simulator's images of its instant in ``truth``."""
+        wanted = [*self.IMAGE_TOPICS, *(self.TRUTH_TOPICS if truth else ()), topics.PAIR]
         pending: dict[int, dict] = {}
         try:
             with open(self.path, "rb") as f:
@@ -121,6 +123,31 @@ class LogReader:
                         continue
                     cam, kind = self.IMAGE_TOPICS.get(channel.topic) or self.TRUTH_TOPICS[channel.topic]
                     pending.setdefault(seq, {})[(cam, kind)] = _decode(schema, channel, message)
+        except LogError:
+            raise
+        except Exception as e:
+            raise self._fail(e) from None
+
+    def sim_images(self, sequences=None) -> Iterator[tuple[int, dict]]:
+        """(sequence, {"left_labels": ..., "left_depth": ...}) of the simulator's per-pair images, for scoring
+        only; ``sequences``: only those pairs."""
+        wanted = set(sequences) if sequences is not None else None
+        pending: dict[int, dict] = {}
+        try:
+            with open(self.path, "rb") as f:
+                reader = make_reader(f)
+                for schema, channel, message in reader.iter_messages(topics=[*self.TRUTH_TOPICS, topics.PAIR],
+                                                                     log_time_order=True):
+                    seq = message.sequence
+                    if channel.topic == topics.PAIR:
+                        parts = pending.pop(seq, None)
+                        if parts:
+                            yield seq, parts
+                        continue
+                    if wanted is not None and seq not in wanted:
+                        continue
+                    cam, kind = self.TRUTH_TOPICS[channel.topic]
+                    pending.setdefault(seq, {})[f"{cam}_{kind}"] = _decode(schema, channel, message)
         except LogError:
             raise
         except Exception as e:

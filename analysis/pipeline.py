@@ -7,9 +7,10 @@ against the others (register_views). The merged cloud is filtered (voxel
 grid, statistical outliers, small islands), the stem is separated from the
 leaves, non-stem points are clustered, clusters passing paper 004's leaf tests
 are triangulated, and the traits are computed from those surfaces and the
-cloud. With simulator truth in the log, measured leaves are matched to the
-true ones (match_leaves) and truth.csv compares plant, leaf and internode
-traits. Other kinds of log go to their own module through KINDS.
+cloud. The measurement reads the rig's topics only; with simulator truth in
+the log, analysis.evaluation then matches the measured leaves to the true ones
+and writes truth.csv (plant, leaf and internode traits). Other kinds of log go
+to their own module through KINDS.
 """
 
 from __future__ import annotations
@@ -22,12 +23,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from protocol import labels as L
 from protocol.errors import UserError
 
-from . import cloud, segment, traits
+from . import cloud, evaluation, segment, traits
 from .logread import LogError, LogReader, StereoPair
-from .results import Result, truth_rows, write_truth_csv
+from .results import Result
 from .stereo import Rectifier, SgbmParams, sgbm_disparity
 
 
@@ -104,15 +104,13 @@ class ViewProcessor:
         to_plant = rz(-pair.turntable_angle_rad) @ self.world_from_rect
         pts_plant = cloud.transform(pts, to_plant)
         colors = left[rows, cols]
-        view_pts, colors = cloud.voxel_downsample(pts_plant, self.settings.view_voxel_m, colors)
-        labels = segmentation_accuracy = None
-        if "left_labels" in pair.truth:  # simulator truth: each point's true label and the mask's score, for scoring only
-            truth = self.rect.rectify_left_labels(pair.truth["left_labels"])
-            labels = cloud.voxel_labels(pts_plant, self.settings.view_voxel_m, truth[rows, cols])
-            segmentation_accuracy = segment.accuracy(mask, L.is_plant(truth))
+        voxel = cloud.voxel_index(pts_plant, self.settings.view_voxel_m) if len(pts_plant) else np.zeros(0, np.int64)
+        view_pts, colors = cloud.voxel_downsample(pts_plant, self.settings.view_voxel_m, colors, inverse=voxel)
         _tick(timings, "reproject", t)
-        return {"points": view_pts, "colors": colors, "labels": labels, "left": left, "disparity": disp,
-                "mask": mask, "origin": to_plant[:3, 3].copy(), "segmentation_accuracy": segmentation_accuracy}
+        # pixels and voxel: which pixel became which point, for scoring against simulator labels afterwards
+        return {"points": view_pts, "colors": colors, "left": left, "disparity": disp, "mask": mask,
+                "origin": to_plant[:3, 3].copy(), "sequence": pair.sequence,
+                "pixels": (rows.astype(np.int32), cols.astype(np.int32)), "voxel": voxel.astype(np.int32)}
 
 
 def _tick(timings: dict, name: str, t0: float) -> float:
@@ -256,7 +254,7 @@ def compute_traits(points: np.ndarray, settings: AnalysisSettings, diagnostics: 
     """Traits of the merged, filtered plant cloud (turntable frame, z up).
 
     ``details``, if given, receives the leaves, their point indices and the
-    sample name of each (for scoring against truth).
+    sample name of each (for scoring against truth, analysis.evaluation).
     """
     T = traits.Trait
     height = traits.plant_height(points)
@@ -386,11 +384,9 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
         rec = AnalysisRecording(out / "analysis.rrd", rect)
     views, diag = [], {"segmentation_accuracy": []}
     n = 0
-    for pair in reader.pairs():
+    for pair in reader.pairs(truth=False):
         view = proc.process(pair, timings)
-        views.append({k: view[k] for k in ("points", "colors", "labels")})
-        if view["segmentation_accuracy"] is not None:
-            diag["segmentation_accuracy"].append(view["segmentation_accuracy"])
+        views.append({k: view[k] for k in ("points", "colors", "sequence", "pixels", "voxel", "mask")})
         if rec:
             rec.log_view(n, pair, view)
         n += 1
@@ -403,20 +399,18 @@ def analyze_turntable(reader: LogReader, info, out: Path, rrd: bool = True,
         for v, T in zip(views, corrections):
             v["points"] = cloud.transform(v["points"], T)
         t = _tick(timings, "register", t)
-    pts, cols, labels = merge_views(views, settings)
+    pts, cols, provenance = merge_views(views, settings)
     t = _tick(timings, "merge_filter", t)
     if len(pts) < settings.min_leaf_points:
         raise LogError(f"{reader.path}: no plant found in its {n} stereo pairs ({len(pts)} plant points after filtering)")
-    details: dict = {}
+    details: dict = {"views": views, "provenance": provenance}
     measured = compute_traits(pts, settings, diag, details)
     _tick(timings, "traits", t)
     traits.write_traits_csv(out / "traits.csv", measured)
     cloud.write_ply(out / "cloud.ply", pts, cols)
     result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
     if info.sim_truth is not None:
-        truth = truth_by_sample(info.sim_truth["traits"], labels, details, diag)
-        result.truth_rows = truth_rows(measured, truth)
-        write_truth_csv(out / "truth.csv", result.truth_rows)
+        result.truth_rows = evaluation.score_turntable(reader, info, rect, measured, details, out, diag)
     if rec:
         rec.log_cloud(pts, cols)
         rec.close()
@@ -450,73 +444,20 @@ def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, proc: ViewProce
 def merge_views(views: list[dict], settings: AnalysisSettings):
     """One cloud of all views: voxel grid, statistical outlier removal, then only the large connected parts.
 
-    Returns ``(points, colors, labels)``; ``labels`` (simulator truth per
-    point, majority per voxel) is None when the views have none.
+    Returns ``(points, colors, provenance)``; ``provenance`` says which of the
+    views' points (in view order) went into which voxel (``inverse``) and
+    which voxels were kept (``keep``), for scoring (analysis.evaluation).
     """
     pts = np.concatenate([v["points"] for v in views])
     cols = np.concatenate([v["colors"] for v in views])
-    labels = None
-    if all(v["labels"] is not None for v in views):
-        labels = cloud.voxel_labels(pts, settings.merge_voxel_m, np.concatenate([v["labels"] for v in views]))
-    pts, cols = cloud.voxel_downsample(pts, settings.merge_voxel_m, cols)
+    inverse = cloud.voxel_index(pts, settings.merge_voxel_m) if len(pts) else np.zeros(0, np.int64)
+    pts, cols = cloud.voxel_downsample(pts, settings.merge_voxel_m, cols, inverse=inverse)
     keep = cloud.statistical_outlier_mask(pts, settings.sor_neighbours, settings.sor_std_ratio)
     # Stereo mismatches survive the outlier filter as small islands; the plant is one connected
     # structure, so points outside the large clusters are dropped before any trait is computed.
     keep[keep] = cloud.euclidean_clusters(pts[keep], settings.leaf_cluster_tolerance_m,
                                           min_size=settings.min_leaf_points) >= 0
-    return pts[keep], cols[keep], (None if labels is None else labels[keep])
-
-
-def match_leaves(point_labels: np.ndarray, members: list[np.ndarray], truth_labels: list[int]) -> dict[int, int]:
-    """Measured leaf index -> true leaf label.
-
-    Rule: a measured leaf's label is the majority simulator label of its
-    points (leaf labels only); it matches that true leaf if at least half of
-    its points carry it. A true leaf claimed by several measured leaves goes to
-    the one with the most of its points; the others (fragments) are
-    unmatched, i.e. false detections.
-    """
-    best: dict[int, tuple[int, int]] = {}
-    for i, idx in enumerate(members):
-        lab = point_labels[idx]
-        lab = lab[L.is_leaf(lab)]
-        if len(lab) == 0:
-            continue
-        values, counts = np.unique(lab, return_counts=True)
-        j = int(np.argmax(counts))
-        if counts[j] * 2 < len(idx) or int(values[j]) not in truth_labels:
-            continue
-        label = int(values[j])
-        if label not in best or counts[j] > best[label][1]:
-            best[label] = (i, int(counts[j]))
-    return {i: label for label, (i, _) in best.items()}
-
-
-def truth_by_sample(truth: dict, point_labels: np.ndarray | None, details: dict, diagnostics: dict) -> dict:
-    """Simulator truth keyed like the measurement (sample -> trait -> value), leaves matched by label."""
-    plant = {k: v for k, v in truth.items() if np.isscalar(v)}
-    out = {"plant": plant}
-    true_leaves = {int(leaf["label"]): leaf for leaf in truth.get("leaves", [])}
-    if point_labels is None or not true_leaves or "members" not in details:
-        return out
-    matches = match_leaves(point_labels, details["members"], list(true_leaves))
-    measured = len(details["members"])
-    diagnostics["leaf_detection"] = {
-        "true_leaves": len(true_leaves), "measured_leaves": measured, "matched": len(matches),
-        "recall": len(matches) / len(true_leaves), "precision": len(matches) / measured if measured else float("nan"),
-        "matches": {details["names"][i]: lab for i, lab in matches.items()},
-    }
-    sample_label = {details["names"][i]: lab for i, lab in matches.items()}
-    for name, lab in sample_label.items():
-        leaf = true_leaves[lab]
-        out[name] = {"leaf_area": leaf["area"], "mean_tilt_angle": leaf["tilt"]}
-        if "obb_length" in leaf:
-            out[name].update(leaf_length=leaf["obb_length"], leaf_width=leaf["obb_width"])
-    for sample, a, b in details["internodes"]:
-        if a in sample_label and b in sample_label:  # distance along the stem between the two matched leaves' nodes
-            ha, hb = true_leaves[sample_label[a]]["attach_height"], true_leaves[sample_label[b]]["attach_height"]
-            out[sample] = {"internode_distance": abs(hb - ha)}
-    return out
+    return pts[keep], cols[keep], {"inverse": inverse, "keep": keep}
 
 
 def main(args) -> int:

@@ -31,10 +31,11 @@ Per pair (the rectified left view is the reference):
    best-fit plane (inverse mapping through the fitted surface) at the
    image's resolution there, then the 19 traits of that flat mask.
 
-Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``. In a simulated log
-with per-pixel labels, a leaf is named after the simulator's leaf it mostly
-covers (so measured and true leaves share a name); otherwise leaves are
-numbered by decreasing area. Leaf area counts what the cameras see: the parts
+Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``, leaves numbered by
+decreasing area (a simulated log's leaves are matched to the true ones
+afterwards, by analysis.evaluation). The depth searched starts from the
+cameras' height above the belt: the calibration's ``world_from_left`` or
+``camera_height_m``, one of which the log must have. Leaf area counts what the cameras see: the parts
 of a leaf hidden under another are missed (paper 003 recovers them only for
 round leaves, by ellipse fitting; not done here).
 """
@@ -49,12 +50,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from protocol import labels as L
+from protocol.errors import UserError
 
-from . import cloud, leaf_shape, segment
+from . import cloud, evaluation, leaf_shape, segment
 from .logread import LogError, LogReader, StereoPair
 from .pairpool import analysed_pairs
-from .results import Result, truth_rows, write_truth_csv
+from .results import Result
 from .stereo import Rectifier
 from .traits import Trait, write_traits_csv
 
@@ -146,9 +147,7 @@ class SeedlingAnalyzer:
         self.rect = rect
         self.s = settings or SeedlingSettings()
         self.world_from_rect = rect.world_from_rectified()
-        cam_z = float(self.world_from_rect[2, 3])
-        if rect.calib.world_from_left is None:  # no world frame: camera frame, ground 0.7 m away
-            cam_z = rect.calib.camera_height_m or 0.7
+        cam_z = camera_height(rect.calib)
         zmin = max(0.05, cam_z - self.s.max_top_m)
         zmax = max(zmin + 0.05, cam_z - self.s.min_ground_m)
         w = rect.calib.image_size[0]
@@ -437,6 +436,17 @@ class SeedlingAnalyzer:
         return leaf_shape.mask_traits(flat, cell)
 
 
+def camera_height(calib) -> float:
+    """The cameras' height above the belt (m): from the calibration's world_from_left, else its camera_height_m;
+    without either the depth range cannot be known, and that is an error naming both."""
+    if calib.world_from_left is not None:
+        return float(calib.world_from_left[2, 3])
+    if calib.camera_height_m is not None:
+        return float(calib.camera_height_m)
+    raise UserError("the calibration has neither world_from_left nor camera_height_m: the seedling analysis needs "
+                    "the cameras' height above the belt (add \"camera_height_m\": metres to calibration.json)")
+
+
 def leaf_mask(rgb: np.ndarray, window: int = 5, contrast: float = 40.0) -> np.ndarray:
     """Plant pixels: the colour window of analysis.segment.plant_mask, with its edge decided at half-way.
 
@@ -553,43 +563,19 @@ def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names:
     return out, diag
 
 
-def leaf_names(view: dict, pair: StereoPair, rect: Rectifier) -> list[str]:
-    """Names of the pair's leaves: after the simulator's leaf they mostly cover, else by decreasing area."""
-    leaves = view["leaves"]
-    if "left_labels" in pair.truth:
-        truth = rect.rectify_left_labels(pair.truth["left_labels"])
-        names, taken = [], {}
-        order = sorted(range(len(leaves)), key=lambda i: -leaves[i]["area"])
-        result = [""] * len(leaves)
-        for i in order:
-            lab = truth[leaves[i]["rows"], leaves[i]["cols"]]
-            lab = lab[L.is_leaf(lab)]
-            if len(lab) == 0:
-                result[i] = f"leaf_x{i:02d}"
-                continue
-            k = int(np.bincount(lab).argmax()) - L.LEAF_BASE
-            n = taken.get(k, 0)
-            taken[k] = n + 1
-            result[i] = f"leaf_{k:02d}" if n == 0 else f"leaf_{k:02d}_part{n}"
-        return result
-    order = np.argsort([-lf["area"] for lf in leaves])
-    names = [""] * len(leaves)
+def leaf_names(view: dict) -> list[str]:
+    """Names of the pair's leaves, by decreasing area: leaf_00 the largest."""
+    order = np.argsort([-lf["area"] for lf in view["leaves"]], kind="stable")
+    names = [""] * len(order)
     for rank, i in enumerate(order):
         names[i] = f"leaf_{rank:02d}"
     return names
 
 
-def truth_by_sample(sim_truth: dict, sample: str) -> dict[str, dict[str, float]]:
-    traits = sim_truth.get("traits", sim_truth)
-    out = {f"{sample}/plant": {k: traits[k] for k in ("plant_height", "leaf_area", "leaf_count") if k in traits}}
-    for leaf in traits.get("leaves", []):
-        out[f"{sample}/leaf_{leaf['index']:02d}"] = {"leaf_area": leaf["leaf_area"], **leaf.get("shape", {})}
-    return out
-
-
 class PairJob:
-    """One worker's seedling analysis of a pair (analysis.pairpool): its trait rows, diagnostics, leaf points
-    and, for the rrd, the view; only these cross back to analyze_log."""
+    """One worker's seedling analysis of a pair (analysis.pairpool): its trait rows, diagnostics, leaf points,
+    what scoring needs (the plant mask packed, each leaf's pixels) and, for the rrd, the view; only these cross
+    back to analyze_log."""
 
     def __init__(self, calibration, settings: SeedlingSettings | None, rrd: bool):
         self.rect = Rectifier.from_calibration(calibration)
@@ -599,18 +585,19 @@ class PairJob:
     def __call__(self, pair, timings: dict) -> dict:
         view = self.analyzer.process(pair, timings)
         sample = f"pair_{pair.sequence:04d}"
-        rows, d = pair_traits(view, self.analyzer, sample, leaf_names(view, pair, self.rect))
-        seg = None
-        if "left_labels" in pair.truth:
-            lab = self.rect.rectify_left_labels(pair.truth["left_labels"])
-            seg = segment.accuracy(view["mask"], L.is_plant(lab))
+        names = leaf_names(view)
+        rows, d = pair_traits(view, self.analyzer, sample, names)
+        order = sorted(range(len(names)), key=names.__getitem__)
+        evidence = {"sample": sample, "sequence": pair.sequence, "mask": evaluation.pack_mask(view["mask"]),
+                    "leaves": [(names[i], view["leaves"][i]["rows"].astype(np.int32),
+                                view["leaves"][i]["cols"].astype(np.int32)) for i in order]}
         pts = [self.analyzer.to_world(lf["points"]) for lf in view["leaves"]]
         cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]
         points = np.concatenate(pts) if pts else np.zeros((0, 3))
         colours = np.concatenate(cols) if cols else np.zeros((0, 3), np.uint8)
         if self.rrd:
             view["points"], view["colors"] = points[::4], colours[::4]
-        return {"sample": sample, "rows": rows, "reference": d.get("reference"), "segmentation_accuracy": seg,
+        return {"sample": sample, "rows": rows, "reference": d.get("reference"), "evidence": evidence,
                 "points": points, "colours": colours, "view": view if self.rrd else None}
 
 
@@ -619,6 +606,10 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
     """`phenorig analyze` of a seedling log (analysis/pipeline.py dispatches here); the pairs are analysed on
     ``workers`` processes (default: every core; analysis.pairpool)."""
     out = Path(out)
+    try:
+        camera_height(info.calibration)
+    except UserError as e:
+        raise LogError(f"{reader.path}: {e}") from None
     rect = Rectifier.from_calibration(info.calibration)
     timings: dict = {}
     rec = None
@@ -626,16 +617,14 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         from .rrd import AnalysisRecording
 
         rec = AnalysisRecording(out / "analysis.rrd", rect)
-    measured, truth, diag = [], {}, {"segmentation_accuracy": [], "reference": []}
+    measured, evidence, diag = [], [], {"segmentation_accuracy": [], "reference": []}
     clouds, colours = [], []
     n = 0
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(), workers, timings):
+    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
+                                    timings):
         measured += res["rows"]
         diag["reference"].append(res["reference"])
-        if info.sim_truth is not None:
-            truth.update(truth_by_sample(info.sim_truth, res["sample"]))
-        if res["segmentation_accuracy"] is not None:
-            diag["segmentation_accuracy"].append(res["segmentation_accuracy"])
+        evidence.append(res["evidence"])
         if len(res["points"]):
             clouds.append(res["points"])
             colours.append(res["colours"])
@@ -649,8 +638,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         cloud.write_ply(out / "cloud.ply", np.concatenate(clouds), np.concatenate(colours))
     result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
     if info.sim_truth is not None:
-        result.truth_rows = truth_rows(measured, truth)
-        write_truth_csv(out / "truth.csv", result.truth_rows)
+        result.truth_rows = evaluation.score_seedling(reader, info, rect, measured, evidence, out, diag)
     if rec:
         rec.close()
     return result

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from analysis import evaluation as ev
 from analysis import seedling_analysis as sa
 from analysis.logread import LogError, StereoPair
 from analysis.stereo import Rectifier
@@ -22,8 +23,7 @@ SIZE = (1226, 1028)  # half of paper 003's sensor: 0.42 mm per pixel on the leav
 def render_pair(scene, size=SIZE, seed=0):
     rig = sd.seedling_rig(*size)
     out = StereoRenderer(scene, rig).render(0.0, 7e-5, noise_seed=seed)
-    pair = StereoPair(1, 0, 0.0, out.left.image, out.right.image,
-                      {"left_labels": out.left.labels, "left_depth": out.left.depth})
+    pair = StereoPair(1, 0, 0.0, out.left.image, out.right.image, {"left_labels": out.left.labels})
     return rig, pair
 
 
@@ -64,8 +64,12 @@ def test_one_instance_per_leaf(seedling):
         lab = labels[inst == leaf["instance"]]
         lab = lab[L.is_leaf(lab)]
         assert np.bincount(lab).max() > 0.97 * len(lab)  # one simulator leaf per instance
-    names = sa.leaf_names(view, seedling["pair"], seedling["rect"])
+    names = sa.leaf_names(view)
     assert sorted(names) == [f"leaf_{k:02d}" for k in range(4)]
+    areas = {name: lf["area"] for name, lf in zip(names, view["leaves"])}
+    assert [areas[f"leaf_{k:02d}"] for k in range(4)] == sorted(areas.values(), reverse=True)
+    matches = ev.match_seedling_leaves([(n, lf["rows"], lf["cols"]) for n, lf in zip(names, view["leaves"])], labels)
+    assert sorted(matches.values()) == [0, 1, 2, 3]
 
 
 def test_reference_planes(seedling):
@@ -77,16 +81,20 @@ def test_reference_planes(seedling):
 
 
 def test_plant_traits_against_truth(seedling):
-    rows, diag = sa.pair_traits(seedling["view"], seedling["analyzer"], "p",
-                                sa.leaf_names(seedling["view"], seedling["pair"], seedling["rect"]))
+    view = seedling["view"]
+    names = sa.leaf_names(view)
+    rows, diag = sa.pair_traits(view, seedling["analyzer"], "p", names)
     got = {(r.sample, r.trait): r for r in rows}
     truth = seedling["truth"]
+    matches = ev.match_seedling_leaves([(n, lf["rows"], lf["cols"]) for n, lf in zip(names, view["leaves"])],
+                                       seedling["labels"])
+    name_of = {k: name for name, k in matches.items()}
     assert diag["reference"] == "pot rim"
     assert got[("p/plant", "plant_height")].value == pytest.approx(truth["plant_height"], rel=0.03)
     assert got[("p/plant", "leaf_area")].value == pytest.approx(truth["leaf_area"], rel=0.03)
     assert got[("p/plant", "leaf_count")].value == truth["leaf_count"]
     for leaf in truth["leaves"]:
-        row = got[(f"p/leaf_{leaf['index']:02d}", "leaf_area")]
+        row = got[(f"p/{name_of[leaf['index']]}", "leaf_area")]
         # the youngest leaf is small and steep (~60 deg): its area is the hardest to get
         assert row.unit == "m2" and row.value == pytest.approx(leaf["leaf_area"], rel=0.15)
     assert got[("p/leaf_00", "ff")].unit == "1" and got[("p/leaf_00", "par")].unit == "1/m"
@@ -169,3 +177,24 @@ def test_scan_and_analyze_end_to_end(tmp_path):
         assert float(truth[(f"{sample}/plant", trait)]["rel_error"]) < 0.05, trait
     assert (f"{sample}/leaf_00", "ff") in truth
     assert (out / "analysis.rrd").stat().st_size > 0 and (out / "cloud.ply").exists()
+
+
+def test_camera_height_comes_from_the_log_or_is_an_error(tmp_path):
+    """Without a camera pose the depth searched needs the cameras' height: camera_height_m, or a one-line error."""
+    import dataclasses
+
+    from analysis.pipeline import analyze
+    from protocol.logwrite import LogWriter
+
+    calib = sd.seedling_rig(320, 256).calibration
+    assert sa.camera_height(calib) == pytest.approx(sd.CAMERA_Z)
+    bare = dataclasses.replace(calib, world_from_left=None, camera_height_m=None)
+    given = dataclasses.replace(bare, camera_height_m=0.55)
+    assert sa.SeedlingAnalyzer(Rectifier.from_calibration(given)).cam_z == 0.55
+    with LogWriter(tmp_path / "nopose.mcap") as w:
+        w.metadata("phenorig.session", {"kind": "seedling"})
+        w.write_calibration(bare, 0)
+    with pytest.raises(LogError, match=r"nopose.mcap: the calibration has neither world_from_left nor "
+                                       r"camera_height_m: .*camera_height_m.* to calibration.json") as e:
+        analyze(tmp_path / "nopose.mcap", tmp_path / "out", rrd=False)
+    assert "\n" not in str(e.value)

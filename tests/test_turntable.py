@@ -6,17 +6,9 @@ import numpy as np
 import pytest
 
 from analysis import cloud
+from analysis.evaluation import match_leaves, merged_point_labels, turntable_truth, view_point_labels
 from analysis.logread import StereoPair
-from analysis.pipeline import (
-    AnalysisSettings,
-    ViewProcessor,
-    compute_traits,
-    match_leaves,
-    merge_views,
-    register_views,
-    rz,
-    truth_by_sample,
-)
+from analysis.pipeline import AnalysisSettings, ViewProcessor, compute_traits, merge_views, register_views, rz
 from analysis.stereo import Rectifier
 from hil_sim import scene as sc
 from hil_sim.optics import SimStereoRig
@@ -40,8 +32,9 @@ def rendered():
     for k in range(VIEWS):
         angle = 2 * math.pi * k / VIEWS
         r = renderer.render(angle, exposure_s=0.0003, noise_seed=k)
-        pair = StereoPair(k, k, angle, r.left.image, r.right.image, {"left_labels": r.left.labels})
+        pair = StereoPair(k, k, angle, r.left.image, r.right.image)
         v = proc.process(pair, {})
+        v["labels"] = view_point_labels(v, rect.rectify_left_labels(r.left.labels))
         views.append({key: v[key] for key in ("points", "colors", "labels")})
     return plant, views, settings
 
@@ -87,11 +80,13 @@ def test_icp_recovers_a_wrong_turntable_angle_and_axis(rendered):
 
 def test_leaves_are_found_and_matched_to_the_true_leaves(rendered):
     plant, views, settings = rendered
-    pts, _, labels = merge_views(views, settings)
+    pts, _, provenance = merge_views(views, settings)
+    labels = merged_point_labels([v["labels"] for v in views], provenance)
+    assert len(labels) == len(pts)
     details, diag = {}, {}
     measured = compute_traits(pts, settings, diag, details)
     truth = plant.truth()
-    by_sample = truth_by_sample(truth, labels, details, diag)
+    by_sample = turntable_truth(truth, labels, details, diag)
     det = diag["leaf_detection"]
     assert det["true_leaves"] == 8
     assert det["recall"] >= 7 / 8 and det["precision"] == 1.0

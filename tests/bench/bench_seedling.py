@@ -60,6 +60,7 @@ def _touching(labels: np.ndarray) -> set[int]:
 
 
 def seedling_accuracy() -> tuple[list[dict], list]:
+    from analysis import evaluation as ev
     from analysis import leaf_shape as ls
     from analysis import seedling_analysis as sa
     from analysis.logread import StereoPair
@@ -82,16 +83,18 @@ def seedling_accuracy() -> tuple[list[dict], list]:
         t0 = time.perf_counter()
         out = StereoRenderer(scene, rig).render(0.0, EXPOSURE_S, noise_seed=seed)
         render_s.append(time.perf_counter() - t0)
-        pair = StereoPair(seed, 0, 0.0, out.left.image, out.right.image,
-                          {"left_labels": out.left.labels, "left_depth": out.left.depth})
+        pair = StereoPair(seed, 0, 0.0, out.left.image, out.right.image)
         t0 = time.perf_counter()
         view = analyzer.process(pair, timings)
-        names = sa.leaf_names(view, pair, rect)
+        names = sa.leaf_names(view)
         rows, _ = sa.pair_traits(view, analyzer, "p", names)
         analysis_s.append(time.perf_counter() - t0)
-        tr = truth_rows(rows, sa.truth_by_sample({"traits": truth}, "p"))
-        free = {f"p/leaf_{lab - 10:02d}" for lab in {int(v) for v in np.unique(out.left.labels) if v >= 10}
-                - _touching(out.left.labels)}
+        matches = ev.match_seedling_leaves([(n, lf["rows"], lf["cols"]) for n, lf in zip(names, view["leaves"])],
+                                           rect.rectify_left_labels(out.left.labels))
+        tr = truth_rows(rows, ev.seedling_truth({"traits": truth}, "p", matches))
+        untouched = {lab - 10 for lab in {int(v) for v in np.unique(out.left.labels) if v >= 10}
+                     - _touching(out.left.labels)}
+        free = {f"p/{name}" for name, k in matches.items() if k in untouched}
         for r in tr:
             err = r["measured"] - r["truth"]
             if r["sample"] == "p/plant":

@@ -2,7 +2,7 @@
 
 Each seed is the full demo scan (8 views, 1280x1024, ~20-40 s per seed) analysed
 against the simulator's exact truth. Leaves are matched to true leaves by the
-majority simulator label of their points (analysis.pipeline.match_leaves).
+majority simulator label of their points (analysis.evaluation.match_leaves).
 Paper figures beside ours: paper 003 leaf area MAPE 3.68 %, plant height MAPE
 6.18 %; paper 004 leaf detection recall 0.97 / precision 0.89, Table 3 mean
 errors: leaf length 6.6 mm (4.87 % of plant height), width 5.08 mm (3.76 %),
@@ -135,13 +135,16 @@ class PerturbedReader:
         self.reader, self.path = reader, reader.path
         self.errors = np.random.default_rng([seed, 77]).uniform(-3.0, 3.0, 64)
 
-    def pairs(self):
+    def pairs(self, truth: bool = True):
         self.used = []  # (true angle, error) per pair, radians
-        for i, pair in enumerate(self.reader.pairs()):
+        for i, pair in enumerate(self.reader.pairs(truth=truth)):
             error = math.radians(self.errors[i]) if i else 0.0
             self.used.append((pair.turntable_angle_rad, error))
             pair.turntable_angle_rad += error
             yield pair
+
+    def sim_images(self, sequences=None):
+        return self.reader.sim_images(sequences)
 
 
 def perturbed_info(info):
