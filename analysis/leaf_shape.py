@@ -1,48 +1,10 @@
-"""Paper 003's 19 leaf shape traits, and its three leaf shape classifiers.
+"""Paper 003's 19 leaf shape traits measured on a leaf outline, and its three leaf shape classifiers.
 
-Traits come from a leaf outline (an outer polygon and its holes, in metres, the
-leaf lying flat) or from a binary leaf mask with its pixel size, which is turned
-into that outline first. Names are the paper's abbreviations in lower case
-(docs: Table 1 and Eqs. 1-10 of Xiong et al. 2017):
-
-=====  ====  ===============================================================
-name   unit  definition (paper's wording; where it gives none, our choice)
-=====  ====  ===============================================================
-aa     1     aspect ratio of the leaf's box (along its principal axes), long / short side
-r      1     rectangularity: area / area of that box
-ac     1     area convexity: area / convex hull area
-pc     1     perimeter convexity: perimeter / convex hull perimeter
-s      1     sphericity: 4 pi area / convex hull perimeter^2
-e      1     eccentricity as the paper defines it: long / short axis of the ellipse with the
-             region's second moments (MATLAB regionprops' ellipse), not the conic eccentricity
-ff     1     form factor: 4 pi area / perimeter^2
-par    1/m   perimeter / area
-sfd    1     [not given] box-counting dimension of the outline (the margin), boxes of 1/2 .. 1/32
-             of the leaf's larger bounding-box side, the grid anchored at the box corner
-ifd    1     [not given] box-counting dimension of the filled leaf cropped to its bounding box,
-             same boxes
-c      1     circularity: inscribed circle radius / minimum enclosing circle radius
-nic    1     number of inner cavities (holes of at least ``min_hole_area_m2``)
-apic   m     average perimeter of the inner cavities (0 without cavities)
-aaic   m2    average area of the inner cavities (0 without cavities)
-tni    1     total number of indents: stretches of the outline between consecutive convex hull
-             vertices (the paper's serration points) deeper than ``min_indent`` x half the
-             rectangle's short side (ours: 0.02, so that pixel noise is not an indent)
-eni    1     effective indents: effectiveness depth / (short side / 2) > 0.3 (Eq. 10)
-adi    m     average depth of the indents (0 without): farthest outline point from the hull chord
-adei   m     average depth of the effective indents (0 without)
-ave    1     average effectiveness over all indents (0 without)
-=====  ====  ===============================================================
-
-Perimeters are of the outer outline (the paper: "the object's outer contour").
-The "minimum circumscribed box" (and Eq. 10's "rows and cols" of it) is the
-bounding box along the leaf's principal axes (of its second moments): the paper
-turns each leaf petiole-down and boxes it upright, which is this box for a leaf
-whose midrib is an axis of symmetry, without needing the petiole. (The
-minimum-area box is no good here: for a roundish leaf two orientations give
-nearly the same area and very different aspect ratios, so it jumps between them;
-it is used only when the second moments have no principal direction, within
-``ISOTROPIC``, as for a disc or a square.)
+Traits (defined in protocol.shape_traits) come from a leaf outline (an outer
+polygon and its holes, in metres, the leaf lying flat) or from a binary leaf
+mask with its pixel size, which is turned into that outline first. The
+inscribed circle and the filled leaf of ``ifd`` come from a raster of the
+outline, ``RASTER_CELLS`` across its short side.
 
 Classifiers (``make_classifier``): SVM (LIBSVM's polynomial kernel, gamma 1.5,
 C 2, features scaled to [0, 1], as the paper's GA chose), random forest (1000
@@ -53,7 +15,6 @@ remove 2.71, then linear discriminant analysis on the chosen traits).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -61,21 +22,22 @@ import numpy as np
 from scipy.spatial import ConvexHull
 from sklearn.base import BaseEstimator, ClassifierMixin
 
-FEATURES = ("aa", "r", "ac", "pc", "s", "e", "ff", "par", "sfd", "ifd", "c",
-            "nic", "apic", "aaic", "tni", "eni", "adi", "adei", "ave")
-UNITS = {"par": "1/m", "apic": "m", "aaic": "m2", "adi": "m", "adei": "m"}  # the rest are "1"
+from protocol.shape_traits import (  # noqa: F401 - the definitions, re-exported for the measurement's callers
+    BOX_FRACTIONS,
+    EFFECTIVE_INDENT,
+    FEATURES,
+    ISOTROPIC,
+    MIN_HOLE_AREA_M2,
+    MIN_INDENT,
+    UNITS,
+    ShapeQuantities,
+    box_count_dimension,
+    unit,
+)
+from protocol.shape_traits import traits as traits_of_quantities
+
 CLASSES = ("mosaic", "semi_mosaic", "round")  # paper 003's three shape classes
-
-EFFECTIVE_INDENT = 0.3  # Eq. 10's threshold
-MIN_INDENT = 0.02  # ours: an indent at least this effective counts (pixel noise does not)
-MIN_HOLE_AREA_M2 = 0.5e-6  # ours: smaller holes are segmentation noise, filled as the paper does
-BOX_FRACTIONS = (2, 4, 8, 16, 32)  # box sizes for the fractal dimensions: larger bbox side / these
-ISOTROPIC = 1.02  # second moments closer than this have no principal direction to box along
 RASTER_CELLS = 250  # the polygon path rasterises the shorter bbox side into this many cells
-
-
-def unit(name: str) -> str:
-    return UNITS.get(name, "1")
 
 
 # ---------------------------------------------------------------- polygon helpers
@@ -190,20 +152,9 @@ def outline_from_mask(mask: np.ndarray, pixel_size_m: float, upsample: int = 4) 
 
 # ---------------------------------------------------------------- the traits
 
-def _box_count_dimension(points_xy: np.ndarray, origin: np.ndarray, extent: float) -> float:
-    """Slope of log(boxes occupied) against log(1 / box size) over BOX_FRACTIONS of ``extent``."""
-    sizes = extent / np.asarray(BOX_FRACTIONS, float)
-    counts = []
-    rel = points_xy - origin
-    for s, k in zip(sizes, BOX_FRACTIONS):
-        idx = np.clip(np.floor(rel / s).astype(np.int64), -1, k + 1) + 1  # within a (k + 3)^2 grid
-        counts.append(int(np.count_nonzero(np.bincount(idx[:, 0] * (k + 3) + idx[:, 1], minlength=(k + 3) ** 2))))
-    slope, _ = np.polyfit(np.log(1.0 / sizes), np.log(counts), 1)
-    return float(slope)
-
-
-def _indents(outer: np.ndarray, half_short: float, min_indent: float) -> np.ndarray:
-    """Depth (m) of every indent: the outline between consecutive hull vertices, farthest from the chord."""
+def _indents(outer: np.ndarray) -> np.ndarray:
+    """Depth (m) of every stretch of the outline between consecutive hull vertices: its point farthest from
+    the chord."""
     hull = np.sort(ConvexHull(outer).vertices)
     n = len(outer)
     seg = np.searchsorted(hull, np.arange(n), side="right") - 1  # the hull vertex each point follows
@@ -216,12 +167,12 @@ def _indents(outer: np.ndarray, half_short: float, min_indent: float) -> np.ndar
     dist = np.abs(ab[:, 0] * rel[:, 1] - ab[:, 1] * rel[:, 0]) / np.where(norm > 0, norm, 1.0)
     depth = np.zeros(len(hull))
     np.maximum.at(depth, seg, dist)
-    return depth[depth >= min_indent * half_short]
+    return depth
 
 
 def polygon_traits(outline: Outline, min_indent: float = MIN_INDENT,
                    min_hole_area_m2: float = MIN_HOLE_AREA_M2) -> dict[str, float]:
-    """The 19 traits of a flat leaf outline (SI units, see the module docstring)."""
+    """The 19 traits of a flat leaf outline (SI units, protocol.shape_traits)."""
     outer = outline.outer
     holes = [h for h in outline.holes if _shoelace(h) >= min_hole_area_m2]
     area = _shoelace(outer) - sum(_shoelace(h) for h in holes)
@@ -241,7 +192,6 @@ def polygon_traits(outline: Outline, min_indent: float = MIN_INDENT,
     cx, cy = m10 / m00, m01 / m00
     cov = np.array([[m20 / m00 - cx * cx, m11 / m00 - cx * cy], [m11 / m00 - cx * cy, m02 / m00 - cy * cy]])
     lam, axes = np.linalg.eigh(cov)
-    eccentricity = math.sqrt(lam[1] / lam[0]) if lam[0] > 0 else float("inf")
     if lam[1] > ISOTROPIC * lam[0]:
         extent = np.ptp(outer @ axes, axis=0)  # the box along the principal axes
         long_side, short_side = float(extent.max()), float(extent.min())
@@ -259,35 +209,14 @@ def polygon_traits(outline: Outline, min_indent: float = MIN_INDENT,
     bbox_lo, bbox_hi = outer.min(axis=0), outer.max(axis=0)
     extent = float((bbox_hi - bbox_lo).max())
     edge_pts = np.concatenate([_densify(outer, cell)] + [_densify(h, cell) for h in holes])
-    sfd = _box_count_dimension(edge_pts, bbox_lo, extent)
-    ifd = _box_count_dimension(region, bbox_lo, extent)
-
-    depths = _indents(outer, short_side / 2, min_indent)
-    eff = depths / (short_side / 2)
-    effective = depths[eff > EFFECTIVE_INDENT]
-    hole_areas = [_shoelace(h) for h in holes]
-    hole_perims = [_length(h) for h in holes]
-    return {
-        "aa": long_side / short_side,
-        "r": area / (long_side * short_side),
-        "ac": area / hull_area,
-        "pc": perimeter / hull_perimeter,
-        "s": 4 * math.pi * area / hull_perimeter**2,
-        "e": eccentricity,
-        "ff": 4 * math.pi * area / perimeter**2,
-        "par": perimeter / area,
-        "sfd": sfd,
-        "ifd": ifd,
-        "c": inscribed_r / enclosing_r,
-        "nic": float(len(holes)),
-        "apic": float(np.mean(hole_perims)) if holes else 0.0,
-        "aaic": float(np.mean(hole_areas)) if holes else 0.0,
-        "tni": float(len(depths)),
-        "eni": float(len(effective)),
-        "adi": float(depths.mean()) if len(depths) else 0.0,
-        "adei": float(effective.mean()) if len(effective) else 0.0,
-        "ave": float(eff.mean()) if len(eff) else 0.0,
-    }
+    sfd = box_count_dimension(edge_pts, bbox_lo, extent)
+    ifd = box_count_dimension(region, bbox_lo, extent)
+    q = ShapeQuantities(area=area, perimeter=perimeter, hull_area=hull_area, hull_perimeter=hull_perimeter,
+                        long_side=long_side, short_side=short_side, moment_major=float(lam[1]),
+                        moment_minor=float(lam[0]), inscribed_radius=inscribed_r, enclosing_radius=enclosing_r,
+                        sfd=sfd, ifd=ifd, indent_depths=list(_indents(outer)),
+                        hole_areas=[_shoelace(h) for h in holes], hole_perimeters=[_length(h) for h in holes])
+    return traits_of_quantities(q, min_indent)
 
 
 def _densify(p: np.ndarray, step: float) -> np.ndarray:

@@ -28,7 +28,8 @@ Truth (``truth()``), from the meshes the renderer casts rays at:
 - per leaf: its area, its shape class, and the 19 shape traits of its flat
   outline (the blade as cut off and laid flat, as the agronomists judged the
   leaves; analysis measures the visible blade projected onto its fitted plane,
-  which equals the flat outline for a flat, unoccluded leaf).
+  which equals the flat outline for a flat, unoccluded leaf), worked out on the
+  generator's polygon by hil_sim.blade_traits.
 """
 
 from __future__ import annotations
@@ -298,18 +299,19 @@ class SeedlingScene(Scene):
 
     def truth(self) -> dict:
         """Plant and per-leaf truth (module docstring), JSON-serialisable."""
-        from analysis.leaf_shape import Outline, polygon_traits
+        from hil_sim.blade_traits import blade_shape_traits, polygon_area
 
         plant_pts = np.concatenate([s.vertices for s in self.surfaces if L.is_plant(s.label)])
         leaves = []
         for leaf, surf in zip(self.leaves, [s for s in self.surfaces if L.is_leaf(s.label)]):
             area, _ = surf.triangle_areas_normals()
-            outline = Outline(leaf["blade"]["outer"], leaf["blade"]["holes"])
+            blade = leaf["blade"]
             leaves.append({"label": L.leaf(leaf["index"]), "index": leaf["index"], "shape_class": leaf["class"],
-                           "leaf_area": float(area.sum()), "flat_area": float(outline.area),
+                           "leaf_area": float(area.sum()),
+                           "flat_area": polygon_area(blade["outer"]) - sum(polygon_area(h) for h in blade["holes"]),
                            "length": leaf["blade"]["length"], "width": leaf["blade"]["width"],
                            "petiole_length": leaf["petiole"], "top_z": float(surf.vertices[:, 2].max()),
-                           "shape": polygon_traits(outline)})
+                           "shape": blade_shape_traits(blade["outer"], blade["holes"])})
         return {
             "scene": "seedling",
             "plant_height": float(plant_pts[:, 2].max() - RIM_Z),
