@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol import labels as L
+from protocol.shape_traits import CLASSES
 
 from . import cloud, segment
 from .results import truth_rows, write_truth_csv
@@ -156,13 +157,19 @@ def match_seedling_leaves(leaves: list[tuple[str, np.ndarray, np.ndarray]], labe
 
 
 def seedling_truth(sim_truth: dict, sample: str, matches: dict[str, int]) -> dict[str, dict[str, float]]:
-    """Truth keyed like one pair's measurement: the plant, and each matched measured leaf."""
+    """Truth keyed like one pair's measurement: the plant, and each matched measured leaf (a shape class as its
+    index in leaf_shape.CLASSES)."""
     traits = sim_truth.get("traits", sim_truth)
     out = {f"{sample}/plant": {k: traits[k] for k in ("plant_height", "leaf_area", "leaf_count") if k in traits}}
+    if traits.get("shape_class") in CLASSES:
+        out[f"{sample}/plant"]["leaf_shape_class"] = CLASSES.index(traits["shape_class"])
     by_index = {leaf["index"]: leaf for leaf in traits.get("leaves", [])}
     for name, k in matches.items():
         if k in by_index:
-            out[f"{sample}/{name}"] = {"leaf_area": by_index[k]["leaf_area"], **by_index[k].get("shape", {})}
+            leaf = by_index[k]
+            out[f"{sample}/{name}"] = {"leaf_area": leaf["leaf_area"], **leaf.get("shape", {})}
+            if leaf.get("shape_class") in CLASSES:
+                out[f"{sample}/{name}"]["leaf_shape_class"] = CLASSES.index(leaf["shape_class"])
     return out
 
 

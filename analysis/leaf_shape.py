@@ -24,6 +24,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 
 from protocol.shape_traits import (  # noqa: F401 - the definitions, re-exported for the measurement's callers
     BOX_FRACTIONS,
+    CLASSES,
     EFFECTIVE_INDENT,
     FEATURES,
     ISOTROPIC,
@@ -36,7 +37,6 @@ from protocol.shape_traits import (  # noqa: F401 - the definitions, re-exported
 )
 from protocol.shape_traits import traits as traits_of_quantities
 
-CLASSES = ("mosaic", "semi_mosaic", "round")  # paper 003's three shape classes
 RASTER_CELLS = 250  # the polygon path rasterises the shorter bbox side into this many cells
 
 

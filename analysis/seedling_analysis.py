@@ -29,7 +29,9 @@ Per pair (the rectified left view is the reference):
    leaf's crest refitted locally);
 8. shape traits (analysis.leaf_shape): each leaf's mask mapped onto its own
    best-fit plane (inverse mapping through the fitted surface) at the
-   image's resolution there, then the 19 traits of that flat mask.
+   image's resolution there, then the 19 traits of that flat mask;
+9. shape class (analysis.shape_classifier, paper 003's SVM): per leaf from its
+   traits, and the plant's as the class with the most leaf area.
 
 Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``, leaves numbered by
 decreasing area (a simulated log's leaves are matched to the true ones
@@ -84,6 +86,7 @@ class SeedlingSettings:
     surface_degree: int = 3
     shape_pixel_m: float | None = None  # raster of the flattened leaf (default: the image's resolution at the leaf)
     shape_traits: bool = True
+    shape_classes: bool = True  # paper 003's shape class of each leaf from its traits (analysis.shape_classifier)
 
 
 def _tick(timings: dict, name: str, t0: float) -> float:
@@ -534,8 +537,10 @@ def _lattice_triangles(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> 
 
 # ---------------------------------------------------------------- traits of a pair
 
-def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names: list[str]) -> tuple[list, dict]:
-    """Trait rows of one pair: the plant and each leaf."""
+def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names: list[str],
+                classifier=None) -> tuple[list, dict]:
+    """Trait rows of one pair: the plant and each leaf; with a ``classifier`` (analysis.shape_classifier) each
+    leaf's shape class too."""
     T = Trait
     out: list = []
     diag: dict = {}
@@ -560,7 +565,32 @@ def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names:
             for k in leaf_shape.FEATURES:
                 out.append(T(f"{sample}/{name}", k, leaf["shape"][k], leaf_shape.unit(k),
                              "paper 003 trait of the leaf mask mapped onto its best-fit plane"))
+    if classifier is not None:
+        out += shape_class_rows(leaves, leaf_names, sample, classifier)
     return out, diag
+
+
+def shape_class_rows(leaves: list, names: list[str], sample: str, classifier) -> list:
+    """``leaf_shape_class`` rows (index into leaf_shape.CLASSES) of the leaves with shape traits, and the
+    plant's: the class with the most leaf area."""
+    from .shape_classifier import METHOD_ID, MODEL
+
+    shaped = [(lf, name) for lf, name in zip(leaves, names) if lf.get("shape")]
+    X = np.array([leaf_shape.trait_vector(lf["shape"]) for lf, _ in shaped]).reshape(-1, len(leaf_shape.FEATURES))
+    ok = np.isfinite(X).all(axis=1)
+    if not ok.any():
+        return []
+    pred = classifier.predict(X[ok])
+    legend = ", ".join(f"{i} {c}" for i, c in enumerate(leaf_shape.CLASSES))
+    method = f"paper 003 shape class ({METHOD_ID}, {MODEL.name}) of the leaf's 19 traits: {legend}"
+    rows, area = [], {}
+    for (lf, name), c in zip([s for s, good in zip(shaped, ok) if good], pred):
+        k = leaf_shape.CLASSES.index(classifier.classes[int(c)])
+        rows.append(Trait(f"{sample}/{name}", "leaf_shape_class", float(k), "1", method))
+        area[k] = area.get(k, 0.0) + lf["area"]
+    rows.append(Trait(f"{sample}/plant", "leaf_shape_class", float(max(area, key=area.get)), "1",
+                      f"the leaf shape class with the most leaf area ({METHOD_ID}): {legend}"))
+    return rows
 
 
 def leaf_names(view: dict) -> list[str]:
@@ -580,13 +610,18 @@ class PairJob:
     def __init__(self, calibration, settings: SeedlingSettings | None, rrd: bool):
         self.rect = Rectifier.from_calibration(calibration)
         self.analyzer = SeedlingAnalyzer(self.rect, settings)
+        self.classifier = None
+        if self.analyzer.s.shape_traits and self.analyzer.s.shape_classes:
+            from .shape_classifier import ShapeClassifier
+
+            self.classifier = ShapeClassifier.load()
         self.rrd = rrd
 
     def __call__(self, pair, timings: dict) -> dict:
         view = self.analyzer.process(pair, timings)
         sample = f"pair_{pair.sequence:04d}"
         names = leaf_names(view)
-        rows, d = pair_traits(view, self.analyzer, sample, names)
+        rows, d = pair_traits(view, self.analyzer, sample, names, self.classifier)
         order = sorted(range(len(names)), key=names.__getitem__)
         evidence = {"sample": sample, "sequence": pair.sequence, "mask": evaluation.pack_mask(view["mask"]),
                     "leaves": [(names[i], view["leaves"][i]["rows"].astype(np.int32),

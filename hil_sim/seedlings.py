@@ -45,6 +45,7 @@ from hil_sim import textures as tex
 from hil_sim.optics import RIGHT_ROTVEC_DEG, SimStereoRig, camera_matrix
 from hil_sim.scene import Scene, Surface, disc_surface, grid_faces, revolve
 from protocol import labels as L
+from protocol.shape_traits import CLASSES
 
 # ---------------------------------------------------------------- rig (paper 003)
 SENSOR_SIZE = (2452, 2056)
@@ -77,7 +78,7 @@ LEAF_SPACING = 0.0012  # mesh point spacing inside a blade
 OUTLINE_POINTS = 500  # per side of a blade
 CLEARANCE = 0.003  # leaf-leaf, leaf-rim and leaf-soil distance kept
 MIN_NECK_HALF_WIDTH = 0.0032  # blade half-width kept at the deepest sinus (an opening of 4.5 mm keeps it)
-SHAPE_CLASSES = ("mosaic", "semi_mosaic", "round")
+SHAPE_CLASSES = CLASSES  # paper 003's (protocol.shape_traits)
 
 # Per class: length / width, sinuses per side, sinus depth (share of the local half-width), widest point.
 CLASS_PARAMS = {

@@ -58,6 +58,7 @@ import numpy as np
 FEATURES = ("aa", "r", "ac", "pc", "s", "e", "ff", "par", "sfd", "ifd", "c",
             "nic", "apic", "aaic", "tni", "eni", "adi", "adei", "ave")
 UNITS = {"par": "1/m", "apic": "m", "aaic": "m2", "adi": "m", "adei": "m"}  # the rest are "1"
+CLASSES = ("mosaic", "semi_mosaic", "round")  # paper 003's three leaf shape classes
 
 EFFECTIVE_INDENT = 0.3  # Eq. 10's threshold
 MIN_INDENT = 0.02  # ours: an indent at least this effective counts (pixel noise does not)

@@ -198,3 +198,23 @@ def test_camera_height_comes_from_the_log_or_is_an_error(tmp_path):
                                        r"camera_height_m: .*camera_height_m.* to calibration.json") as e:
         analyze(tmp_path / "nopose.mcap", tmp_path / "out", rrd=False)
     assert "\n" not in str(e.value)
+
+
+def test_shape_class_rows_per_leaf_and_plant(seedling):
+    """Each leaf with shape traits gets paper 003's class from the shipped SVM, the plant the class with the most
+    leaf area; scored against the scene's class on the measured leaves."""
+    from analysis.shape_classifier import METHOD_ID, ShapeClassifier
+    from protocol.shape_traits import CLASSES
+
+    view = seedling["view"]
+    names = sa.leaf_names(view)
+    rows, _ = sa.pair_traits(view, seedling["analyzer"], "p", names, ShapeClassifier.load())
+    classes = {r.sample: r for r in rows if r.trait == "leaf_shape_class"}
+    assert set(classes) == {f"p/{n}" for n, lf in zip(names, view["leaves"]) if lf.get("shape")} | {"p/plant"}
+    assert all(r.value in (0.0, 1.0, 2.0) and METHOD_ID in r.method for r in classes.values())
+    truth = ev.seedling_truth({"traits": seedling["truth"]}, "p", ev.match_seedling_leaves(
+        [(n, lf["rows"], lf["cols"]) for n, lf in zip(names, view["leaves"])], seedling["labels"]))
+    assert truth["p/plant"]["leaf_shape_class"] == CLASSES.index(seedling["truth"]["shape_class"])
+    assert classes["p/plant"].value == truth["p/plant"]["leaf_shape_class"]
+    leaf_truth = [truth[s]["leaf_shape_class"] for s in classes if s != "p/plant"]
+    assert leaf_truth == [truth["p/plant"]["leaf_shape_class"]] * len(leaf_truth)  # one class per plant

@@ -11,20 +11,26 @@ baseline (paper 003: 11.44 %), per-leaf area, and the shape traits of the leaves
 other leaf touches in the top view (a leaf partly hidden under another has a
 different visible outline from its true one).
 
-Classifiers: paper 003's protocol (class-balanced random half to train, the rest
-to test, and 10-fold cross-validation instead of leave-one-out) on 600 simulated
-flat leaves, 200 per class, rasterised at 0.2188 mm/px with random orientation;
-paper 003's test accuracies: SVM 94.7 %, RF 91.7 %, SDA 92.7 % (LOO-CV 95.6, 94.8,
-94.4 %). How well the three simulated classes separate is set by the scene's
-class parameters (hil_sim/seedlings.py CLASS_PARAMS), so these are a check of
-the traits and classifiers, not a reproduction of the paper's agronomists.
-Then the measured leaves of the 10 seeds (the stereo path's flattened masks) are
-classified by models trained on all 600 flat leaves, against their plant's class.
+Shape classes, scored on the leaves the stereo path measured (their flattened
+masks): the analysis' own ``leaf_shape_class`` rows (the shipped SVM,
+analysis/models/leaf_shape_svm.json, trained on flat generator blades of seed
+9300 by tests/train_leaf_shape.py) against the class of the true leaf each
+measured leaf was matched to, per leaf and per plant
+(``seedling_shape_class_accuracy``, ``seedling_plant_shape_class_accuracy``;
+paper 003's test accuracy of its SVM: 94.7 %). The three classifiers trained
+on 600 flat blades (seed 7) are scored on the same measured leaves no other leaf
+touches (``seedling_shape_measured_*``). The paper's own protocol on flat
+blades (class-balanced random half to train, the rest to test, 10-fold
+cross-validation instead of leave-one-out) is kept as a check of the traits
+and classifiers on exact outlines (``seedling_shape_*_flat_*``; paper 003:
+SVM 94.7 %, RF 91.7 %, SDA 92.7 %, LOO-CV 95.6, 94.8, 94.4 %). How well the
+three simulated classes separate is set by the scene's class parameters
+(hil_sim/seedlings.py CLASS_PARAMS), so none of these reproduces the paper's
+agronomists.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -65,6 +71,7 @@ def seedling_accuracy() -> tuple[list[dict], list]:
     from analysis import seedling_analysis as sa
     from analysis.logread import StereoPair
     from analysis.results import truth_rows
+    from analysis.shape_classifier import ShapeClassifier
     from analysis.stereo import Rectifier
     from hil_sim.render import StereoRenderer
     from hil_sim.seedlings import RESOLUTION_AT_RIM_M, SENSOR_SIZE, SeedlingScene, seedling_rig
@@ -72,6 +79,8 @@ def seedling_accuracy() -> tuple[list[dict], list]:
     rig = seedling_rig(*SENSOR_SIZE)
     rect = Rectifier.from_calibration(rig.calibration)
     analyzer = sa.SeedlingAnalyzer(rect)
+    classifier = ShapeClassifier.load()
+    class_ok: dict[str, list] = {"leaf": [], "plant": []}
     plant_err: dict[str, list] = {"leaf_area": [], "plant_height": []}
     count_ok, baseline, leaf_area_all, leaf_area_free = [], [], [], []
     shape_err: dict[str, list] = {k: [] for k in CONTINUOUS + COUNTS}
@@ -87,7 +96,7 @@ def seedling_accuracy() -> tuple[list[dict], list]:
         t0 = time.perf_counter()
         view = analyzer.process(pair, timings)
         names = sa.leaf_names(view)
-        rows, _ = sa.pair_traits(view, analyzer, "p", names)
+        rows, _ = sa.pair_traits(view, analyzer, "p", names, classifier)
         analysis_s.append(time.perf_counter() - t0)
         matches = ev.match_seedling_leaves([(n, lf["rows"], lf["cols"]) for n, lf in zip(names, view["leaves"])],
                                            rect.rectify_left_labels(out.left.labels))
@@ -97,7 +106,9 @@ def seedling_accuracy() -> tuple[list[dict], list]:
         free = {f"p/{name}" for name, k in matches.items() if k in untouched}
         for r in tr:
             err = r["measured"] - r["truth"]
-            if r["sample"] == "p/plant":
+            if r["trait"] == "leaf_shape_class":
+                class_ok["plant" if r["sample"] == "p/plant" else "leaf"].append(err == 0)
+            elif r["sample"] == "p/plant":
                 if r["trait"] in plant_err:
                     plant_err[r["trait"]].append(100 * err / r["truth"])
                 elif r["trait"] == "leaf_count":
@@ -129,6 +140,9 @@ def seedling_accuracy() -> tuple[list[dict], list]:
         fig("seedling_per_leaf_area_mape", mape(leaf_area_all), "%"),
         fig("seedling_free_leaf_area_mape", mape(leaf_area_free), "%"),
         fig("seedling_free_leaves", len(leaf_area_free), "1"),
+        fig("seedling_shape_class_accuracy", 100 * float(np.mean(class_ok["leaf"])), "%", 94.7),
+        fig("seedling_shape_class_leaves", len(class_ok["leaf"]), "1"),
+        fig("seedling_plant_shape_class_accuracy", 100 * float(np.mean(class_ok["plant"])), "%"),
         fig("seedling_render_s_per_pair", float(np.median(render_s)), "s"),
         fig("seedling_analysis_s_per_pair", float(np.median(analysis_s)), "s", 43.46),
     ]
@@ -146,20 +160,9 @@ def seedling_accuracy() -> tuple[list[dict], list]:
 
 def simulated_leaves(per_class: int, seed: int = 7, pixel_m: float = 0.2188e-3):
     """Trait vectors of flat simulated leaves of the three classes, rasterised at pixel_m, any orientation."""
-    from analysis import leaf_shape as ls
-    from hil_sim.seedlings import blade_outline
+    from tests.train_leaf_shape import flat_leaves
 
-    X, y = [], []
-    for ci, cls in enumerate(ls.CLASSES):
-        for i in range(per_class):
-            rng = np.random.default_rng([seed, ci, i])
-            b = blade_outline(rng, cls, rng.uniform(0.035, 0.085))
-            a = rng.uniform(0, 2 * np.pi)
-            R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-            mask, _ = ls.Outline(b["outer"] @ R.T, [h @ R.T for h in b["holes"]]).rasterise(pixel_m)
-            X.append(ls.trait_vector(ls.mask_traits(mask, pixel_m)))
-            y.append(cls)
-    return np.array(X), np.array(y)
+    return flat_leaves(per_class, seed, pixel_m)
 
 
 def classifier_study(measured) -> list[dict]:
@@ -173,9 +176,9 @@ def classifier_study(measured) -> list[dict]:
     figs = [fig("seedling_shape_traits_s_per_leaf", traits_s, "s")]
     for name in ("svm", "rf", "sda"):
         r = res[name]
-        figs += [fig(f"seedling_shape_{name}_accuracy", 100 * r["test_accuracy"], "%", paper[name][1]),
-                 fig(f"seedling_shape_{name}_train_accuracy", 100 * r["train_accuracy"], "%", paper[name][0]),
-                 fig(f"seedling_shape_{name}_cv_accuracy", 100 * r["cv_accuracy"], "%", paper[name][2])]
+        figs += [fig(f"seedling_shape_{name}_flat_accuracy", 100 * r["test_accuracy"], "%", paper[name][1]),
+                 fig(f"seedling_shape_{name}_flat_train_accuracy", 100 * r["train_accuracy"], "%", paper[name][0]),
+                 fig(f"seedling_shape_{name}_flat_cv_accuracy", 100 * r["cv_accuracy"], "%", paper[name][2])]
     figs.append(fig("seedling_shape_sda_selected_traits", len(res["sda"]["selected"]), "1", 11))
     print(f"   SDA selected: {', '.join(res['sda']['selected'])}", flush=True)
     if measured:
