@@ -131,3 +131,24 @@ def test_truth_obb_internodes_and_width_of_known_leaves():
     # and their far corners are 0.025 m to either side: diagonal of 0.24 x 0.05
     assert truth["plant_width"] == pytest.approx(math.hypot(0.24, 0.05), abs=1e-9)
     assert truth["surface_area"] == pytest.approx(2 * 0.12 * 0.05 + stem.triangle_areas_normals()[0].sum())
+
+
+def test_log_without_camera_pose_is_a_one_line_error(tmp_path):
+    """Without world_from_left the views cannot be placed on the turntable: the error names it, not "no plant"."""
+    import dataclasses
+
+    from analysis.logread import LogError
+    from analysis.pipeline import analyze
+    from protocol.logwrite import LogWriter
+
+    calib = dataclasses.replace(SimStereoRig.default(320, 256).calibration, world_from_left=None)
+    rng = np.random.default_rng(0)
+    with LogWriter(tmp_path / "nopose.mcap") as w:
+        w.metadata("phenorig.session", {"kind": "turntable"})
+        w.write_calibration(calib, 0)
+        for cam in ("left", "right"):
+            w.write_image(cam, rng.integers(0, 256, (256, 320, 3), dtype=np.uint8), 1, 1, sequence=1)
+        w.write_json("/rig/pair", {"trigger_id": 1, "view": 0, "turntable_angle_rad": 0.0}, 1, sequence=1)
+    with pytest.raises(LogError, match=r"nopose.mcap: the calibration has no world_from_left: .*calibration.json") as e:
+        analyze(tmp_path / "nopose.mcap", tmp_path / "out", rrd=False)
+    assert "\n" not in str(e.value)
