@@ -37,9 +37,9 @@ Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``, leaves numbered by
 decreasing area (a simulated log's leaves are matched to the true ones
 afterwards, by analysis.evaluation). The depth searched starts from the
 cameras' height above the belt: the calibration's ``world_from_left`` or
-``camera_height_m``, one of which the log must have. Leaf area counts what the cameras see: the parts
-of a leaf hidden under another are missed (paper 003 recovers them only for
-round leaves, by ellipse fitting; not done here).
+``camera_height_m``, one of which the log must have. Leaf area counts what the
+cameras see: the parts of a leaf hidden under another are missed (paper 003
+recovers them only for round leaves, by ellipse fitting; not done here).
 """
 
 from __future__ import annotations
@@ -539,8 +539,8 @@ def _lattice_triangles(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> 
 
 def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names: list[str],
                 classifier=None) -> tuple[list, dict]:
-    """Trait rows of one pair: the plant and each leaf; with a ``classifier`` (analysis.shape_classifier) each
-    leaf's shape class too."""
+    """Trait rows of one pair: the plant and each leaf; with a ``classifier`` (analysis.shape_classifier's
+    ShapeClassifier) each leaf's shape class and the plant's too."""
     T = Trait
     out: list = []
     diag: dict = {}
@@ -566,31 +566,8 @@ def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names:
                 out.append(T(f"{sample}/{name}", k, leaf["shape"][k], leaf_shape.unit(k),
                              "paper 003 trait of the leaf mask mapped onto its best-fit plane"))
     if classifier is not None:
-        out += shape_class_rows(leaves, leaf_names, sample, classifier)
+        out += classifier.trait_rows(leaves, leaf_names, sample)
     return out, diag
-
-
-def shape_class_rows(leaves: list, names: list[str], sample: str, classifier) -> list:
-    """``leaf_shape_class`` rows (index into leaf_shape.CLASSES) of the leaves with shape traits, and the
-    plant's: the class with the most leaf area."""
-    from .shape_classifier import METHOD_ID, MODEL
-
-    shaped = [(lf, name) for lf, name in zip(leaves, names) if lf.get("shape")]
-    X = np.array([leaf_shape.trait_vector(lf["shape"]) for lf, _ in shaped]).reshape(-1, len(leaf_shape.FEATURES))
-    ok = np.isfinite(X).all(axis=1)
-    if not ok.any():
-        return []
-    pred = classifier.predict(X[ok])
-    legend = ", ".join(f"{i} {c}" for i, c in enumerate(leaf_shape.CLASSES))
-    method = f"paper 003 shape class ({METHOD_ID}, {MODEL.name}) of the leaf's 19 traits: {legend}"
-    rows, area = [], {}
-    for (lf, name), c in zip([s for s, good in zip(shaped, ok) if good], pred):
-        k = leaf_shape.CLASSES.index(classifier.classes[int(c)])
-        rows.append(Trait(f"{sample}/{name}", "leaf_shape_class", float(k), "1", method))
-        area[k] = area.get(k, 0.0) + lf["area"]
-    rows.append(Trait(f"{sample}/plant", "leaf_shape_class", float(max(area, key=area.get)), "1",
-                      f"the leaf shape class with the most leaf area ({METHOD_ID}): {legend}"))
-    return rows
 
 
 def leaf_names(view: dict) -> list[str]:

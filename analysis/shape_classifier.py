@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from protocol.errors import UserError
-from protocol.shape_traits import FEATURES
+from protocol.shape_traits import CLASSES, FEATURES
+
+from .traits import Trait
 
 MODEL = Path(__file__).with_name("models") / "leaf_shape_svm.json"
 METHOD_ID = "svm_poly3_g1.5_c2"
@@ -64,6 +66,25 @@ class ShapeClassifier:
                 votes[:, j] += d <= 0
                 k += 1
         return np.argmax(votes, axis=1)  # ties to the lower index, as LIBSVM
+
+    def trait_rows(self, leaves: list, names: list[str], sample: str) -> list:
+        """``leaf_shape_class`` rows (an index into CLASSES) of the seedling analysis' leaves that have shape
+        traits (``leaf["shape"]``), and the plant's: the class with the most leaf area."""
+        shaped = [(lf, name) for lf, name in zip(leaves, names) if lf.get("shape")]
+        X = np.array([[lf["shape"][k] for k in FEATURES] for lf, _ in shaped]).reshape(-1, len(FEATURES))
+        ok = np.isfinite(X).all(axis=1)
+        if not ok.any():
+            return []
+        legend = ", ".join(f"{i} {c}" for i, c in enumerate(CLASSES))
+        method = f"paper 003 shape class ({METHOD_ID}, {MODEL.name}) of the leaf's 19 traits: {legend}"
+        rows, area = [], {}
+        for (lf, name), c in zip([s for s, good in zip(shaped, ok) if good], self.predict(X[ok])):
+            k = CLASSES.index(self.classes[int(c)])
+            rows.append(Trait(f"{sample}/{name}", "leaf_shape_class", float(k), "1", method))
+            area[k] = area.get(k, 0.0) + lf["area"]
+        rows.append(Trait(f"{sample}/plant", "leaf_shape_class", float(max(area, key=area.get)), "1",
+                          f"the leaf shape class with the most leaf area ({METHOD_ID}): {legend}"))
+        return rows
 
     def save(self, path: str | Path = MODEL) -> None:
         data = {**self.info, "features": list(FEATURES), "classes": list(self.classes),
