@@ -37,9 +37,10 @@ Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``, leaves numbered by
 decreasing area (a simulated log's leaves are matched to the true ones
 afterwards, by analysis.evaluation). The depth searched starts from the
 cameras' height above the belt: the calibration's ``world_from_left`` or
-``camera_height_m``, one of which the log must have. Leaf area counts what the
-cameras see: the parts of a leaf hidden under another are missed (paper 003
-recovers them only for round leaves, by ellipse fitting; not done here).
+``camera_height_m`` (then the cameras look straight down), one of which the
+log must have. Leaf area counts what the cameras see: the parts of a leaf
+hidden under another are missed (paper 003 recovers them only for round
+leaves, by ellipse fitting; not done here).
 """
 
 from __future__ import annotations
@@ -149,8 +150,10 @@ class SeedlingAnalyzer:
     def __init__(self, rect: Rectifier, settings: SeedlingSettings | None = None):
         self.rect = rect
         self.s = settings or SeedlingSettings()
-        self.world_from_rect = rect.world_from_rectified()
         cam_z = camera_height(rect.calib)
+        self.world_from_rect = rect.world_from_rectified()
+        if rect.calib.world_from_left is None:  # a height alone: the cameras look straight down (paper 003's rig)
+            self.world_from_rect = nadir_pose(cam_z) @ self.world_from_rect
         zmin = max(0.05, cam_z - self.s.max_top_m)
         zmax = max(zmin + 0.05, cam_z - self.s.min_ground_m)
         w = rect.calib.image_size[0]
@@ -448,6 +451,15 @@ def camera_height(calib) -> float:
         return float(calib.camera_height_m)
     raise UserError("the calibration has neither world_from_left nor camera_height_m: the seedling analysis needs "
                     "the cameras' height above the belt (add \"camera_height_m\": metres to calibration.json)")
+
+
+def nadir_pose(height_m: float) -> np.ndarray:
+    """world_from_left of a camera looking straight down from ``height_m`` above the ground (z up, world x along
+    the image rows, world y against the image columns' direction)."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = height_m
+    return T
 
 
 def leaf_mask(rgb: np.ndarray, window: int = 5, contrast: float = 40.0) -> np.ndarray:

@@ -191,6 +191,16 @@ def test_camera_height_comes_from_the_log_or_is_an_error(tmp_path):
     bare = dataclasses.replace(calib, world_from_left=None, camera_height_m=None)
     given = dataclasses.replace(bare, camera_height_m=0.55)
     assert sa.SeedlingAnalyzer(Rectifier.from_calibration(given)).cam_z == 0.55
+    rig, pair = render_pair(sd.SeedlingScene.generate(2, n_leaves=3), size=(640, 512), seed=2)
+    heights = []
+    for c in (rig.calibration, dataclasses.replace(rig.calibration, world_from_left=None,
+                                                   camera_height_m=float(rig.calibration.world_from_left[2, 3]))):
+        an = sa.SeedlingAnalyzer(Rectifier.from_calibration(c))
+        view = an.process(pair, {})
+        rows, diag = sa.pair_traits(view, an, "p", sa.leaf_names(view))
+        assert diag["reference"] == "pot rim"
+        heights.append(next(r.value for r in rows if r.trait == "plant_height"))
+    assert heights[1] == pytest.approx(heights[0], rel=1e-6)  # the height alone: looking straight down
     with LogWriter(tmp_path / "nopose.mcap") as w:
         w.metadata("phenorig.session", {"kind": "seedling"})
         w.write_calibration(bare, 0)
