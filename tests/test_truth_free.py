@@ -6,8 +6,6 @@ rig would have recorded it (tests/strip_sim.py); only the first has truth.csv.
 
 from pathlib import Path
 
-import pytest
-
 from analysis.pipeline import analyze
 from tests.strip_sim import strip_sim
 
