@@ -309,7 +309,8 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
         if "skipped" in diag:
             skipped.append((sample, diag["skipped"]))
         diags.append(diag)
-        evidence.append({"sample": sample, "sequence": pair.sequence, "mask": res["mask"]})
+        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
+            evidence.append({"sample": sample, "sequence": pair.sequence, "mask": res["mask"]})
         if rec:
             rec.log_view(n, pair, res["view"])
         n += 1

@@ -613,8 +613,8 @@ class PairJob:
         rows, d = pair_traits(view, self.analyzer, sample, names, self.classifier)
         order = sorted(range(len(names)), key=names.__getitem__)
         evidence = {"sample": sample, "sequence": pair.sequence, "mask": evaluation.pack_mask(view["mask"]),
-                    "leaves": [(names[i], view["leaves"][i]["rows"].astype(np.int32),
-                                view["leaves"][i]["cols"].astype(np.int32)) for i in order]}
+                    "leaves": [(names[i], view["leaves"][i]["rows"].astype(np.uint16),
+                                view["leaves"][i]["cols"].astype(np.uint16)) for i in order]}
         pts = [self.analyzer.to_world(lf["points"]) for lf in view["leaves"]]
         cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]
         points = np.concatenate(pts) if pts else np.zeros((0, 3))
@@ -648,7 +648,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
                                     timings):
         measured += res["rows"]
         diag["reference"].append(res["reference"])
-        evidence.append(res["evidence"])
+        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
+            evidence.append(res["evidence"])
         if len(res["points"]):
             clouds.append(res["points"])
             colours.append(res["colours"])
