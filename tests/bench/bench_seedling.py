@@ -44,10 +44,12 @@ CONTINUOUS = ("aa", "r", "ac", "pc", "s", "e", "ff", "par", "sfd", "ifd", "c", "
 COUNTS = ("nic", "tni", "eni")
 
 
-def fig(name, value, unit, paper=None):
+def fig(name, value, unit, paper=None, note=None):
     out = {"name": name, "value": float(value), "unit": unit, "command": CMD}
     if paper is not None:
         out["paper"] = paper
+    if note is not None:
+        out["note"] = note
     return out
 
 
@@ -140,9 +142,12 @@ def seedling_accuracy() -> tuple[list[dict], list]:
         fig("seedling_per_leaf_area_mape", mape(leaf_area_all), "%"),
         fig("seedling_free_leaf_area_mape", mape(leaf_area_free), "%"),
         fig("seedling_free_leaves", len(leaf_area_free), "1"),
-        fig("seedling_shape_class_accuracy", 100 * float(np.mean(class_ok["leaf"])), "%", 94.7),
+        fig("seedling_shape_class_accuracy", 100 * float(np.mean(class_ok["leaf"])), "%", 94.7,
+            note=f"measured leaves matched to a true leaf, scene seeds {SEEDS[0]}-{SEEDS[-1]}; model trained on "
+                 "flat blades of seed 9300"),
         fig("seedling_shape_class_leaves", len(class_ok["leaf"]), "1"),
-        fig("seedling_plant_shape_class_accuracy", 100 * float(np.mean(class_ok["plant"])), "%"),
+        fig("seedling_plant_shape_class_accuracy", 100 * float(np.mean(class_ok["plant"])), "%",
+            note=f"scene seeds {SEEDS[0]}-{SEEDS[-1]}"),
         fig("seedling_render_s_per_pair", float(np.median(render_s)), "s"),
         fig("seedling_analysis_s_per_pair", float(np.median(analysis_s)), "s", 43.46),
     ]
