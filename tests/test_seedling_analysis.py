@@ -169,7 +169,7 @@ def test_scan_and_analyze_end_to_end(tmp_path):
     assert proc.returncode == 0, proc.stderr
     traits = list(csv.DictReader((out / "traits.csv").read_text().splitlines()))
     plant = {r["trait"]: r for r in traits if r["sample"].endswith("/plant")}
-    assert set(plant) == {"plant_height", "leaf_area", "leaf_count"}
+    assert set(plant) == {"plant_height", "leaf_area", "leaf_count", "leaf_shape_class"}
     assert plant["leaf_area"]["unit"] == "m2" and plant["plant_height"]["unit"] == "m"
     truth = {(r["sample"], r["trait"]): r for r in csv.DictReader((out / "truth.csv").read_text().splitlines())}
     sample = traits[0]["sample"].split("/")[0]
