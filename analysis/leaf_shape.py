@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, cKDTree
 from sklearn.base import BaseEstimator, ClassifierMixin
 
 from protocol.shape_traits import (  # noqa: F401 - the definitions, re-exported for the measurement's callers
@@ -170,6 +170,34 @@ def _indents(outer: np.ndarray) -> np.ndarray:
     return depth
 
 
+def _inscribed_radius(rings: list, dist: np.ndarray, lo: np.ndarray, cell: float, candidates: int = 5) -> float:
+    """Radius of the largest circle inside the outline.
+
+    The raster's distance transform (pixel centre to the nearest outside
+    pixel centre, less half a pixel) finds where; its value alone reads low by
+    up to a cell (the true centre lies between pixel centres). Around the
+    ``candidates`` deepest pixels the centre is then searched on finer and
+    finer grids, by the distance to the outline itself (densified to 1/8 cell).
+    """
+    raster = (float(dist.max()) - 0.5) * cell
+    if dist.max() < 4:  # a sliver: no room to search inside it
+        return raster
+    tree = cKDTree(np.concatenate([_densify(r, cell / 8) for r in rings]))
+    best = raster
+    for k in np.argsort(dist.ravel())[-candidates:]:
+        row, col = divmod(int(k), dist.shape[1])
+        centre = (np.array([col, row]) + 0.5) * cell + lo
+        step = cell / 2
+        for _ in range(4):
+            offsets = np.arange(-3, 4) * step
+            grid = np.stack(np.meshgrid(centre[0] + offsets, centre[1] + offsets), -1).reshape(-1, 2)
+            d, _ = tree.query(grid)
+            centre, r = grid[int(np.argmax(d))], float(d.max())
+            step /= 3
+        best = max(best, r)
+    return best
+
+
 def polygon_traits(outline: Outline, min_indent: float = MIN_INDENT,
                    min_hole_area_m2: float = MIN_HOLE_AREA_M2) -> dict[str, float]:
     """The 19 traits of a flat leaf outline (SI units, protocol.shape_traits)."""
@@ -203,7 +231,7 @@ def polygon_traits(outline: Outline, min_indent: float = MIN_INDENT,
     cell = short_side / RASTER_CELLS
     mask, lo = Outline(outer, holes).rasterise(cell)
     dist = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    inscribed_r = (float(dist.max()) - 0.5) * cell  # centre to the nearest outside pixel centre, less half a pixel
+    inscribed_r = _inscribed_radius([outer, *holes], dist, lo, cell)
     rows, cols = np.nonzero(mask)
     region = (np.column_stack([cols, rows]) + 0.5) * cell + lo
     bbox_lo, bbox_hi = outer.min(axis=0), outer.max(axis=0)

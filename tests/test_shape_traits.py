@@ -88,8 +88,8 @@ def notched_by_hand() -> dict:
     }
 
 
-# the measurement's inscribed circle comes from a raster of 250 cells across the short side: within a cell
-RASTER = {"c": 0.01}
+# the measurement's inscribed circle: found on a raster of the outline, refined against the outline itself
+RASTER = {"c": 1e-3}
 EXACT = 1e-9
 
 
