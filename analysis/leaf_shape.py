@@ -2,9 +2,10 @@
 
 Traits (defined in protocol.shape_traits) come from a leaf outline (an outer
 polygon and its holes, in metres, the leaf lying flat) or from a binary leaf
-mask with its pixel size, which is turned into that outline first. The
-inscribed circle and the filled leaf of ``ifd`` come from a raster of the
-outline, ``RASTER_CELLS`` across its short side.
+mask with its pixel size, which is turned into that outline first. The filled
+leaf of ``ifd`` comes from a raster of the outline, ``RASTER_CELLS`` across its
+short side; the inscribed circle is found on that raster and refined against
+the outline itself.
 
 Classifiers (``make_classifier``): SVM (LIBSVM's polynomial kernel, gamma 1.5,
 C 2, features scaled to [0, 1], as the paper's GA chose), random forest (1000
