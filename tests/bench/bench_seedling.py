@@ -82,7 +82,7 @@ def seedling_accuracy() -> tuple[list[dict], list]:
     rect = Rectifier.from_calibration(rig.calibration)
     analyzer = sa.SeedlingAnalyzer(rect)
     classifier = ShapeClassifier.load()
-    class_ok: dict[str, list] = {"leaf": [], "plant": []}
+    class_ok: dict[str, list] = {"leaf": [], "plant": [], "free": []}
     plant_err: dict[str, list] = {"leaf_area": [], "plant_height": []}
     count_ok, baseline, leaf_area_all, leaf_area_free = [], [], [], []
     shape_err: dict[str, list] = {k: [] for k in CONTINUOUS + COUNTS}
@@ -110,6 +110,8 @@ def seedling_accuracy() -> tuple[list[dict], list]:
             err = r["measured"] - r["truth"]
             if r["trait"] == "leaf_shape_class":
                 class_ok["plant" if r["sample"] == "p/plant" else "leaf"].append(err == 0)
+                if r["sample"] in free:
+                    class_ok["free"].append(err == 0)
             elif r["sample"] == "p/plant":
                 if r["trait"] in plant_err:
                     plant_err[r["trait"]].append(100 * err / r["truth"])
@@ -146,6 +148,8 @@ def seedling_accuracy() -> tuple[list[dict], list]:
             note=f"measured leaves matched to a true leaf, scene seeds {SEEDS[0]}-{SEEDS[-1]}; model trained on "
                  "flat blades of seed 9300"),
         fig("seedling_shape_class_leaves", len(class_ok["leaf"]), "1"),
+        fig("seedling_shape_class_free_accuracy", 100 * float(np.mean(class_ok["free"])), "%",
+            note="the measured leaves no other leaf touches in the top view (their outline is the whole blade)"),
         fig("seedling_plant_shape_class_accuracy", 100 * float(np.mean(class_ok["plant"])), "%",
             note=f"scene seeds {SEEDS[0]}-{SEEDS[-1]}"),
         fig("seedling_render_s_per_pair", float(np.median(render_s)), "s"),
