@@ -29,14 +29,18 @@ Per pair (the rectified left view is the reference):
    leaf's crest refitted locally);
 8. shape traits (analysis.leaf_shape): each leaf's mask mapped onto its own
    best-fit plane (inverse mapping through the fitted surface) at the
-   image's resolution there, then the 19 traits of that flat mask.
+   image's resolution there, then the 19 traits of that flat mask;
+9. shape class (analysis.shape_classifier, paper 003's SVM): per leaf from its
+   traits, and the plant's as the class with the most leaf area.
 
-Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``. In a simulated log
-with per-pixel labels, a leaf is named after the simulator's leaf it mostly
-covers (so measured and true leaves share a name); otherwise leaves are
-numbered by decreasing area. Leaf area counts what the cameras see: the parts
-of a leaf hidden under another are missed (paper 003 recovers them only for
-round leaves, by ellipse fitting; not done here).
+Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``, leaves numbered by
+decreasing area (a simulated log's leaves are matched to the true ones
+afterwards, by analysis.evaluation). The depth searched starts from the
+cameras' height above the belt: the calibration's ``world_from_left`` or
+``camera_height_m`` (then the cameras look straight down), one of which the
+log must have. Leaf area counts what the cameras see: the parts of a leaf
+hidden under another are missed (paper 003 recovers them only for round
+leaves, by ellipse fitting; not done here).
 """
 
 from __future__ import annotations
@@ -49,12 +53,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from protocol import labels as L
+from protocol.errors import UserError
 
-from . import cloud, leaf_shape, segment
+from . import cloud, evaluation, leaf_shape, segment
 from .logread import LogError, LogReader, StereoPair
 from .pairpool import analysed_pairs
-from .results import Result, truth_rows, write_truth_csv
+from .results import Result
 from .stereo import Rectifier
 from .traits import Trait, write_traits_csv
 
@@ -83,6 +87,7 @@ class SeedlingSettings:
     surface_degree: int = 3
     shape_pixel_m: float | None = None  # raster of the flattened leaf (default: the image's resolution at the leaf)
     shape_traits: bool = True
+    shape_classes: bool = True  # paper 003's shape class of each leaf from its traits (analysis.shape_classifier)
 
 
 def _tick(timings: dict, name: str, t0: float) -> float:
@@ -145,13 +150,10 @@ class SeedlingAnalyzer:
     def __init__(self, rect: Rectifier, settings: SeedlingSettings | None = None):
         self.rect = rect
         self.s = settings or SeedlingSettings()
+        cam_z = camera_height(rect.calib)
         self.world_from_rect = rect.world_from_rectified()
-        cam_z = float(self.world_from_rect[2, 3])
-        if rect.calib.world_from_left is None:  # no world frame: the camera frame, the ground this far away
-            if rect.calib.camera_height_m is None:
-                raise ValueError("a seedling analysis needs the camera's pose or height above the ground: the "
-                                 "calibration has neither world_from_left nor camera_height_m")
-            cam_z = rect.calib.camera_height_m
+        if rect.calib.world_from_left is None:  # a height alone: the cameras look straight down (paper 003's rig)
+            self.world_from_rect = nadir_pose(cam_z) @ self.world_from_rect
         zmin = max(0.05, cam_z - self.s.max_top_m)
         zmax = max(zmin + 0.05, cam_z - self.s.min_ground_m)
         w = rect.calib.image_size[0]
@@ -440,6 +442,26 @@ class SeedlingAnalyzer:
         return leaf_shape.mask_traits(flat, cell)
 
 
+def camera_height(calib) -> float:
+    """The cameras' height above the belt (m): from the calibration's world_from_left, else its camera_height_m;
+    without either the depth range cannot be known, and that is an error naming both."""
+    if calib.world_from_left is not None:
+        return float(calib.world_from_left[2, 3])
+    if calib.camera_height_m is not None:
+        return float(calib.camera_height_m)
+    raise UserError("the calibration has neither world_from_left nor camera_height_m: the seedling analysis needs "
+                    "the cameras' height above the belt (add \"camera_height_m\": metres to calibration.json)")
+
+
+def nadir_pose(height_m: float) -> np.ndarray:
+    """world_from_left of a camera looking straight down from ``height_m`` above the ground (z up, world x along
+    the image rows, world y against the image columns' direction)."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = height_m
+    return T
+
+
 def leaf_mask(rgb: np.ndarray, window: int = 5, contrast: float = 40.0) -> np.ndarray:
     """Plant pixels: the colour window of analysis.segment.plant_mask, with its edge decided at half-way.
 
@@ -527,8 +549,10 @@ def _lattice_triangles(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> 
 
 # ---------------------------------------------------------------- traits of a pair
 
-def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names: list[str]) -> tuple[list, dict]:
-    """Trait rows of one pair: the plant and each leaf."""
+def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names: list[str],
+                classifier=None) -> tuple[list, dict]:
+    """Trait rows of one pair: the plant and each leaf; with a ``classifier`` (analysis.shape_classifier's
+    ShapeClassifier) each leaf's shape class and the plant's too."""
     T = Trait
     out: list = []
     diag: dict = {}
@@ -553,67 +577,51 @@ def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names:
             for k in leaf_shape.FEATURES:
                 out.append(T(f"{sample}/{name}", k, leaf["shape"][k], leaf_shape.unit(k),
                              "paper 003 trait of the leaf mask mapped onto its best-fit plane"))
+    if classifier is not None:
+        out += classifier.trait_rows(leaves, leaf_names, sample)
     return out, diag
 
 
-def leaf_names(view: dict, pair: StereoPair, rect: Rectifier) -> list[str]:
-    """Names of the pair's leaves: after the simulator's leaf they mostly cover, else by decreasing area."""
-    leaves = view["leaves"]
-    if "left_labels" in pair.truth:
-        truth = rect.rectify_left_labels(pair.truth["left_labels"])
-        names, taken = [], {}
-        order = sorted(range(len(leaves)), key=lambda i: -leaves[i]["area"])
-        result = [""] * len(leaves)
-        for i in order:
-            lab = truth[leaves[i]["rows"], leaves[i]["cols"]]
-            lab = lab[L.is_leaf(lab)]
-            if len(lab) == 0:
-                result[i] = f"leaf_x{i:02d}"
-                continue
-            k = int(np.bincount(lab).argmax()) - L.LEAF_BASE
-            n = taken.get(k, 0)
-            taken[k] = n + 1
-            result[i] = f"leaf_{k:02d}" if n == 0 else f"leaf_{k:02d}_part{n}"
-        return result
-    order = np.argsort([-lf["area"] for lf in leaves])
-    names = [""] * len(leaves)
+def leaf_names(view: dict) -> list[str]:
+    """Names of the pair's leaves, by decreasing area: leaf_00 the largest."""
+    order = np.argsort([-lf["area"] for lf in view["leaves"]], kind="stable")
+    names = [""] * len(order)
     for rank, i in enumerate(order):
         names[i] = f"leaf_{rank:02d}"
     return names
 
 
-def truth_by_sample(sim_truth: dict, sample: str) -> dict[str, dict[str, float]]:
-    traits = sim_truth.get("traits", sim_truth)
-    out = {f"{sample}/plant": {k: traits[k] for k in ("plant_height", "leaf_area", "leaf_count") if k in traits}}
-    for leaf in traits.get("leaves", []):
-        out[f"{sample}/leaf_{leaf['index']:02d}"] = {"leaf_area": leaf["leaf_area"], **leaf.get("shape", {})}
-    return out
-
-
 class PairJob:
-    """One worker's seedling analysis of a pair (analysis.pairpool): its trait rows, diagnostics, leaf points
-    and, for the rrd, the view; only these cross back to analyze_log."""
+    """One worker's seedling analysis of a pair (analysis.pairpool): its trait rows, diagnostics, leaf points,
+    what scoring needs (the plant mask packed, each leaf's pixels) and, for the rrd, the view; only these cross
+    back to analyze_log."""
 
     def __init__(self, calibration, settings: SeedlingSettings | None, rrd: bool):
         self.rect = Rectifier.from_calibration(calibration)
         self.analyzer = SeedlingAnalyzer(self.rect, settings)
+        self.classifier = None
+        if self.analyzer.s.shape_traits and self.analyzer.s.shape_classes:
+            from .shape_classifier import ShapeClassifier
+
+            self.classifier = ShapeClassifier.load()
         self.rrd = rrd
 
     def __call__(self, pair, timings: dict) -> dict:
         view = self.analyzer.process(pair, timings)
         sample = f"pair_{pair.sequence:04d}"
-        rows, d = pair_traits(view, self.analyzer, sample, leaf_names(view, pair, self.rect))
-        seg = None
-        if "left_labels" in pair.truth:
-            lab = self.rect.rectify_left_labels(pair.truth["left_labels"])
-            seg = segment.accuracy(view["mask"], L.is_plant(lab))
+        names = leaf_names(view)
+        rows, d = pair_traits(view, self.analyzer, sample, names, self.classifier)
+        order = sorted(range(len(names)), key=names.__getitem__)
+        evidence = {"sample": sample, "sequence": pair.sequence, "mask": evaluation.pack_mask(view["mask"]),
+                    "leaves": [(names[i], view["leaves"][i]["rows"].astype(np.uint16),
+                                view["leaves"][i]["cols"].astype(np.uint16)) for i in order]}
         pts = [self.analyzer.to_world(lf["points"]) for lf in view["leaves"]]
         cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]
         points = np.concatenate(pts) if pts else np.zeros((0, 3))
         colours = np.concatenate(cols) if cols else np.zeros((0, 3), np.uint8)
         if self.rrd:
             view["points"], view["colors"] = points[::4], colours[::4]
-        return {"sample": sample, "rows": rows, "reference": d.get("reference"), "segmentation_accuracy": seg,
+        return {"sample": sample, "rows": rows, "reference": d.get("reference"), "evidence": evidence,
                 "points": points, "colours": colours, "view": view if self.rrd else None}
 
 
@@ -622,6 +630,10 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
     """`phenorig analyze` of a seedling log (analysis/pipeline.py dispatches here); the pairs are analysed on
     ``workers`` processes (default: every core; analysis.pairpool)."""
     out = Path(out)
+    try:
+        camera_height(info.calibration)
+    except UserError as e:
+        raise LogError(f"{reader.path}: {e}") from None
     rect = Rectifier.from_calibration(info.calibration)
     timings: dict = {}
     rec = None
@@ -629,16 +641,15 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         from .rrd import AnalysisRecording
 
         rec = AnalysisRecording(out / "analysis.rrd", rect)
-    measured, truth, diag = [], {}, {"segmentation_accuracy": [], "reference": []}
+    measured, evidence, diag = [], [], {"segmentation_accuracy": [], "reference": []}
     clouds, colours = [], []
     n = 0
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(), workers, timings):
+    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
+                                    timings):
         measured += res["rows"]
         diag["reference"].append(res["reference"])
-        if info.sim_truth is not None:
-            truth.update(truth_by_sample(info.sim_truth, res["sample"]))
-        if res["segmentation_accuracy"] is not None:
-            diag["segmentation_accuracy"].append(res["segmentation_accuracy"])
+        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
+            evidence.append(res["evidence"])
         if len(res["points"]):
             clouds.append(res["points"])
             colours.append(res["colours"])
@@ -652,8 +663,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         cloud.write_ply(out / "cloud.ply", np.concatenate(clouds), np.concatenate(colours))
     result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
     if info.sim_truth is not None:
-        result.truth_rows = truth_rows(measured, truth)
-        write_truth_csv(out / "truth.csv", result.truth_rows)
+        result.truth_rows = evaluation.score_seedling(reader, info, rect, measured, evidence, out, diag)
     if rec:
         rec.close()
     return result

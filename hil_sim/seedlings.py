@@ -28,7 +28,8 @@ Truth (``truth()``), from the meshes the renderer casts rays at:
 - per leaf: its area, its shape class, and the 19 shape traits of its flat
   outline (the blade as cut off and laid flat, as the agronomists judged the
   leaves; analysis measures the visible blade projected onto its fitted plane,
-  which equals the flat outline for a flat, unoccluded leaf).
+  which equals the flat outline for a flat, unoccluded leaf), worked out on the
+  generator's polygon by hil_sim.blade_traits.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from hil_sim import textures as tex
 from hil_sim.optics import RIGHT_ROTVEC_DEG, SimStereoRig, camera_matrix
 from hil_sim.scene import Scene, Surface, disc_surface, grid_faces, revolve
 from protocol import labels as L
+from protocol.shape_traits import CLASSES
 
 # ---------------------------------------------------------------- rig (paper 003)
 SENSOR_SIZE = (2452, 2056)
@@ -76,7 +78,7 @@ LEAF_SPACING = 0.0012  # mesh point spacing inside a blade
 OUTLINE_POINTS = 500  # per side of a blade
 CLEARANCE = 0.003  # leaf-leaf, leaf-rim and leaf-soil distance kept
 MIN_NECK_HALF_WIDTH = 0.0032  # blade half-width kept at the deepest sinus (an opening of 4.5 mm keeps it)
-SHAPE_CLASSES = ("mosaic", "semi_mosaic", "round")
+SHAPE_CLASSES = CLASSES  # paper 003's (protocol.shape_traits)
 
 # Per class: length / width, sinuses per side, sinus depth (share of the local half-width), widest point.
 CLASS_PARAMS = {
@@ -298,18 +300,19 @@ class SeedlingScene(Scene):
 
     def truth(self) -> dict:
         """Plant and per-leaf truth (module docstring), JSON-serialisable."""
-        from analysis.leaf_shape import Outline, polygon_traits
+        from hil_sim.blade_traits import blade_shape_traits, polygon_area
 
         plant_pts = np.concatenate([s.vertices for s in self.surfaces if L.is_plant(s.label)])
         leaves = []
         for leaf, surf in zip(self.leaves, [s for s in self.surfaces if L.is_leaf(s.label)]):
             area, _ = surf.triangle_areas_normals()
-            outline = Outline(leaf["blade"]["outer"], leaf["blade"]["holes"])
+            blade = leaf["blade"]
             leaves.append({"label": L.leaf(leaf["index"]), "index": leaf["index"], "shape_class": leaf["class"],
-                           "leaf_area": float(area.sum()), "flat_area": float(outline.area),
+                           "leaf_area": float(area.sum()),
+                           "flat_area": polygon_area(blade["outer"]) - sum(polygon_area(h) for h in blade["holes"]),
                            "length": leaf["blade"]["length"], "width": leaf["blade"]["width"],
                            "petiole_length": leaf["petiole"], "top_z": float(surf.vertices[:, 2].max()),
-                           "shape": polygon_traits(outline)})
+                           "shape": blade_shape_traits(blade["outer"], blade["holes"])})
         return {
             "scene": "seedling",
             "plant_height": float(plant_pts[:, 2].max() - RIM_Z),

@@ -92,7 +92,7 @@ HEADLINE: list[tuple[str, str, str]] = [
     ("wheat canopy: mean tilt angle MAE", "bench_canopy", "canopy_mean_tilt_angle_mae_deg"),
     ("wheat canopy: leaf area MAPE", "bench_canopy", "canopy_leaf_area_mape"),
     ("seedlings: leaf area MAPE", "bench_seedling", "seedling_leaf_area_mape"),
-    ("seedlings: shape class accuracy (random forest)", "bench_seedling", "seedling_shape_rf_accuracy"),
+    ("seedlings: shape class of the measured leaves (SVM)", "bench_seedling", "seedling_shape_class_accuracy"),
     ("stereo, Middlebury cones: bad pixels > 1 px", "bench_stereo", "middlebury_cones_bad1_dense"),
     ("stereo, 1280x1024: time over the bare SGBM call", "bench_stereo", "stereo_1280x1024_overhead_over_bare_sgbm"),
     ("capture: sustained pairs/s, two 1280x1024 cameras", "bench_engine", "capture_sustained_pairs_per_s"),
