@@ -132,7 +132,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     results, offsets = [], []
     rec = _Recording(out / "analysis.rrd") if rrd else None
     job = (info.calibration, settings, keypoints, reader.records(topics.SIM_PAIR_TRUTH) if oracle else {})
-    for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(), workers, timings):
+    for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(truth=oracle), workers, timings):
         results.append(r)
         offsets.append(float(pair.record.get("distance_m", 0.0)))
         if rec:
