@@ -343,9 +343,9 @@ KINDS = {
     "row": "analysis.row.analyze:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }
-# A multi-view scan (one camera moved around the plant, each pair at its own poses) merges its views at their
-# poses as the turntable analysis does, and gets the turntable's plant and leaf traits.
-MERGED_AS = {"multiview": "turntable"}
+# Kinds a log can record that no analysis handles yet, and what to do with such a log instead
+NOT_ANALYSED = {"multiview": "a camera moved around the plant (phenorig import --romi); `phenorig export` gives its "
+                             "images and per-view poses"}
 PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling")  # their analyze_log takes workers=
 _SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 
@@ -392,7 +392,8 @@ def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True, k
     info = reader.info()
     out = Path(out)
     kind = detect_kind(info) if kind == "auto" else kind
-    kind = MERGED_AS.get(kind, kind)
+    if kind in NOT_ANALYSED:
+        raise LogError(f"{reader.path}: no analysis of {kind} logs yet ({NOT_ANALYSED[kind]})")
     if kind not in KINDS:
         raise LogError(f"{reader.path}: unknown analysis kind '{kind}' (known: {', '.join(KINDS)})")
     if settings is None:

@@ -77,7 +77,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         _add_settings_arguments(p)
         p.add_argument("--print-settings", action="store_true",
                        help="print every setting of --kind with its default and meaning, and exit (no LOG needed)")
-        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling", "multiview"),
+        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling"),
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
                        help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
