@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("analysis.importer:main", "turn existing image pairs into a log that everything downstream reads"),
     "export": ("analysis.export:main", "a log's pairs as PNG images, calibration.json and pairs.csv"),
     "disparity": ("analysis.disparity:main", "disparity of a rectified pair: float32 pixels, NaN where invalid"),
+    "segment": ("analysis.segment_cli:main", "plant mask of each image (PNG, 255 plant) by a kind's segmenter"),
     "batch": ("analysis.batch:main", "reprocess many logs in parallel, resumable, into one results table"),
 }
 
@@ -124,6 +125,12 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        help="left-right check: SGBM's own, from its aggregated costs, and the right view matched on "
                        "its own along the left border (default); or against the right view matched on its own "
                        "everywhere (full: more accurate, 1.6 times the time)")
+    elif name == "segment":
+        p.add_argument("images", nargs="+", help="colour images")
+        p.add_argument("--out", required=True, help="mask PNG for one image; a folder for several (<stem>.png)")
+        p.add_argument("--kind", default=None, help="the segmenter of this analysis kind (turntable, canopy, row, seedling)")
+        p.add_argument("--method", default=None, help="a segmenter by name: hsv (default), hsv_thin, svm, exg, leaf_edge")
+        p.add_argument("--force", action="store_true", help="replace existing masks")
     elif name == "batch":
         p.add_argument("logs", nargs="+", help="MCAP logs (files, folders or globs)")
         p.add_argument("--out", required=True, help="output folder: one subfolder per log and the combined table")
