@@ -358,3 +358,23 @@ def three_class_truth(labels: np.ndarray) -> np.ndarray:
     out[L.is_plant(labels)] = LEAF
     out[labels == L.SPIKE] = SPIKE_CLASS
     return out
+
+
+def tolerant_precision_recall(mask: np.ndarray, truth: np.ndarray, ignore: np.ndarray | None = None,
+                              tolerance_px: float = 3.0) -> tuple[float, float]:
+    """(precision, recall) of a plant mask against a reference one, forgiving edges: a predicted plant pixel
+    within ``tolerance_px`` (Euclidean) of a reference plant pixel counts as right, a reference plant pixel
+    within it of a predicted one as found; ``ignore`` pixels count neither way. NaN where nothing is counted."""
+    mask, truth = np.asarray(mask, bool), np.asarray(truth, bool)
+    keep = np.ones(mask.shape, bool) if ignore is None else ~np.asarray(ignore, bool)
+
+    def near(m: np.ndarray) -> np.ndarray:  # pixels within the tolerance of a pixel of m
+        if not m.any():
+            return np.zeros(m.shape, bool)
+        return cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= tolerance_px
+
+    pred, ref = mask & keep, truth & keep
+    n_pred, n_ref = int(pred.sum()), int(ref.sum())
+    precision = float((pred & near(truth)).sum() / n_pred) if n_pred else float("nan")
+    recall = float((ref & near(mask)).sum() / n_ref) if n_ref else float("nan")
+    return precision, recall
