@@ -115,9 +115,27 @@ def median_mask(mask: np.ndarray, ksize: int) -> np.ndarray:
     return cv2.medianBlur(mask.astype(np.uint8) * 255, ksize) > 0 if ksize > 1 else mask
 
 
+# Leaf colours: what a classifier trained on rendered plots may call plant. A rendered scene has no white,
+# grey or blue object, so a model fitted to it may take them for leaf (clipped highlights, blue-grey shadow);
+# a photograph has them (labels, pots, cloth, sky). A leaf's colour has a hue between yellow and cyan and
+# some saturation. No minimum chroma in DN: a leaf in a dim exposure (8-bit values under 20) has no more
+# chroma than a grey's noise, so a dark olive grey stays the model's call.
+LEAF_HUE = (20, 95)  # OpenCV hue (degrees / 2): 40 (yellow) .. 190 (cyan) degrees
+LEAF_MIN_SATURATION = 40  # of 255
+
+
+def leaf_coloured(rgb: np.ndarray) -> np.ndarray:
+    """Boolean mask of the (..., 3) uint8 RGB pixels whose colour can be a leaf's (LEAF_HUE, LEAF_MIN_SATURATION)."""
+    px = np.ascontiguousarray(np.asarray(rgb, np.uint8).reshape(-1, 1, 3))
+    hsv = cv2.cvtColor(px, cv2.COLOR_RGB2HSV).reshape(-1, 3)
+    ok = (hsv[:, 0] >= LEAF_HUE[0]) & (hsv[:, 0] <= LEAF_HUE[1]) & (hsv[:, 1] >= LEAF_MIN_SATURATION)
+    return ok.reshape(np.shape(rgb)[:-1])
+
+
 @dataclass
 class SvmSegmenter:
-    """Soil / plant: the RBF SVM on RGB + HSV as a colour table, then a 5x5 median filter."""
+    """Soil / plant: the RBF SVM on RGB + HSV as a colour table, limited to leaf colours (leaf_coloured, of each
+    pixel's own colour: the table's 2 DN cells would blur the hue of dark pixels), then a 5x5 median."""
 
     table: np.ndarray  # (L, L, L) bool: plant
     info: dict
@@ -129,7 +147,7 @@ class SvmSegmenter:
         bits = int(np.log2(self.table.shape[0]))
         q = np.asarray(rgb, np.uint8) >> (8 - bits)
         idx = (q[..., 0].astype(np.int32) << (2 * bits)) | (q[..., 1].astype(np.int32) << bits) | q[..., 2]
-        return median_mask(self.table.ravel()[idx], k)
+        return median_mask(self.table.ravel()[idx] & leaf_coloured(rgb), k)
 
     def plant_mask_rectified(self, raw_rgb: np.ndarray, maps, median_ksize: int | None = None) -> np.ndarray:
         """Classify the camera's own pixels, then warp the mask (nearest) into the rectified frame: bilinear

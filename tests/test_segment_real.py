@@ -40,3 +40,27 @@ def test_romi_reference_masks_from_the_strokes():
     for line in view["plant"]:  # the certain strokes stay plant
         x, y = np.asarray(line[0], int)
         assert plant[y, x]
+
+
+NOT_LEAF = {"white": (255, 255, 255), "light grey": (235, 235, 235), "grey": (128, 128, 128),
+            "dark grey": (30, 30, 30), "bluish dark grey": (30, 30, 45), "blue-grey": (40, 45, 60),
+            "blue": (40, 70, 200), "sky": (140, 180, 230), "cloth": (27, 28, 29)}
+LEAVES = {"leaf": (40, 110, 30), "sunlit leaf": (120, 190, 60), "yellow-green": (200, 220, 150),
+          "shaded leaf": (20, 45, 15)}
+
+
+@pytest.mark.parametrize("name", sorted(NOT_LEAF))
+def test_the_canopy_svm_calls_no_white_grey_or_blue_patch_plant(name):
+    """A patch of white, grey or blue, with a leaf beside it: the leaf is plant, the patch is not."""
+    img = np.zeros((40, 80, 3), np.uint8)
+    img[:, :40] = NOT_LEAF[name]
+    img[:, 40:] = LEAVES["leaf"]
+    m = segment.SvmSegmenter.load().plant_mask(img)
+    assert not m[:, :38].any() and m[:, 42:].all()
+
+
+def test_leaf_colours_stay_plant():
+    px = np.array([list(c) for c in LEAVES.values()], np.uint8)[None]
+    assert segment.SvmSegmenter.load().plant_mask(px, median_ksize=1).all()
+    assert segment.leaf_coloured(px).all()
+    assert not segment.leaf_coloured(np.array([list(c) for c in NOT_LEAF.values()], np.uint8)[None]).any()
