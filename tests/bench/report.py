@@ -41,6 +41,8 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
                            "one simulated light sequence"),
     "bench_analyze_workers": ("`phenorig analyze` on 1 and 2 worker processes", "", "scene seed 0 of each kind"),
     "bench_batch": ("`phenorig batch` of many logs", "", "8 copies of two turntable logs, scene seeds 0 and 1"),
+    "bench_segment_real": ("Plant segmentation on real photographs (ROMI real_plant)", "",
+                           "real views 0, 10, 20, 30, 40, 50 against hand-stroke GrabCut references"),
 }
 
 # figure name -> the papers' figure, for figures whose benchmark does not carry one
