@@ -82,6 +82,8 @@ def test_nothing_is_written_when_one_of_several_outputs_is_taken(tmp_path, capsy
     (["missing.png", "--out", "m.png"], "missing.png: no such file"),
     (["notimage.png", "--out", "m.png"], "not an image"),
     (["grey.png", "--out", "m.png"], "needs colour"),
+    (["deep.png", "--out", "m.png"], "uint16 pixels; 8-bit images only"),
+    (["sub", "--out", "m.png"], "sub: not a file"),
     (["rgb.png", "--out", "m.jpg"], "PNG"),
     (["rgb.png", "--out", "m.png", "--kind", "forest"], "unknown kind 'forest'"),
     (["rgb.png", "--out", "m.png", "--method", "magic"], "unknown method 'magic'"),
@@ -96,6 +98,7 @@ def test_bad_input_gets_one_line(tmp_path, monkeypatch, capsys, args, message):
     _write(tmp_path / "sub" / "rgb.png", _scene())
     cv2.imwrite(str(tmp_path / "grey.png"), np.zeros((10, 10), np.uint8))
     (tmp_path / "notimage.png").write_text("not a png")
+    cv2.imwrite(str(tmp_path / "deep.png"), np.zeros((10, 10, 3), np.uint16))
     assert main(["segment", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
