@@ -8,7 +8,7 @@ resolution** (with 2x2 binning the map is matched at half size, then scaled x2
 and upsampled), NaN where there is no disparity. Pixel (x, y) of the left
 image matches (x - d, y) of the right.
 
-Usage (what analysis/pipeline.py needs)::
+Usage::
 
     from analysis.disparity import DisparitySettings, compute_disparity
     disp = compute_disparity(left_rect, right_rect, DisparitySettings(min_disparity=lo, num_disparities=num))

@@ -24,7 +24,7 @@ from protocol.errors import UserError
 
 # kind -> "module:class" of its settings dataclass
 KINDS = {
-    "turntable": "analysis.pipeline:AnalysisSettings",
+    "turntable": "analysis.turntable.settings:AnalysisSettings",
     "canopy": "analysis.canopy_analysis:CanopySettings",
     "row": "analysis.row.settings:RowSettings",
     "seedling": "analysis.seedling_analysis:SeedlingSettings",

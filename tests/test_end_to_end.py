@@ -48,7 +48,7 @@ def test_full_turn_meets_the_quality_bar(tmp_path):
     """8 views at half resolution: height 2 %, leaf area 10 %, tilt 3 deg, every leaf found and matched.
 
     (Measured on seed 4: height -0.8 %, leaf area -8.6 %, tilt +1.5 deg; at half resolution the
-    half-density outline is off, see analysis.pipeline.dense_or_sparse. The demo's full resolution is
+    half-density outline is off, see analysis.turntable.views.dense_or_sparse. The demo's full resolution is
     benchmarked over 10 seeds by tests/bench/bench_turntable.py.)"""
     _, result = run_demo(tmp_path, seed=4, views=8, size=(640, 512), rrd=False, echo=lambda *a: None)
     truth = {r["trait"]: r for r in result.truth_rows if r["sample"] == "plant"}

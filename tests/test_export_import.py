@@ -12,7 +12,8 @@ import pytest
 
 from analysis import pairs_csv
 from analysis.logread import LogReader
-from analysis.pipeline import analyze, rz
+from analysis.pipeline import analyze
+from analysis.turntable.views import rz
 from protocol.calibration import StereoCalibration
 from tests.test_cli import assert_one_line_error, phenorig
 
@@ -238,7 +239,7 @@ def test_import_needs_one_form(archive):
     csv_path = write_pairs(archive, [("img/l0.png", "img/r0.png")])
     proc = phenorig("import", "--pairs", str(csv_path), "--left", str(archive / "img/l0.png"), "--calib",
                     str(archive / "calib.json"), "--out", str(archive / "log.mcap"))
-    assert_one_line_error(proc, "either --pairs or --left/--right")
+    assert_one_line_error(proc, "one of --pairs, --romi or --left/--right")
     proc = phenorig("import", "--calib", str(archive / "calib.json"), "--out", str(archive / "log.mcap"))
     assert_one_line_error(proc, "--pairs", "--left")
 

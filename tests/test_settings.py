@@ -10,7 +10,7 @@ import pytest
 
 from analysis import settings as S
 from analysis.canopy_analysis import CanopySettings
-from analysis.pipeline import AnalysisSettings
+from analysis.turntable.settings import AnalysisSettings
 from analysis.seedling_analysis import SeedlingSettings
 from tests.test_cli import assert_one_line_error, phenorig
 from tests.test_export_import import SCANS, scan, write_pairs

@@ -8,7 +8,9 @@ import pytest
 from analysis import cloud
 from analysis.evaluation import match_leaves, merged_point_labels, turntable_truth, view_point_labels
 from analysis.logread import StereoPair
-from analysis.pipeline import AnalysisSettings, ViewProcessor, compute_traits, merge_views, register_views, rz
+from analysis.turntable.plant import compute_traits
+from analysis.turntable.settings import AnalysisSettings
+from analysis.turntable.views import ViewProcessor, merge_views, register_views, rz
 from analysis.stereo import Rectifier
 from hil_sim import scene as sc
 from hil_sim.optics import SimStereoRig
@@ -149,6 +151,6 @@ def test_log_without_camera_pose_is_a_one_line_error(tmp_path):
         for cam in ("left", "right"):
             w.write_image(cam, rng.integers(0, 256, (256, 320, 3), dtype=np.uint8), 1, 1, sequence=1)
         w.write_json("/rig/pair", {"trigger_id": 1, "view": 0, "turntable_angle_rad": 0.0}, 1, sequence=1)
-    with pytest.raises(LogError, match=r"nopose.mcap: the calibration has no world_from_left: .*calibration.json") as e:
+    with pytest.raises(LogError, match=r"nopose.mcap: a turntable analysis needs the camera's pose.*no world_from_left.*calibration.json") as e:
         analyze(tmp_path / "nopose.mcap", tmp_path / "out", rrd=False)
     assert "\n" not in str(e.value)

@@ -19,7 +19,7 @@ bare call over both, so the two parts of the overhead can be told apart.
 
 Also: the simulator's demo plant (one rendered 1280x1024 view, rectified),
 scored against its exact disparity on plant pixels, for the refined matcher and
-the bare call analysis/pipeline.py makes.
+the bare call the turntable analysis (analysis/turntable/views.py) makes.
 """
 
 from __future__ import annotations

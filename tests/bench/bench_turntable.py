@@ -31,7 +31,8 @@ CMD = ".venv/bin/python -m tests.bench --only bench_turntable"
 
 def run() -> list[dict]:
     from analysis.logread import LogReader
-    from analysis.pipeline import AnalysisSettings, analyze_turntable
+    from analysis.turntable.analyze import analyze_log as analyze_turntable
+    from analysis.turntable.settings import AnalysisSettings
     from host.demo import run_demo
 
     rel: dict[str, list[float]] = {}
@@ -102,7 +103,7 @@ def pose_errors_mm(used, corrections) -> np.ndarray:
     """Per view: largest displacement (mm) of probe points 15 cm from the axis under the view's final pose
     error relative to view 0's (the recorded angle's error, the axis shift, then the ICP correction)."""
     from analysis import cloud
-    from analysis.pipeline import rz
+    from analysis.turntable.views import rz
 
     net = []
     for (angle, error), C in zip(used, corrections):
