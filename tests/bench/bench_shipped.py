@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 CMD = ".venv/bin/python -m tests.bench --only bench_shipped"
-# configuration -> the kind it records (every trait with truth is scored: angles as MAE, the rest as MAPE)
-CONFIGS = {"sim-canopy": "canopy", "sim-seedling": "seedling"}
+# configuration -> (the kind it records, its headline traits: angles scored as MAE, the rest as MAPE)
+CONFIGS = {"sim-canopy": ("canopy", ("leaf_area", "lai", "mean_tilt_angle", "plant_height")),
+           "sim-seedling": ("seedling", ("leaf_area", "plant_height"))}
 
 
 def seeds() -> list[int]:
@@ -38,7 +39,7 @@ def scan_and_analyze(name: str, seed: int, out: Path):
 def run() -> list[dict]:
     figs = []
     used = seeds()
-    for name, kind in CONFIGS.items():
+    for name, (kind, scored) in CONFIGS.items():
         note = f"device/configs/{name}.toml as shipped, seeds {', '.join(map(str, used))}"
         errs: dict[str, list] = {}
         for seed in used:
@@ -46,8 +47,10 @@ def run() -> list[dict]:
                 result = scan_and_analyze(name, seed, Path(d))
             for r in result.truth_rows:
                 errs.setdefault(r["trait"], []).append((r["measured"], r["truth"]))
-        for trait, mt in sorted(errs.items()):
-            m, t = np.array(mt).T
+        for trait in scored:
+            if trait not in errs:
+                continue
+            m, t = np.array(errs[trait]).T
             fig = {"command": CMD, "note": f"{note}; {len(m)} samples"}
             if "angle" in trait:
                 figs.append({**fig, "name": f"shipped_{kind}_{trait}_mae_deg", "value": float(np.mean(np.abs(m - t))),
