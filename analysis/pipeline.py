@@ -24,7 +24,7 @@ KINDS = {
     "turntable": "analysis.turntable.analyze:analyze_log",  # paper 004: one plant, views merged by turntable angle
     "canopy": "analysis.canopy_analysis:analyze_log",  # paper 000: nadir pairs over a plot, traits per pair
     "row": "analysis.row.analyze:analyze_log",  # papers 001/002: side view along a row, traits per plant
-    "seedling": "analysis.seedling_analysis:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
+    "seedling": "analysis.seedling.analyze:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }
 # Kinds a log can record that no analysis handles yet, and what to do with such a log instead
 NOT_ANALYSED = {"multiview": "a camera moved around the plant (phenorig import --romi); `phenorig export` gives its "

@@ -37,7 +37,7 @@ def _exg(rgb: np.ndarray) -> np.ndarray:
 
 
 def _leaf_edge(rgb: np.ndarray) -> np.ndarray:
-    from .seedling_analysis import leaf_mask
+    from .seedling.masks import leaf_mask
 
     return leaf_mask(rgb)
 

@@ -27,7 +27,7 @@ KINDS = {
     "turntable": "analysis.turntable.settings:AnalysisSettings",
     "canopy": "analysis.canopy_analysis:CanopySettings",
     "row": "analysis.row.settings:RowSettings",
-    "seedling": "analysis.seedling_analysis:SeedlingSettings",
+    "seedling": "analysis.seedling.settings:SeedlingSettings",
 }
 NONE = "none"  # how an unset optional setting is written (TOML has no null)
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from analysis import evaluation as ev
-from analysis import seedling_analysis as sa
+from analysis.seedling import analyze as sa, pair as sp
 from analysis.logread import LogError, StereoPair
 from analysis.stereo import Rectifier
 from hil_sim import seedlings as sd
@@ -32,7 +32,7 @@ def seedling():
     scene = sd.SeedlingScene.generate(2, n_leaves=4)
     rig, pair = render_pair(scene, seed=2)
     rect = Rectifier.from_calibration(rig.calibration)
-    analyzer = sa.SeedlingAnalyzer(rect)
+    analyzer = sp.SeedlingAnalyzer(rect)
     view = analyzer.process(pair, {})
     (m1, m2), _ = rect.maps
     labels = cv2.remap(pair.truth["left_labels"], m1, m2, cv2.INTER_NEAREST)
@@ -114,7 +114,7 @@ def test_tilted_disc_area_and_flattened_shape():
     scene = Scene([disc_surface("leaf", [0.0, 0.0, sd.RIM_Z + 0.03], normal, r, L.leaf(0), tex.leaf_texture(rng)),
                    *sd._pot_and_belt(rng)])
     rig, pair = render_pair(scene)
-    analyzer = sa.SeedlingAnalyzer(Rectifier.from_calibration(rig.calibration))
+    analyzer = sp.SeedlingAnalyzer(Rectifier.from_calibration(rig.calibration))
     view = analyzer.process(pair, {})
     assert len(view["leaves"]) == 1
     leaf = view["leaves"][0]
@@ -130,7 +130,7 @@ def test_tilted_disc_area_and_flattened_shape():
 def test_lattice_area_of_a_fronto_parallel_plane():
     """Constant disparity: the mesh area is exactly the pixel count times the footprint (Pick's theorem)."""
     rig = sd.seedling_rig(*SIZE)
-    an = sa.SeedlingAnalyzer(Rectifier.from_calibration(rig.calibration))
+    an = sp.SeedlingAnalyzer(Rectifier.from_calibration(rig.calibration))
     yy, xx = np.mgrid[:400, :400]
     mask = ((xx - 200) ** 2 + (yy - 180) ** 2 < 90**2) | ((xx > 250) & (yy > 300))
     disp = np.full(mask.shape, 120.0)
@@ -187,15 +187,15 @@ def test_camera_height_comes_from_the_log_or_is_an_error(tmp_path):
     from protocol.logwrite import LogWriter
 
     calib = sd.seedling_rig(320, 256).calibration
-    assert sa.camera_height(calib) == pytest.approx(sd.CAMERA_Z)
+    assert sp.camera_height(calib) == pytest.approx(sd.CAMERA_Z)
     bare = dataclasses.replace(calib, world_from_left=None, camera_height_m=None)
     given = dataclasses.replace(bare, camera_height_m=0.55)
-    assert sa.SeedlingAnalyzer(Rectifier.from_calibration(given)).cam_z == 0.55
+    assert sp.SeedlingAnalyzer(Rectifier.from_calibration(given)).cam_z == 0.55
     rig, pair = render_pair(sd.SeedlingScene.generate(2, n_leaves=3), size=(640, 512), seed=2)
     heights = []
     for c in (rig.calibration, dataclasses.replace(rig.calibration, world_from_left=None,
                                                    camera_height_m=float(rig.calibration.world_from_left[2, 3]))):
-        an = sa.SeedlingAnalyzer(Rectifier.from_calibration(c))
+        an = sp.SeedlingAnalyzer(Rectifier.from_calibration(c))
         view = an.process(pair, {})
         rows, diag = sa.pair_traits(view, an, "p", sa.leaf_names(view))
         assert diag["reference"] == "pot rim"

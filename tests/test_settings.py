@@ -11,7 +11,7 @@ import pytest
 from analysis import settings as S
 from analysis.canopy_analysis import CanopySettings
 from analysis.turntable.settings import AnalysisSettings
-from analysis.seedling_analysis import SeedlingSettings
+from analysis.seedling.settings import SeedlingSettings
 from tests.test_cli import assert_one_line_error, phenorig
 from tests.test_export_import import SCANS, scan, write_pairs
 

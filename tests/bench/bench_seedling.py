@@ -2,7 +2,7 @@
 
 Accuracy: for each seed a potted seedling (3-6 leaves, shape class and pose drawn
 from the seed) is rendered through paper 003's rig at its resolution (2452 x 2056,
-0.2188 mm/px at the pot rim) and analysed by analysis.seedling_analysis (the same
+0.2188 mm/px at the pot rim) and analysed by analysis.seedling (the same
 SeedlingAnalyzer that `phenorig analyze` runs on a log; rendering directly skips
 only the log's encoding). Errors are against the simulator's exact truth:
 per-plant leaf area and plant height (MAPE over the seeds, paper 003: 3.68 % and
@@ -70,7 +70,7 @@ def _touching(labels: np.ndarray) -> set[int]:
 def seedling_accuracy() -> tuple[list[dict], list]:
     from analysis import evaluation as ev
     from analysis import leaf_shape as ls
-    from analysis import seedling_analysis as sa
+    from analysis.seedling import analyze as sa, pair as sp
     from analysis.logread import StereoPair
     from analysis.results import truth_rows
     from analysis.shape_classifier import ShapeClassifier
@@ -80,7 +80,7 @@ def seedling_accuracy() -> tuple[list[dict], list]:
 
     rig = seedling_rig(*SENSOR_SIZE)
     rect = Rectifier.from_calibration(rig.calibration)
-    analyzer = sa.SeedlingAnalyzer(rect)
+    analyzer = sp.SeedlingAnalyzer(rect)
     classifier = ShapeClassifier.load()
     class_ok: dict[str, list] = {"leaf": [], "plant": [], "free": []}
     plant_err: dict[str, list] = {"leaf_area": [], "plant_height": []}

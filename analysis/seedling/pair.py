@@ -1,93 +1,20 @@
-"""Paper 003's analysis: a potted seedling seen from above, traits per plant and per leaf of each pair.
-
-Per pair (the rectified left view is the reference):
-
-1. rectify, and match (analysis.disparity.compute_disparity: SGBM with the
-   left-right check and hole filling; pairs wider than ``match_width_px`` are
-   matched 2x2-binned), over the depths from the belt/soil up to ``max_top_m``;
-2. plant pixels by colour (analysis.segment.plant_mask), their edge decided at
-   the half-leaf point of excess green (``leaf_mask``);
-3. petioles and the stem off: a morphological opening of ``petiole_opening_m``
-   (paper 003: "morphological opening operation is used to remove the stem");
-   what the opening took goes back unless it is long (``petiole_min_length_m``)
-   and thin (``petiole_max_width_m``): teeth, tips and the foreshortened lobes
-   of steep leaves are blade;
-4. leaf instances: connected blade regions, cut where the smoothed depth has
-   a kink or step (a leaf lying over another), the fragments merged again
-   where their fitted surfaces meet (the same leaf; a fragment with too few
-   trustworthy depths joins its longest-bordering neighbour); regions under
-   ``min_leaf_area_m2`` (the hub where the petioles meet) are not leaves;
-5. per leaf a smooth surface: disparity as a cubic in image coordinates,
-   fitted with trimming to the disparities that passed the left-right check
-   (a plane has disparity linear in the pixel coordinates, so this is exact
-   for planes), every leaf pixel lifted onto it;
-6. leaf area: the Delaunay triangulation of the pixel lattice (each cell in
-   two triangles) lifted to 3D, with the half-pixel outline correction of
-   analysis.traits.LeafSurface (2 x vertices / triangles, exact on a lattice);
-7. reference planes by RANSAC: the soil, and above it the pot rim;
-   plant height (paper 003): from the pot rim to the highest leaf point (the
-   leaf's crest refitted locally);
-8. shape traits (analysis.leaf_shape): each leaf's mask mapped onto its own
-   best-fit plane (inverse mapping through the fitted surface) at the
-   image's resolution there, then the 19 traits of that flat mask;
-9. shape class (analysis.shape_classifier, paper 003's SVM): per leaf from its
-   traits, and the plant's as the class with the most leaf area.
-
-Samples are ``pair_NNNN/plant`` and ``pair_NNNN/leaf_KK``, leaves numbered by
-decreasing area (a simulated log's leaves are matched to the true ones
-afterwards, by analysis.evaluation). The depth searched starts from the
-cameras' height above the belt: the calibration's ``world_from_left`` or
-``camera_height_m`` (then the cameras look straight down), one of which the
-log must have. Leaf area counts what the cameras see: the parts of a leaf
-hidden under another are missed (paper 003 recovers them only for round
-leaves, by ellipse fitting; not done here).
-"""
+"""One pair of a seedling log (paper 003): disparity, leaf instances, their surfaces, areas and heights."""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from protocol.errors import UserError
 
-from . import cloud, evaluation, leaf_shape, segment
-from .logread import LogError, LogReader, StereoPair
-from .pairpool import analysed_pairs
-from .results import Result
-from .stereo import Rectifier
-from .traits import Trait, write_traits_csv
-
-
-@dataclass
-class SeedlingSettings:
-    max_top_m: float = 0.40  # highest anything reaches above the world ground (the belt): nearest depth searched
-    min_ground_m: float = 0.08  # the lowest surface that matters (the soil) is above this: farthest depth searched
-    match_width_px: int = 1300  # wider pairs are matched 2x2-binned
-    petiole_opening_m: float = 0.0045  # opening disc diameter: wider than a petiole, narrower than any blade part
-    petiole_min_length_m: float = 0.008  # opening residue longer than this is petiole or stem where it is
-    petiole_max_width_m: float = 0.003  # no wider than this
-    depth_scale_m: float = 0.0013  # depth is smoothed over, and its second difference taken across, this distance
-    depth_edge_m: float = 0.0006  # a second difference above this marks a leaf's edge over another leaf
-    # (stereo noise: 99 % of a leaf's interior stays below 0.35 mm at 0.42 mm/px; a 3 mm step peaks near 1 mm)
-    merge_m: float = 0.002  # fragments whose surfaces meet within this along their border are one leaf
-    # (leaves overlap at least 3 mm apart in the scene; measured gaps between distinct leaves: 10-40 mm)
-    min_leaf_area_m2: float = 150e-6  # the hub where the petioles meet (~100 mm2) is smaller, a young leaf larger
-    min_fragment_px: int = 150
-    reliable_share: float = 0.6  # a fragment whose surface agrees with fewer of its pixels is not judged on its own
-    plane_threshold_m: float = 0.003  # soil disparities are noisy (dark): 1 mm median, 2.2 mm p90 at 0.42 mm/px
-    soil_margin_m: float = 0.02  # the soil is looked for within this distance of the plant's outline (image)
-    top_radius_m: float = 0.006  # the leaf's crest is refitted over this radius
-    rim_min_m: float = 0.006  # the pot rim is 6..80 mm above the soil
-    rim_max_m: float = 0.08
-    surface_degree: int = 3
-    shape_pixel_m: float | None = None  # raster of the flattened leaf (default: the image's resolution at the leaf)
-    shape_traits: bool = True
-    shape_classes: bool = True  # paper 003's shape class of each leaf from its traits (analysis.shape_classifier)
+from .. import cloud, leaf_shape
+from ..logread import StereoPair
+from ..stereo import Rectifier
+from .masks import leaf_mask, drop_specks, grow, relabel, border_pairs, lattice_triangles
+from .settings import SeedlingSettings
 
 
 def _tick(timings: dict, name: str, t0: float) -> float:
@@ -101,9 +28,9 @@ def _disparity(left: np.ndarray, right: np.ndarray, lo: int, num: int, binning: 
     left-right check (NaN elsewhere). Surfaces are fitted to the checked ones only: a filled value is
     a guess from the neighbours, and on a steep leaf next to the soil it is the soil's."""
     try:
-        from .disparity import DisparitySettings, compute_disparity_details
+        from ..disparity import DisparitySettings, compute_disparity_details
     except ImportError:  # the refined matcher not installed: plain SGBM, its own consistency check
-        from .stereo import SgbmParams, sgbm_disparity
+        from ..stereo import SgbmParams, sgbm_disparity
 
         d = sgbm_disparity(left, right, SgbmParams(min_disparity=lo, num_disparities=num))
         return d, d
@@ -185,7 +112,7 @@ class SeedlingAnalyzer:
         filled, disp = _disparity(left, right, self.lo, self.num, self.binning)
         t = _tick(timings, "disparity", t)
         plant = leaf_mask(left)
-        plant = _drop_specks(plant, 200)
+        plant = drop_specks(plant, 200)
         t = _tick(timings, "segment", t)
         view = {"left": left, "disparity": filled, "checked": disp, "mask": plant}
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -270,13 +197,13 @@ class SeedlingAnalyzer:
         small = sizes < s.min_fragment_px
         small[0] = True
         seeds = np.where(small[frag], 0, frag)
-        frag = _grow(seeds, blade)
+        frag = grow(seeds, blade)
         if self.debug is not None:
             self.debug["fragments"] = frag.copy()
             self.debug["edge"] = edge
         ids = np.unique(frag[frag > 0])
         if len(ids) <= 1:
-            return _relabel(frag)
+            return relabel(frag)
         # merge fragments whose fitted surfaces meet along their common border
         rows, cols = np.nonzero(frag > 0)
         labs = frag[rows, cols]
@@ -289,7 +216,7 @@ class SeedlingAnalyzer:
                 fit = SurfaceFit(cols[sel][ok], rows[sel][ok], d[ok], degree=2)
                 if fit.inliers >= s.reliable_share * sel.sum():
                     fits[i] = fit  # else too few pixels with a depth it agrees with: judged by its neighbours
-        pairs = _border_pairs(frag)
+        pairs = border_pairs(frag)
         longest: dict[int, tuple[int, int]] = {}  # fragment -> (border length, neighbour)
         for (a, b), (pr, _) in pairs.items():
             for x, y in ((a, b), (b, a)):
@@ -318,7 +245,7 @@ class SeedlingAnalyzer:
         roots = np.zeros(int(frag.max()) + 1, np.int32)
         for i in ids:
             roots[i] = find(i)
-        return _relabel(roots[frag])
+        return relabel(roots[frag])
 
     def leaf(self, rows, cols, disp, shape) -> dict | None:
         """Surface, lifted points and area of one leaf (steps 5-6)."""
@@ -333,7 +260,7 @@ class SeedlingAnalyzer:
         P = self.points(cols.astype(float), rows.astype(float), dl)
         grid = -np.ones(shape, np.int64)
         grid[rows, cols] = np.arange(len(rows))
-        tris = _lattice_triangles(grid, rows, cols)
+        tris = lattice_triangles(grid, rows, cols)
         if len(tris) == 0:
             return None
         a, b, c = P[tris[:, 0]], P[tris[:, 1]], P[tris[:, 2]]
@@ -460,210 +387,3 @@ def nadir_pose(height_m: float) -> np.ndarray:
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T[2, 3] = height_m
     return T
-
-
-def leaf_mask(rgb: np.ndarray, window: int = 5, contrast: float = 40.0) -> np.ndarray:
-    """Plant pixels: the colour window of analysis.segment.plant_mask, with its edge decided at half-way.
-
-    A pixel on a leaf's edge mixes leaf and background; the colour window takes
-    it as plant from about a third leaf, which widens every leaf by about half
-    a pixel (+1.5 % area on the simulator's seedlings at 0.42 mm/px). Within two pixels
-    of the window's edge, where the excess green 2G - R - B spans more than
-    ``contrast`` over a ``window`` square, a pixel is plant if its excess green
-    is above the midpoint of that square's extremes: the half-leaf point, as
-    excess green mixes linearly (measured: -0.15 % instead of +1.5 %).
-    """
-    core = segment.plant_mask(rgb)
-    f = rgb.astype(np.float32)
-    exg = 2 * f[..., 1] - f[..., 0] - f[..., 2]
-    k = np.ones((window, window), np.uint8)
-    lmax, lmin = cv2.dilate(exg, k), cv2.erode(exg, k)
-    c8 = core.astype(np.uint8)
-    band = (cv2.dilate(c8, np.ones((5, 5), np.uint8)) > 0) & ~(cv2.erode(c8, np.ones((5, 5), np.uint8)) > 0)
-    decide = band & ((lmax - lmin) > contrast)
-    out = core.copy()
-    out[decide] = exg[decide] >= 0.5 * (lmax[decide] + lmin[decide])
-    return out
-
-
-def _drop_specks(mask: np.ndarray, min_px: int) -> np.ndarray:
-    _, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_px
-    keep[0] = False
-    return keep[lab]
-
-
-def _grow(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Every region pixel takes the label of its nearest seed pixel."""
-    if not (seeds > 0).any():
-        return np.where(region, 1, 0).astype(np.int32)
-    src = (seeds == 0).astype(np.uint8)
-    _, idx = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    # idx numbers the zero pixels of src (the seeds); map those numbers to their seed labels
-    seed_rows, seed_cols = np.nonzero(src == 0)
-    lut = np.zeros(idx.max() + 1, np.int32)
-    lut[idx[seed_rows, seed_cols]] = seeds[seed_rows, seed_cols]
-    return np.where(region, lut[idx], 0).astype(np.int32)
-
-
-def _relabel(lab: np.ndarray) -> np.ndarray:
-    ids = np.unique(lab)
-    ids = ids[ids > 0]
-    lut = np.zeros(int(lab.max()) + 1, np.int32)
-    lut[ids] = np.arange(1, len(ids) + 1)
-    return lut[lab]
-
-
-def _border_pairs(frag: np.ndarray) -> dict:
-    """For each pair of 4-adjacent labels (a < b): the rows and cols of the border pixels of both."""
-    out_r, out_c, keys = [], [], []
-    for dr, dc in ((0, 1), (1, 0)):
-        a = frag[: frag.shape[0] - dr, : frag.shape[1] - dc]
-        b = frag[dr:, dc:]
-        sel = (a > 0) & (b > 0) & (a != b)
-        r, c = np.nonzero(sel)
-        lo, hi = np.minimum(a[sel], b[sel]), np.maximum(a[sel], b[sel])
-        keys.append(lo.astype(np.int64) * 1_000_000 + hi)
-        out_r.append(r)
-        out_c.append(c)
-    keys = np.concatenate(keys)
-    rows, cols = np.concatenate(out_r), np.concatenate(out_c)
-    pairs = {}
-    for k in np.unique(keys):
-        sel = keys == k
-        pairs[(int(k // 1_000_000), int(k % 1_000_000))] = (rows[sel].astype(float), cols[sel].astype(float))
-    return pairs
-
-
-def _lattice_triangles(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Two triangles per lattice cell (the Delaunay triangulation of a square lattice) where the corners are in."""
-    h, w = grid.shape
-    inside = (rows + 1 < h) & (cols + 1 < w)
-    r, c = rows[inside], cols[inside]
-    p00, p01, p10, p11 = grid[r, c], grid[r, c + 1], grid[r + 1, c], grid[r + 1, c + 1]
-    t1 = np.column_stack([p00, p01, p10])
-    t2 = np.column_stack([p11, p10, p01])
-    tris = np.concatenate([t1[(t1 >= 0).all(axis=1)], t2[(t2 >= 0).all(axis=1)]])
-    return tris
-
-
-# ---------------------------------------------------------------- traits of a pair
-
-def pair_traits(view: dict, analyzer: SeedlingAnalyzer, sample: str, leaf_names: list[str],
-                classifier=None) -> tuple[list, dict]:
-    """Trait rows of one pair: the plant and each leaf; with a ``classifier`` (analysis.shape_classifier's
-    ShapeClassifier) each leaf's shape class and the plant's too."""
-    T = Trait
-    out: list = []
-    diag: dict = {}
-    planes = view["planes"]
-    leaves = view["leaves"]
-    area_method = "Delaunay mesh of the leaf pixels lifted onto a cubic disparity surface, outline-corrected"
-    ref = planes["rim"] or planes["soil"]
-    if ref is not None and leaves:
-        n, d, _ = ref
-        top = max(analyzer.leaf_top(lf, view["checked"], n, d, view["px_m"]) for lf in leaves)
-        what = "pot rim" if planes["rim"] else "soil (no pot rim found)"
-        out.append(T(f"{sample}/plant", "plant_height", top, "m",
-                     f"highest leaf point above the {what} plane (RANSAC), along its normal"))
-        diag["reference"] = what
-    out.append(T(f"{sample}/plant", "leaf_area", float(sum(lf["area"] for lf in leaves)), "m2",
-                 "sum over leaves of the " + area_method))
-    out.append(T(f"{sample}/plant", "leaf_count", float(len(leaves)), "1",
-                 "blade regions after the petiole opening, split at depth jumps"))
-    for leaf, name in zip(leaves, leaf_names):
-        out.append(T(f"{sample}/{name}", "leaf_area", leaf["area"], "m2", area_method))
-        if leaf.get("shape"):
-            for k in leaf_shape.FEATURES:
-                out.append(T(f"{sample}/{name}", k, leaf["shape"][k], leaf_shape.unit(k),
-                             "paper 003 trait of the leaf mask mapped onto its best-fit plane"))
-    if classifier is not None:
-        out += classifier.trait_rows(leaves, leaf_names, sample)
-    return out, diag
-
-
-def leaf_names(view: dict) -> list[str]:
-    """Names of the pair's leaves, by decreasing area: leaf_00 the largest."""
-    order = np.argsort([-lf["area"] for lf in view["leaves"]], kind="stable")
-    names = [""] * len(order)
-    for rank, i in enumerate(order):
-        names[i] = f"leaf_{rank:02d}"
-    return names
-
-
-class PairJob:
-    """One worker's seedling analysis of a pair (analysis.pairpool): its trait rows, diagnostics, leaf points,
-    what scoring needs (the plant mask packed, each leaf's pixels) and, for the rrd, the view; only these cross
-    back to analyze_log."""
-
-    def __init__(self, calibration, settings: SeedlingSettings | None, rrd: bool):
-        self.rect = Rectifier.from_calibration(calibration)
-        self.analyzer = SeedlingAnalyzer(self.rect, settings)
-        self.classifier = None
-        if self.analyzer.s.shape_traits and self.analyzer.s.shape_classes:
-            from .shape_classifier import ShapeClassifier
-
-            self.classifier = ShapeClassifier.load()
-        self.rrd = rrd
-
-    def __call__(self, pair, timings: dict) -> dict:
-        view = self.analyzer.process(pair, timings)
-        sample = f"pair_{pair.sequence:04d}"
-        names = leaf_names(view)
-        rows, d = pair_traits(view, self.analyzer, sample, names, self.classifier)
-        order = sorted(range(len(names)), key=names.__getitem__)
-        evidence = {"sample": sample, "sequence": pair.sequence, "mask": evaluation.pack_mask(view["mask"]),
-                    "leaves": [(names[i], view["leaves"][i]["rows"].astype(np.uint16),
-                                view["leaves"][i]["cols"].astype(np.uint16)) for i in order]}
-        pts = [self.analyzer.to_world(lf["points"]) for lf in view["leaves"]]
-        cols = [view["left"][lf["rows"], lf["cols"]] for lf in view["leaves"]]
-        points = np.concatenate(pts) if pts else np.zeros((0, 3))
-        colours = np.concatenate(cols) if cols else np.zeros((0, 3), np.uint8)
-        if self.rrd:
-            view["points"], view["colors"] = points[::4], colours[::4]
-        return {"sample": sample, "rows": rows, "reference": d.get("reference"), "evidence": evidence,
-                "points": points, "colours": colours, "view": view if self.rrd else None}
-
-
-def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
-                settings: SeedlingSettings | None = None, workers: int | None = None) -> Result:
-    """`phenorig analyze` of a seedling log (analysis/pipeline.py dispatches here); the pairs are analysed on
-    ``workers`` processes (default: every core; analysis.pairpool)."""
-    out = Path(out)
-    try:
-        camera_height(info.calibration)
-    except UserError as e:
-        raise LogError(f"{reader.path}: {e}") from None
-    rect = Rectifier.from_calibration(info.calibration)
-    timings: dict = {}
-    rec = None
-    if rrd:
-        from .rrd import AnalysisRecording
-
-        rec = AnalysisRecording(out / "analysis.rrd", rect)
-    measured, evidence, diag = [], [], {"segmentation_accuracy": [], "reference": []}
-    clouds, colours = [], []
-    n = 0
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
-                                    timings):
-        measured += res["rows"]
-        diag["reference"].append(res["reference"])
-        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
-            evidence.append(res["evidence"])
-        if len(res["points"]):
-            clouds.append(res["points"])
-            colours.append(res["colours"])
-        if rec:
-            rec.log_view(n, pair, res["view"])
-        n += 1
-    if n == 0:
-        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
-    write_traits_csv(out / "traits.csv", measured)
-    if clouds:
-        cloud.write_ply(out / "cloud.ply", np.concatenate(clouds), np.concatenate(colours))
-    result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
-    if info.sim_truth is not None:
-        result.truth_rows = evaluation.score_seedling(reader, info, rect, measured, evidence, out, diag)
-    if rec:
-        rec.close()
-    return result
