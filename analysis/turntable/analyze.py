@@ -27,14 +27,11 @@ from .settings import AnalysisSettings
 from .views import ViewProcessor, _tick, dense_or_sparse, merge_views, pair_calibration, register_views
 
 
-def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
-                      settings: AnalysisSettings | None = None) -> Result:
-    """Paper 004's path: every view into the turntable frame by its angle, ICP-refined, merged, filtered, traits."""
+def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: AnalysisSettings | None = None) -> Result:
+    """Paper 004's path: every view into the turntable frame by its angle (or its own pose), ICP-refined, merged,
+    filtered, traits. A log with neither the calibration's world_from_left nor per-view poses is refused before
+    this (analysis.inputs)."""
     settings = settings or AnalysisSettings()
-    if info.calibration.world_from_left is None:  # without it every view would be merged in its camera's frame
-        raise LogError(f"{reader.path}: the calibration has no world_from_left: the turntable analysis needs the left "
-                       f"camera's pose in the turntable frame (add \"world_from_left\", 4x4 metres, to "
-                       f"calibration.json)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rect = Rectifier.from_calibration(info.calibration)
