@@ -87,6 +87,7 @@ class CanopyPairAnalyzer:
         self.footprint = canopy.footprint_mask(calib.left.K, self.size, rect.P1, rect.R1)
         rays_left = canopy.footprint_corner_rays(calib.left.K, self.size)
         self.corner_rays = rays_left @ np.asarray(rect.R1).T  # rectified frame
+        self.ground_from_calibration = calibration_ground(rect)
         self.svm = svm or segment.SvmSegmenter.load()
         self.three = three
         if self.three is None and self.s.three_class:
@@ -143,11 +144,15 @@ class CanopyPairAnalyzer:
         if len(soil_pts) >= self.s.min_soil_points:
             normal, d = canopy.lowest_ground_plane(soil_pts)
             ground = "RANSAC plane of the soil pixels"
-        else:  # a closed canopy: the deepest points are the nearest thing to the soil there is
-            deep = P[valid]
-            deep = deep[deep[:, 2] >= np.percentile(deep[:, 2], 97)]
-            normal, d = canopy.lowest_ground_plane(deep)
-            ground = "RANSAC plane of the deepest 3 % of points (too little soil seen)"
+        elif self.ground_from_calibration is not None:  # a closed canopy: the ground where the rig says it is
+            normal, d = self.ground_from_calibration
+            ground = "the calibration's camera pose or height (too little soil seen)"
+        else:
+            reason = (f"too little soil seen to fit the ground ({len(soil_pts)} points, {self.s.min_soil_points} "
+                      "needed) and the calibration has neither world_from_left nor camera_height_m to place it "
+                      "(give one in calibration.json)")
+            return {"traits": {}, "diagnostics": {**diag, "skipped": reason}, "left": left, "disparity": disp,
+                    "mask": plant, "spike": None, "classes": None}
         diag["ground"] = ground
         diag["camera_height_m"] = d
         H = canopy.heights(P, normal, d)
@@ -243,6 +248,19 @@ class CanopyPairAnalyzer:
         return segment.remap_mask(segment.median_mask(classified, median_ksize), self.rect.maps[0])
 
 
+def calibration_ground(rect: Rectifier) -> tuple[np.ndarray, float] | None:
+    """(normal, d) of the ground in the rectified frame (``canopy.heights`` convention) from the calibration: the
+    world's z = 0 under its world_from_left, else a plane camera_height_m below cameras looking straight down;
+    None without either."""
+    calib = rect.calib
+    if calib.world_from_left is not None:
+        wfr = rect.world_from_rectified()
+        return np.asarray(wfr[2, :3], float), float(wfr[2, 3])
+    if calib.camera_height_m is not None:
+        return np.array([0.0, 0.0, -1.0]), float(calib.camera_height_m)
+    return None
+
+
 def _mesh_with_pixels(P, valid, step, giant, f):
     """grid_mesh plus each vertex's (row, col) pixel."""
     verts, faces = canopy.grid_mesh(P, valid, step, giant, f)
@@ -317,7 +335,7 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
     if n == 0:
         raise LogError(f"{reader.path}: the log has no complete stereo pairs")
     if len(skipped) == n:
-        raise LogError(f"{reader.path}: none of its {n} pairs could be matched: {skipped[0][1]}")
+        raise LogError(f"{reader.path}: none of its {n} pairs could be measured: {skipped[0][1]}")
     if skipped:
         names = ", ".join(name for name, _ in skipped[:5]) + (", ..." if len(skipped) > 5 else "")
         print(f"phenorig analyze: warning: {len(skipped)} of {n} pairs skipped ({names}): {skipped[0][1]}",

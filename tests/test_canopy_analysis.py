@@ -153,10 +153,41 @@ def test_pairs_that_do_not_match_are_skipped_and_a_log_of_noise_is_refused(pair,
         return str(tmp_path / f"{name}.mcap")
 
     proc = phenorig("analyze", log_of([noise], "noise"), "--out", str(tmp_path / "a"), "--no-rrd")
-    assert_one_line_error(proc, "noise.mcap", "none of its 1 pairs could be matched", "left-right check")
+    assert_one_line_error(proc, "noise.mcap", "none of its 1 pairs could be measured", "left-right check")
     out = pair["out"]
     proc = phenorig("analyze", log_of([noise, (out.left.image, out.right.image)], "mixed"), "--out",
                     str(tmp_path / "b"), "--no-rrd")
     assert proc.returncode == 0, proc.stderr
     assert "1 of 2 pairs skipped (pair_0000)" in proc.stderr
     assert {r["sample"] for r in csv.DictReader(open(tmp_path / "b" / "traits.csv"))} == {"pair_0001"}
+
+
+def test_a_closed_canopy_takes_the_ground_from_the_calibration_or_names_what_is_missing(pair):
+    """Too little soil to fit the ground: the calibration's pose (or height) places it; without either the pair
+    is skipped with a reason naming both, never measured from a guessed plane."""
+    import dataclasses
+
+    from analysis import canopy
+    from analysis.canopy_analysis import CanopySettings, calibration_ground
+
+    closed = CanopySettings(min_soil_points=10**9)
+    calib = pair["rect"].calib
+    assert calib.world_from_left is not None
+    normal, d = calibration_ground(pair["rect"])
+    ground_in_world = np.array([0.3, -0.2, 0.0, 1.0])  # a point on the ground (world z = 0)
+    in_rect = np.linalg.inv(pair["rect"].world_from_rectified()) @ ground_in_world
+    assert canopy.heights(in_rect[:3], normal, d) == pytest.approx(0.0, abs=1e-9)
+    posed = CanopyPairAnalyzer(pair["rect"], closed).analyze(pair["out"].left.image, pair["out"].right.image)
+    assert posed["diagnostics"]["ground"].startswith("the calibration's camera pose")
+    assert posed["traits"]["canopy_height_p95"][0] == pytest.approx(pair["truth"]["canopy_height_p95"], abs=0.02)
+
+    bare = Rectifier.from_calibration(dataclasses.replace(calib, world_from_left=None, camera_height_m=None))
+    skipped = CanopyPairAnalyzer(bare, closed).analyze(pair["out"].left.image, pair["out"].right.image)
+    assert not skipped["traits"]
+    reason = skipped["diagnostics"]["skipped"]
+    assert "world_from_left" in reason and "camera_height_m" in reason and "\n" not in reason
+
+    height = Rectifier.from_calibration(dataclasses.replace(calib, world_from_left=None,
+                                                            camera_height_m=float(calib.world_from_left[2, 3])))
+    by_height = CanopyPairAnalyzer(height, closed).analyze(pair["out"].left.image, pair["out"].right.image)
+    assert by_height["traits"]["canopy_height_p95"][0] == pytest.approx(pair["truth"]["canopy_height_p95"], abs=0.03)
