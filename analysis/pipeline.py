@@ -22,7 +22,7 @@ from .results import Result
 # What a log shows -> the module whose analyze_log(reader, info, out, rrd) -> Result handles it.
 KINDS = {
     "turntable": "analysis.turntable.analyze:analyze_log",  # paper 004: one plant, views merged by turntable angle
-    "canopy": "analysis.canopy_analysis:analyze_log",  # paper 000: nadir pairs over a plot, traits per pair
+    "canopy": "analysis.canopy.analyze:analyze_log",  # paper 000: nadir pairs over a plot, traits per pair
     "row": "analysis.row.analyze:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling.analyze:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
 }

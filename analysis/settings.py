@@ -25,7 +25,7 @@ from protocol.errors import UserError
 # kind -> "module:class" of its settings dataclass
 KINDS = {
     "turntable": "analysis.turntable.settings:AnalysisSettings",
-    "canopy": "analysis.canopy_analysis:CanopySettings",
+    "canopy": "analysis.canopy.settings:CanopySettings",
     "row": "analysis.row.settings:RowSettings",
     "seedling": "analysis.seedling.settings:SeedlingSettings",
 }

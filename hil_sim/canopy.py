@@ -28,7 +28,7 @@ Truth footprint (the sample every per-pair trait is about): the pyramid from
 the left camera centre through the rectangle of the left image plane inset by
 FOOTPRINT_MARGIN of its width and height on each side, under the pinhole model
 of the left camera's K (distortion ignored; the inset keeps it inside the
-rectified view). analysis/canopy.py uses the same definition from the
+rectified view). analysis/canopy/geometry.py uses the same definition from the
 calibration alone. In it:
 
 - ``leaf_area``: one-sided area of every leaf triangle, clipped exactly to the
@@ -110,7 +110,7 @@ def nadir_rig(width: int = 1280, height: int = 1024, camera_height_m: float = 1.
 def footprint_corner_rays(K: np.ndarray, image_size, margin: float = FOOTPRINT_MARGIN) -> np.ndarray:
     """(4, 3) rays (camera frame, z = 1) through the footprint rectangle's corners, in order around it.
 
-    Same formula as analysis.canopy.footprint_corner_rays (the sim may not import analysis)."""
+    Same formula as analysis.canopy.geometry.footprint_corner_rays (the sim may not import analysis)."""
     w, h = image_size
     u0, u1 = margin * w - 0.5, (1 - margin) * w - 0.5
     v0, v1 = margin * h - 0.5, (1 - margin) * h - 0.5

@@ -1,10 +1,10 @@
-"""The per-pair canopy analysis (analysis/canopy_analysis.py) on simulator output against its truth."""
+"""The per-pair canopy analysis (analysis/canopy/) on simulator output against its truth."""
 
 import cv2
 import numpy as np
 import pytest
 
-from analysis.canopy_analysis import CanopyPairAnalyzer, segmentation_accuracy
+from analysis.canopy.pair import CanopyPairAnalyzer, segmentation_accuracy
 from analysis.stereo import Rectifier
 from hil_sim import canopy as C
 from hil_sim.render import AMBIENT_DN_PER_S, StereoRenderer
@@ -167,8 +167,9 @@ def test_a_closed_canopy_takes_the_ground_from_the_calibration_or_names_what_is_
     is skipped with a reason naming both, never measured from a guessed plane."""
     import dataclasses
 
-    from analysis import canopy
-    from analysis.canopy_analysis import CanopySettings, calibration_ground
+    from analysis.canopy import geometry as canopy
+    from analysis.canopy.pair import calibration_ground
+    from analysis.canopy.settings import CanopySettings
 
     closed = CanopySettings(min_soil_points=10**9)
     calib = pair["rect"].calib

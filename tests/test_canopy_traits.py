@@ -1,11 +1,11 @@
-"""Canopy trait functions (analysis/canopy.py) on geometric objects with exact answers."""
+"""Canopy trait functions (analysis/canopy/geometry.py) on geometric objects with exact answers."""
 
 import math
 
 import numpy as np
 import pytest
 
-from analysis import canopy
+from analysis.canopy import geometry as canopy
 
 F = 800.0
 W, H = 320, 256

@@ -9,7 +9,7 @@ import tomllib
 import pytest
 
 from analysis import settings as S
-from analysis.canopy_analysis import CanopySettings
+from analysis.canopy.settings import CanopySettings
 from analysis.turntable.settings import AnalysisSettings
 from analysis.seedling.settings import SeedlingSettings
 from tests.test_cli import assert_one_line_error, phenorig

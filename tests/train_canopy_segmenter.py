@@ -71,7 +71,7 @@ class _HeightTap:
 
 
 def main() -> int:
-    from analysis.canopy_analysis import CanopyPairAnalyzer
+    from analysis.canopy.pair import CanopyPairAnalyzer
 
     rng = np.random.default_rng(0)
     pairs = list(training_pairs())

@@ -67,7 +67,7 @@ def mesh_area_and_tilt(disp: np.ndarray, mask: np.ndarray, rect) -> tuple[float,
     """Area (m2) and mean triangle tilt (deg) of the grid mesh of the masked pixels."""
     import cv2
 
-    from analysis.canopy import grid_mesh, triangle_areas_tilts
+    from analysis.canopy.geometry import grid_mesh, triangle_areas_tilts
 
     d = np.where(np.isfinite(disp) & (disp > 0), disp, 0).astype(np.float32)
     points = cv2.reprojectImageTo3D(d, rect.Q)

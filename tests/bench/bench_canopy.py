@@ -78,7 +78,7 @@ def run() -> list[dict]:
     import cv2
 
     from analysis import segment
-    from analysis.canopy_analysis import CanopyPairAnalyzer, segmentation_accuracy
+    from analysis.canopy.pair import CanopyPairAnalyzer, segmentation_accuracy
     from analysis.stereo import Rectifier
     from hil_sim import canopy as C
 

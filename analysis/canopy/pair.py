@@ -1,79 +1,26 @@
-"""`phenorig analyze` for nadir canopy logs (paper 000): traits per stereo pair, samples pair_0000, ...
-
-Per pair, with nothing but the calibration known: rectify; find the disparity
-range (a quarter-size SGBM pass over 0.3 .. 4 m, then the range its
-disparities span, paper 000's "automatically adjusted" range); disparity at
-full size; soil / plant segmentation (SVM, analysis/segment.py); reprojection;
-ground plane by RANSAC on the soil points (normal within 20 deg of the optical
-axis, 3 cm inliers, 1 cm voxels); heights above it; soil / leaf / spike
-classes (ECOC, with the height feature); then the traits of analysis/canopy.py
-over the footprint: height percentiles over the plant pixels, plant height
-(highest point after outlier removal and clustering), spike-top height, a
-2.5D mesh of the leaf pixels (5x5 median filtered depth) for leaf area, LAI and
-the Delaunay mean tilt angle, and paper 000's local plane fits on square leaf
-ROIs (without its Canny edge rule by default: CanopySettings.canny) for the
-second mean tilt angle and the leaf angle distribution; LAI by
-the gap fraction (counted on the SVM mask without its median filter, which
-closes narrow soil gaps) and the leaf area of all leaves, hidden ones
-included, from the gap-fraction profile over the first-hit heights
-(canopy.leaf_area_from_gap_profile). The 3-class output separates leaf from
-spike inside the SVM mask with a 3x3 median (the 5x5 one costs ~0.8 % of the
-pixels in the soil gaps it fills).
-"""
+"""One nadir pair of a canopy log (paper 000): disparity, segmentation, the ground, heights, surfaces, tilts."""
 
 from __future__ import annotations
 
-import sys
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from protocol import labels as L
 
-from . import canopy, cloud, evaluation, segment, traits
-from .disparity import (
+from .. import cloud, segment
+from . import geometry as canopy
+from ..disparity import (
     LOW_MATCH_FRACTION,
     DisparitySettings,
     compute_disparity_details,
     scene_range,
 )
-from .logread import LogError
-from .pairpool import analysed_pairs
-from .results import Result
-from .stereo import Rectifier, SgbmParams, sgbm_disparity
+from ..stereo import Rectifier, SgbmParams, sgbm_disparity
 
 
-@dataclass
-class CanopySettings:
-    depth_min_m: float = 0.3  # what the disparity search covers before the range is found
-    depth_max_m: float = 4.0
-    range_percentiles: tuple = (0.5, 99.5)  # the disparity search inside that: scene_range's, checked on the
-    range_margin_px: int = 8  # tuning plots against their exact disparity (leaf tips included)
-    disparity: str = "refined"  # "refined" (analysis.disparity.compute_disparity) or "sgbm" (paper 000's SGBM)
-    block_size: int = 5
-    uniqueness: int = 5  # paper 000
-    median_ksize: int = 5  # paper 000's median filter on the depth map
-    gap_median_ksize: int = 1  # median filter of the soil / plant mask the gap fraction counts (1: none)
-    three_class_median_ksize: int = 3  # median filter of the soil / plant mask under the 3-class output
-    mesh_step: int = 2  # px between mesh vertices
-    giant_factor: float = 6.0
-    roi_sizes_1280: tuple = (30, 20, 10)  # paper 000's ROI sizes, here for 1280 px wide images (scaled with the width)
-    min_rois: int = 40
-    min_soil_points: int = 500
-    plausible_below_camera_m: float = 0.3  # plant heights must end this far below the camera
-    three_class: bool = True
-    three_class_stride: int = 2
-    min_spike_pixels_1280: int = 60
-    # Canny thresholds on the 5x5-Gaussian-blurred grey image for the local fits' edge rule; None (default):
-    # no edge rule. The edges are mostly shadow and texture edges inside leaves, and dropping the ROIs they
-    # touch leaves a sample of the visible leaves that is off by +-10 % in G (flatter in overcast light);
-    # the RMS and depth-step rules already drop ROIs across two leaves. Chosen on seeds 100..104.
-    canny: tuple | None = None
-    roi_depth: str = "filled"  # local fits on the "filled" map or only on left-right "checked" pixels
-    roi_overlap: bool = True  # ROIs every half size (4x as many on narrow leaves); False: paper 000's tiling
+from .settings import CanopySettings
 
 
 class CanopyPairAnalyzer:
@@ -279,71 +226,3 @@ def segmentation_accuracy(mask: np.ndarray, labels_raw: np.ndarray, rect: Rectif
     """Rectified mask against the simulator's labels warped into the rectified frame, every pixel counted
     (scoring only: the benchmarks' and analysis.evaluation's measure)."""
     return segment.accuracy(mask, L.is_plant(rect.rectify_left_labels(labels_raw)))
-
-
-class PairJob:
-    """One worker's canopy analysis of a pair (analysis.pairpool): the traits, the diagnostics, the plant mask
-    (packed, for scoring) and, for the rrd, the view's images and a quarter of its points; only what
-    analyze_log keeps crosses back."""
-
-    def __init__(self, calibration, settings: CanopySettings | None, rrd: bool):
-        self.rect = Rectifier.from_calibration(calibration)
-        self.analyzer = CanopyPairAnalyzer(self.rect, settings)
-        self.rrd = rrd
-
-    def __call__(self, pair, timings: dict) -> dict:
-        res = self.analyzer.analyze(pair.left, pair.right, timings)
-        diag = dict(res["diagnostics"])
-        mask = evaluation.pack_mask(res["mask"]) if "skipped" not in diag and res.get("mask") is not None else None
-        view = None
-        if self.rrd:
-            P = self.analyzer.points_map(res["disparity"])[::4, ::4]
-            ok = np.isfinite(P[..., 2])
-            view = {"left": res["left"], "disparity": res["disparity"], "mask": res["mask"], "points": P[ok],
-                    "colors": res["left"][::4, ::4][ok]}
-        return {"traits": res["traits"], "diagnostics": diag, "view": view, "mask": mask}
-
-
-def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySettings | None = None,
-                workers: int | None = None) -> Result:
-    """Traits per pair of a canopy log into out/traits.csv (and truth.csv for simulated logs); the pairs are
-    analysed on ``workers`` processes (default: every core; analysis.pairpool)."""
-    rect = Rectifier.from_calibration(info.calibration)
-    timings: dict = {}
-    measured, diags = [], []
-    rec = None
-    if rrd:
-        from .rrd import AnalysisRecording
-
-        rec = AnalysisRecording(Path(out) / "analysis.rrd", rect)
-    n, skipped, evidence = 0, [], []
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
-                                    timings):
-        sample = f"pair_{n:04d}"
-        for name, (value, unit, method) in res["traits"].items():
-            if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
-                measured.append(traits.Trait(sample, name, float(value), unit, method))
-        diag = dict(res["diagnostics"], sample=sample, sequence=pair.sequence)
-        if "skipped" in diag:
-            skipped.append((sample, diag["skipped"]))
-        diags.append(diag)
-        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
-            evidence.append({"sample": sample, "sequence": pair.sequence, "mask": res["mask"]})
-        if rec:
-            rec.log_view(n, pair, res["view"])
-        n += 1
-    if n == 0:
-        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
-    if len(skipped) == n:
-        raise LogError(f"{reader.path}: none of its {n} pairs could be measured: {skipped[0][1]}")
-    if skipped:
-        names = ", ".join(name for name, _ in skipped[:5]) + (", ..." if len(skipped) > 5 else "")
-        print(f"phenorig analyze: warning: {len(skipped)} of {n} pairs skipped ({names}): {skipped[0][1]}",
-              file=sys.stderr)
-    traits.write_traits_csv(Path(out) / "traits.csv", measured)
-    result = Result(measured, timings=timings, pairs=n, diagnostics={"pairs": diags})
-    if info.sim_truth is not None:
-        result.truth_rows = evaluation.score_canopy(reader, info, rect, measured, evidence, Path(out), diags)
-    if rec:
-        rec.close()
-    return result

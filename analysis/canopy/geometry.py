@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from . import cloud
+from .. import cloud
 
 FOOTPRINT_MARGIN = 0.05  # same value as hil_sim.canopy.FOOTPRINT_MARGIN
 LAD_BIN_DEG = 5
