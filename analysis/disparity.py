@@ -32,10 +32,10 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
 4. a check against the right view matched on its own, by the same matcher on
    the mirrored, swapped pair: d_L(x) kept only if |d_L(x) - d_R(x - d_L(x))|
    <= 1 px. By default only in the left border band, where SGBM's own check has
-   no right pixel to look at (a crop about a fifth of a pass wide at 1280 px:
-   1.37x the bare call in all); with ``lr_check="full"`` everywhere, a whole
-   second pass (2.19x): more accurate (Middlebury cones 3.07 against 3.34 %,
-   teddy 4.58 against 5.44 %), and what the canopy and seedling analyses use;
+   no right pixel to look at (a crop about a fifth of a pass wide at 1280 px);
+   with ``lr_check="full"`` everywhere, a whole second pass: slower but more
+   accurate (docs/benchmarks.md, bench_stereo), and what the canopy and seedling
+   analyses use;
 5. speckle filter (cv2.filterSpeckles: blobs under 20 px, 2 px range);
 6. hole filling: each hole takes the disparity of the nearest valid pixel in
    one of 4 directions, the one most like it in colour (plus distance); holes
