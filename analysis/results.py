@@ -7,6 +7,7 @@ simulator's truth have: ``sample, trait, measured, truth, abs_error, rel_error``
 from __future__ import annotations
 
 import csv
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,3 +42,10 @@ def write_truth_csv(path: Path, rows: list[dict]) -> None:
         for r in rows:
             w.writerow([r["sample"], r["trait"], f"{r['measured']:.6g}", f"{r['truth']:.6g}", f"{r['abs_error']:.6g}",
                         f"{r['rel_error']:.6g}"])
+
+
+def tick(timings: dict, name: str, t0: float) -> float:
+    """Append the seconds since ``t0`` to ``timings[name]`` (a step's time per pair, ``Result.timings``); now."""
+    t1 = time.perf_counter()
+    timings.setdefault(name, []).append(t1 - t0)
+    return t1

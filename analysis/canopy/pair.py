@@ -17,6 +17,7 @@ from ..disparity import (
     compute_disparity_details,
     scene_range,
 )
+from ..results import tick
 from ..stereo import Rectifier, SgbmParams, sgbm_disparity
 
 
@@ -72,9 +73,9 @@ class CanopyPairAnalyzer:
         timings = {} if timings is None else timings
         t = time.perf_counter()
         left, right = self.rect.rectify(left_raw, right_raw)
-        t = _tick(timings, "rectify", t)
+        t = tick(timings, "rectify", t)
         disp, checked = self.disparity(left, right) if disparity is None else disparity
-        t = _tick(timings, "disparity", t)
+        t = tick(timings, "disparity", t)
         matched = float(np.isfinite(checked).mean())
         if matched < LOW_MATCH_FRACTION:  # not a pair this calibration can match: its traits would be noise
             reason = (f"only {100 * matched:.1f} % of pixels passed the left-right check ({100 * LOW_MATCH_FRACTION:.0f} "
@@ -83,7 +84,7 @@ class CanopyPairAnalyzer:
                     "disparity": disp, "mask": np.zeros(left.shape[:2], bool), "spike": None, "classes": None}
         classified = self.svm.plant_mask(left_raw, median_ksize=1)  # the camera's own pixels, before resampling
         plant = self._plant_mask(classified, None, self.svm.median_ksize)
-        t = _tick(timings, "segment", t)
+        t = tick(timings, "segment", t)
         P = self.points_map(checked)
         valid = np.isfinite(P[..., 2])
         soil_pts = P[~plant & valid]
@@ -104,7 +105,7 @@ class CanopyPairAnalyzer:
         diag["camera_height_m"] = d
         H = canopy.heights(P, normal, d)
         plausible = valid & (H >= -0.03) & (H <= d - self.s.plausible_below_camera_m)
-        t = _tick(timings, "ground", t)
+        t = tick(timings, "ground", t)
         spike = np.zeros_like(plant)
         classes = None
         if self.three is not None:
@@ -115,7 +116,7 @@ class CanopyPairAnalyzer:
         leaf = plant & ~spike
         diag["plant_share"], diag["spike_share"] = float(plant.mean()), float(spike.mean())
         diag["plausible_height_share"] = float((plausible & plant).sum() / max(plant.sum(), 1))
-        t = _tick(timings, "segment_3class", t)
+        t = tick(timings, "segment_3class", t)
         fp = self.footprint
         out = {}
         seg = "SVM (RGB+HSV) soil/plant, 5x5 median"
@@ -148,7 +149,7 @@ class CanopyPairAnalyzer:
         out["leaf_area_delaunay"] = (float(area.sum()), "m2", mesh)
         out["lai_delaunay"] = (lai_delaunay, "m2/m2", "Delaunay leaf area / footprint ground area (paper 000); " + mesh)
         out["mean_tilt_angle_delaunay"] = (canopy.weighted_mean(tilt, area), "deg", "area-weighted triangle tilts; " + mesh)
-        t = _tick(timings, "mesh", t)
+        t = tick(timings, "mesh", t)
         gray = cv2.GaussianBlur(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), (5, 5), 0)
         scale = self.size[0] / 1280
         sizes = tuple(sorted({max(4, int(round(r * scale))) for r in self.s.roi_sizes_1280}, reverse=True))
@@ -183,7 +184,7 @@ class CanopyPairAnalyzer:
         out["leaf_area"] = (area_gap, "m2", ("gap-fraction profile over the first-hit heights (MacArthur-Horn, "
                                              f"G = {g:.3f}): each layer's LAI x the footprint's cross-section there"))
         diag["gap_fraction"], diag["g_function"] = gap, g
-        _tick(timings, "local_fit", t)
+        tick(timings, "local_fit", t)
         return {"traits": out, "diagnostics": diag, "left": left, "disparity": disp, "mask": plant, "spike": spike,
                 "classes": classes}
 
@@ -215,11 +216,6 @@ def _mesh_with_pixels(P, valid, step, giant, f):
     rr, cc = np.nonzero(sub)
     return verts, faces, np.stack([rr * step, cc * step], axis=1)
 
-
-def _tick(timings: dict, name: str, t0: float) -> float:
-    t1 = time.perf_counter()
-    timings.setdefault(name, []).append(t1 - t0)
-    return t1
 
 
 def segmentation_accuracy(mask: np.ndarray, labels_raw: np.ndarray, rect: Rectifier) -> float:

@@ -85,7 +85,7 @@ from protocol import topics
 from .. import cloud
 from ..logread import LogError, LogReader
 from ..pairpool import analysed_pairs
-from ..results import Result, truth_rows, write_truth_csv
+from ..results import Result, tick, truth_rows, write_truth_csv
 from ..stereo import Rectifier
 from ..traits import write_traits_csv
 from . import keypoints as row_keypoints, truth as row_truth
@@ -93,7 +93,6 @@ from .keypoints import AnnotationKeypoints, KeypointSource
 from .pair import PairResult, RowPairProcessor
 from .selection import select_pass
 from .settings import RowSettings
-from .voxels import tick
 
 
 def read_pass_records(path: Path) -> tuple[dict[int, dict], dict[int, dict]]:
@@ -131,7 +130,8 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     timings: dict = {}
     results, offsets = [], []
     rec = _Recording(out / "analysis.rrd") if rrd else None
-    job = (info.calibration, settings, keypoints, reader.records(topics.SIM_PAIR_TRUTH) if oracle else {})
+    pair_truths = reader.records(topics.SIM_PAIR_TRUTH) if oracle else {}  # the oracle's input, read once
+    job = (info.calibration, settings, keypoints, pair_truths)
     for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(truth=oracle), workers, timings):
         results.append(r)
         offsets.append(float(pair.record.get("distance_m", 0.0)))
@@ -156,7 +156,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
             "keypoints": row_keypoints.ANNOTATIONS if oracle else row_keypoints.DETECTOR}
     result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
     result.pair_results = results
-    pair_truths = reader.records(topics.SIM_PAIR_TRUTH)
+    pair_truths = pair_truths if oracle else reader.records(topics.SIM_PAIR_TRUTH)
     if pair_truths:  # evaluation: the measured samples joined with the simulator's truth at their pairs
         truth, at_chosen = row_truth.truth_of(results, sources, pair_truths, rect)
         diag["plant_height_truth_at_chosen_pair"] = at_chosen

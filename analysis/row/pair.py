@@ -16,12 +16,13 @@ from scipy.spatial import cKDTree
 
 from .. import cloud, segment
 from ..logread import StereoPair
+from ..results import tick
 from ..stereo import Rectifier, SgbmParams, sgbm_disparity
 from . import geometry
 from .keypoints import KeypointSource, PairContext, Triplet
 from .settings import RowSettings
 from .voxels import (claim_tops, height_cut_at_sides, regrow, rejected_pieces, segment_points, stem_foot,
-                     stem_point_at, tick, voxel_normals, voxelize)
+                     stem_point_at, voxel_normals, voxelize)
 
 
 @dataclass

@@ -3,7 +3,6 @@ voxels and their normals, and the stem's geometry above the ground."""
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -212,7 +211,3 @@ def segment_points(P: np.ndarray, a, b, t0: float, t1: float, band: int):
     return pts[good], tt[first][good], uv[good]
 
 
-def tick(timings: dict, name: str, t0: float) -> float:
-    t1 = time.perf_counter()
-    timings.setdefault(name, []).append(t1 - t0)
-    return t1

@@ -12,15 +12,11 @@ from protocol.errors import UserError
 
 from .. import cloud, leaf_shape
 from ..logread import StereoPair
+from ..results import tick
 from ..stereo import Rectifier
 from .masks import leaf_mask, drop_specks, grow, relabel, border_pairs, lattice_triangles
 from .settings import SeedlingSettings
 
-
-def _tick(timings: dict, name: str, t0: float) -> float:
-    t1 = time.perf_counter()
-    timings.setdefault(name, []).append(t1 - t0)
-    return t1
 
 
 def _disparity(left: np.ndarray, right: np.ndarray, lo: int, num: int, binning: int) -> tuple[np.ndarray, np.ndarray]:
@@ -108,24 +104,24 @@ class SeedlingAnalyzer:
         s = self.s
         t = time.perf_counter()
         left, right = self.rect.rectify(pair.left, pair.right)
-        t = _tick(timings, "rectify", t)
+        t = tick(timings, "rectify", t)
         filled, disp = _disparity(left, right, self.lo, self.num, self.binning)
-        t = _tick(timings, "disparity", t)
+        t = tick(timings, "disparity", t)
         plant = leaf_mask(left)
         plant = drop_specks(plant, 200)
-        t = _tick(timings, "segment", t)
+        t = tick(timings, "segment", t)
         view = {"left": left, "disparity": filled, "checked": disp, "mask": plant}
         with np.errstate(divide="ignore", invalid="ignore"):
             zs = self.fb / disp[plant & np.isfinite(disp) & (disp > 0)]
         px_m = float(np.median(zs)) / self.f if len(zs) else 0.0
         planes = self.reference_planes(disp, plant, px_m)
-        t = _tick(timings, "planes", t)
+        t = tick(timings, "planes", t)
         if not plant.any() or px_m <= 0:
             view.update(leaves=[], instances=np.zeros(plant.shape, np.int32), planes=planes, px_m=float("nan"))
             return view
         blade = self.blade_mask(plant, px_m)
         inst = self.instances(blade, disp, px_m)
-        t = _tick(timings, "instances", t)
+        t = tick(timings, "instances", t)
         leaves = []
         for k in range(1, int(inst.max()) + 1):
             rows, cols = np.nonzero(inst == k)
@@ -135,14 +131,14 @@ class SeedlingAnalyzer:
             if leaf is not None and leaf["area"] >= s.min_leaf_area_m2:
                 leaf["instance"] = k
                 leaves.append(leaf)
-        t = _tick(timings, "surfaces", t)
+        t = tick(timings, "surfaces", t)
         if s.shape_traits:
             for leaf in leaves:
                 try:
                     leaf["shape"] = self.flat_shape(leaf, inst == leaf["instance"], px_m)
                 except (ValueError, np.linalg.LinAlgError):
                     leaf["shape"] = None
-            _tick(timings, "shape", t)
+            tick(timings, "shape", t)
         view.update(leaves=leaves, instances=inst, planes=planes, px_m=px_m, blade=blade)
         return view
 

@@ -20,11 +20,11 @@ from pathlib import Path
 
 from .. import cloud, evaluation, traits
 from ..logread import LogError, LogReader
-from ..results import Result
+from ..results import Result, tick
 from ..stereo import Rectifier
 from .plant import compute_traits
 from .settings import AnalysisSettings
-from .views import ViewProcessor, _tick, dense_or_sparse, merge_views, pair_calibration, register_views
+from .views import ViewProcessor, dense_or_sparse, merge_views, pair_calibration, register_views
 
 
 def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: AnalysisSettings | None = None) -> Result:
@@ -65,14 +65,14 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
         corrections = register_views([v["points"] for v in views], settings, diag)
         for v, T in zip(views, corrections):
             v["points"] = cloud.transform(v["points"], T)
-        t = _tick(timings, "register", t)
+        t = tick(timings, "register", t)
     pts, cols, provenance = merge_views(views, settings)
-    t = _tick(timings, "merge_filter", t)
+    t = tick(timings, "merge_filter", t)
     if len(pts) < settings.min_leaf_points:
         raise LogError(f"{reader.path}: no plant found in its {n} stereo pairs ({len(pts)} plant points after filtering)")
     details: dict = {"views": views, "provenance": provenance}
     measured = compute_traits(pts, settings, diag, details)
-    _tick(timings, "traits", t)
+    tick(timings, "traits", t)
     traits.write_traits_csv(out / "traits.csv", measured)
     cloud.write_ply(out / "cloud.ply", pts, cols)
     result = Result(measured, timings=timings, pairs=n, diagnostics=diag)

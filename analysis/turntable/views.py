@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 
 from .. import cloud, segment
 from ..logread import StereoPair
+from ..results import tick
 from ..stereo import Rectifier, SgbmParams, sgbm_disparity
 from .settings import AnalysisSettings
 
@@ -59,11 +60,11 @@ class ViewProcessor:
             self.first_view_from_rect = to_plant
         t = time.perf_counter()
         left, right = self.rect.rectify(pair.left, pair.right)
-        t = _tick(timings, "rectify", t)
+        t = tick(timings, "rectify", t)
         disp = sgbm_disparity(left, right, sgbm)
-        t = _tick(timings, "disparity", t)
+        t = tick(timings, "disparity", t)
         mask = segment.plant_mask(left)
-        t = _tick(timings, "segment", t)
+        t = tick(timings, "segment", t)
         pts, (rows, cols) = cloud.reproject(disp, self.rect.Q, mask)
         keep = cloud.depth_range_filter(pts, *depth_range)
         pts, rows, cols = pts[keep], rows[keep], cols[keep]
@@ -71,17 +72,12 @@ class ViewProcessor:
         colors = left[rows, cols]
         voxel = cloud.voxel_index(pts_plant, self.settings.view_voxel_m) if len(pts_plant) else np.zeros(0, np.int64)
         view_pts, colors = cloud.voxel_downsample(pts_plant, self.settings.view_voxel_m, colors, inverse=voxel)
-        _tick(timings, "reproject", t)
+        tick(timings, "reproject", t)
         # pixels and voxel: which pixel became which point, for scoring against simulator labels afterwards
         return {"points": view_pts, "colors": colors, "left": left, "disparity": disp, "mask": mask,
                 "origin": to_plant[:3, 3].copy(), "sequence": pair.sequence,
                 "pixels": (rows.astype(np.int32), cols.astype(np.int32)), "voxel": voxel.astype(np.int32)}
 
-
-def _tick(timings: dict, name: str, t0: float) -> float:
-    t1 = time.perf_counter()
-    timings.setdefault(name, []).append(t1 - t0)
-    return t1
 
 
 def register_views(views: list[np.ndarray], settings: AnalysisSettings, diagnostics: dict | None = None) -> list[np.ndarray]:
