@@ -13,7 +13,6 @@ the simulator's truth record, so what the analysis reads besides the pairs is in
 from __future__ import annotations
 
 import csv
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 from mcap.records import Attachment, Message, Metadata
 
 from protocol import topics
-from protocol.mcapscan import Damage, ScanState, read_records
+from protocol.mcapscan import Damage, ScanState, json_fields, read_records
 
 DAMAGED_CSV = "damaged.csv"
 SIDES = ("left", "right")
@@ -98,10 +97,10 @@ def check_log(path: str | Path) -> LogDamage:
         elif topic in image_topics:
             images[image_topics[topic]][rec.sequence] = rec.log_time
         elif topic == topics.PAIR:
-            pair_records[rec.sequence] = (bool(_json(rec.data).get("dropped")), rec.log_time)
+            pair_records[rec.sequence] = (bool(json_fields(rec.data).get("dropped")), rec.log_time)
             last_pair_chunk = state.chunks[-1][0] if state.chunks else -1
         elif topic == topics.FAULT:
-            m = _QUEUE_DROP.search(str(_json(rec.data).get("reason", "")))
+            m = _QUEUE_DROP.search(str(json_fields(rec.data).get("reason", "")))
             if m and m.group(1) in image_topics:
                 queue_drops.add((image_topics[m.group(1)], int(m.group(2))))
     damages = [d for d in state.damages if d.end > d.offset]
@@ -134,13 +133,6 @@ def check_log(path: str | Path) -> LogDamage:
         result.unknown_after = last
     return result
 
-
-def _json(data: bytes) -> dict:
-    try:
-        value = json.loads(data)
-    except ValueError:
-        return {}
-    return value if isinstance(value, dict) else {}
 
 
 def _between(times: dict[int, int], seq: int) -> int | None:

@@ -9,7 +9,6 @@ only its own messages.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from mcap.writer import CompressionType, Writer
 
 from protocol import topics
 from protocol.errors import UserError
-from protocol.mcapscan import NotMcapError, ScanState, read_records
+from protocol.mcapscan import NotMcapError, ScanState, json_fields, read_records
 from protocol.outpath import check_output, commit, temp_beside
 
 MAX_FAULTS_SHOWN = 5
@@ -91,14 +90,14 @@ def summarise(path: str | Path) -> LogSummary:
             if topic in image_topics:
                 images[image_topics[topic]].add(rec.sequence)
             elif topic == topics.PAIR:
-                record = _json(rec.data)
+                record = json_fields(rec.data)
                 summary.pair_records += 1
                 if record.get("dropped"):
                     summary.pairs_dropped += 1
                 else:
                     pairs.append(rec.sequence)
             elif topic == topics.FAULT:
-                record = _json(rec.data)
+                record = json_fields(rec.data)
                 summary.fault_count += 1
                 if record.get("device") == "recorder" and "queue full" in str(record.get("reason", "")):
                     summary.recorder_drops += 1
@@ -107,13 +106,6 @@ def summarise(path: str | Path) -> LogSummary:
     summary.complete_pairs = sum(1 for s in pairs if s in images["left"] and s in images["right"])
     return summary
 
-
-def _json(data: bytes) -> dict:
-    try:
-        value = json.loads(data)
-    except ValueError:
-        return {}
-    return value if isinstance(value, dict) else {}
 
 
 def describe_state(state: ScanState) -> str:
@@ -226,7 +218,7 @@ def recover(input: str | Path, output: str | Path, force: bool = False) -> Recov
                     topic = topic_of[rec.channel_id]
                     if topic in image_topics:
                         image_seqs[image_topics[topic]].add(rec.sequence)
-                    elif topic == topics.PAIR and not _json(rec.data).get("dropped"):
+                    elif topic == topics.PAIR and not json_fields(rec.data).get("dropped"):
                         pair_seqs.append(rec.sequence)
                 elif isinstance(rec, Metadata):
                     key = (rec.name, tuple(sorted(rec.metadata.items())))

@@ -14,6 +14,7 @@ messages it held and on which channels.
 from __future__ import annotations
 
 import io
+import json
 import mmap
 import struct
 import zlib
@@ -164,6 +165,15 @@ def read_records(path: str | Path, state: ScanState) -> Iterator[object]:
                         state.damages.append(Damage(pos, size, "the closing magic after the footer is missing"))
                     return
             state.damages.append(Damage(size, size, "truncated: the file ends without a footer"))
+
+
+def json_fields(data: bytes) -> dict:
+    """A message's JSON object, or {} where the bytes are not one (a damaged record reads as empty)."""
+    try:
+        value = json.loads(data)
+    except ValueError:
+        return {}
+    return value if isinstance(value, dict) else {}
 
 
 def read_chunk(f, offset: int) -> list:
