@@ -6,9 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from analysis.row import keypoints as rk, pair as ra, truth as row_truth
+from analysis.row import geometry as row_geometry, keypoints as rk, pair as ra, truth as row_truth
 from analysis.row.settings import RowSettings
-from analysis.row.voxels import stem_point_at
 from analysis import segment
 from analysis.logread import StereoPair
 from analysis.stereo import Rectifier
@@ -81,7 +80,7 @@ def test_stems_are_found_where_the_plants_stand(view, pre):
     _, _, _, ground, stems = pre
     pt = view["pt"]
     proc = view["proc"]
-    xs = [float(stem_point_at(s, ground, 0.1)[0]) for s in stems]
+    xs = [float(row_geometry.stem_point_at(s, ground, 0.1)[0]) for s in stems]
     truth_x = {p["plant_id"]: p["position"][0] - TRAVEL for p in pt["plants"]}
     for x in xs:
         assert min(abs(x - t) for t in truth_x.values()) < 0.015
@@ -99,7 +98,7 @@ def test_most_plant_points_go_to_their_own_plant(view, pre):
     ids = view["truth_ids"].reshape(-1)[pix]
     right = 0
     for k, s in enumerate(stems):
-        tp = row_truth.truth_plant(view["pt"], float(stem_point_at(s, ground, 0.1)[0]))
+        tp = row_truth.truth_plant(view["pt"], float(row_geometry.stem_point_at(s, ground, 0.1)[0]))
         right += int(((plant_of == k) & (ids == tp["plant_id"])).sum())
     assert right / max(1, (plant_of >= 0).sum()) > 0.6
 
@@ -109,7 +108,7 @@ def test_stem_diameter_of_the_stems_in_view(view, pre):
     proc, errs = view["proc"], []
     for s in stems:
         r = proc.stem_radius(view["colour"], view["P"], ground, s)
-        tp = row_truth.truth_plant(view["pt"], float(stem_point_at(s, ground, 0.1)[0]))
+        tp = row_truth.truth_plant(view["pt"], float(row_geometry.stem_point_at(s, ground, 0.1)[0]))
         if r is not None:
             errs.append(2 * r - tp["stem_diameter"])
     assert len(errs) >= 3

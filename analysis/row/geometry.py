@@ -366,3 +366,10 @@ def stem_axis(front: Line3D, radius: float, origin: np.ndarray) -> Line3D:
     away = away - (away @ e) * e
     away /= np.linalg.norm(away)
     return Line3D(front.point + radius * away, e, front.inliers, front.score)
+
+
+def stem_point_at(stem: Line3D, ground: GroundPlane, height: float) -> np.ndarray:
+    """The stem line's point at that height above the ground."""
+    h0 = float(ground.height(stem.point[None])[0])
+    rate = float(stem.direction @ ground.normal)
+    return stem.point + (height - h0) / rate * stem.direction

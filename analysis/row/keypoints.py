@@ -130,8 +130,8 @@ class StemBladeKeypoints:
             for hc, c3, m3, _ in kept:
                 seg = min(s.stem_segment_m, 0.5 * (hc - below))
                 below = hc
-                s3 = _at_height(ax, ctx.ground, hc - seg)
-                uv = _project(np.array([c3, m3, s3]), ctx.world_from_rectified, ctx.rect.P1)
+                s3 = geometry.stem_point_at(ax, ctx.ground, hc - seg)
+                uv = project_rectified(np.array([c3, m3, s3]), ctx.world_from_rectified, ctx.rect.P1)
                 if np.all((uv >= s.margin_px) & (uv < [w - s.margin_px, h - s.margin_px])):
                     out.append(Triplet(uv[0], uv[1], uv[2], stem=k))
         return out
@@ -199,12 +199,8 @@ def _outwards(direction: np.ndarray, point: np.ndarray, axis: geometry.Line3D) -
     return d if float(d @ radial) >= 0 else -d
 
 
-def _at_height(axis: geometry.Line3D, ground: geometry.GroundPlane, height: float) -> np.ndarray:
-    h0 = float(ground.height(axis.point[None])[0])
-    return axis.point + (height - h0) / float(axis.direction @ ground.normal) * axis.direction
-
-
-def _project(world: np.ndarray, world_from_rectified: np.ndarray, P1: np.ndarray) -> np.ndarray:
+def project_rectified(world: np.ndarray, world_from_rectified: np.ndarray, P1: np.ndarray) -> np.ndarray:
+    """Pixels (u, v) in the rectified left image of points in the frame ``world_from_rectified`` maps to."""
     pr = cloud.transform(world, np.linalg.inv(world_from_rectified))
     hom = np.c_[pr, np.ones(len(pr))] @ P1.T
     return hom[:, :2] / hom[:, 2:3]
@@ -249,7 +245,7 @@ class AnnotationKeypoints:
                 pts = np.concatenate([[c3, m3, s3, collar], collar + cm * (m3 - collar),
                                       c3 + np.linspace(0.2, 1.0, 9)[:, None] * (s3 - c3)])
                 cam = cloud.transform(pts - travel, left_from_world)  # left camera frame
-                uv, z_rect = _project_camera(cam, rect)
+                uv, z_rect = project_left_camera(cam, rect)
                 if not (np.all(z_rect > 0) and np.all((uv[:4] >= self.margin) & (uv[:4] < [w - self.margin, h - self.margin]))):
                     continue
                 # C where the annotator sees the midrib leave the stem: the collar on the stem's surface
@@ -264,7 +260,7 @@ class AnnotationKeypoints:
         return out
 
 
-def _project_camera(cam_points: np.ndarray, rect) -> tuple[np.ndarray, np.ndarray]:
+def project_left_camera(cam_points: np.ndarray, rect) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (u, v) in the rectified left image of left-camera-frame points, and their rectified depth."""
     pr = cam_points @ rect.R1.T
     hom = np.c_[pr, np.ones(len(pr))] @ rect.P1.T

@@ -19,10 +19,10 @@ from ..logread import StereoPair
 from ..results import tick
 from ..stereo import Rectifier, SgbmParams, sgbm_disparity
 from . import geometry
-from .keypoints import KeypointSource, PairContext, Triplet
+from .keypoints import KeypointSource, PairContext, Triplet, project_rectified
 from .settings import RowSettings
 from .voxels import (claim_tops, height_cut_at_sides, regrow, rejected_pieces, segment_points, stem_foot,
-                     stem_point_at, voxel_normals, voxelize)
+                     voxel_normals, voxelize)
 
 
 @dataclass
@@ -240,7 +240,7 @@ class RowPairProcessor:
         rows, cols = np.divmod(plant_pix, w)
         m = s.image_margin_px
         whole = bool(cols.min() > self.valid_from_col + m and cols.max() < w - 1 - m and rows.min() > m)
-        mid = stem_point_at(stem, ground, 0.5 * sum(s.stem_diameter_band_m))
+        mid = geometry.stem_point_at(stem, ground, 0.5 * sum(s.stem_diameter_band_m))
         u_mid = self._project(mid[None])[0]
         if radius is None:
             radius = self.stem_radius(colour, P, ground, stem)
@@ -297,7 +297,7 @@ class RowPairProcessor:
             return None
         lo, hi = s.stem_diameter_band_m
         heights = np.arange(lo, hi + 1e-9, 0.0025)
-        uv = self._project(np.array([stem_point_at(stem, ground, z) for z in heights]))
+        uv = self._project(np.array([geometry.stem_point_at(stem, ground, z) for z in heights]))
         inside = (uv[:, 1] >= 0) & (uv[:, 1] < h) & (uv[:, 0] >= self.valid_from_col) & (uv[:, 0] < w)
         uv = uv[inside]
         if len(uv) < 5:
@@ -323,10 +323,7 @@ class RowPairProcessor:
         return self.wfr[:3, :3] @ np.array([(u - cx) / f, (v - cy) / f, 1.0])
 
     def _project(self, world_pts: np.ndarray) -> np.ndarray:
-        inv = np.linalg.inv(self.wfr)
-        pr = cloud.transform(world_pts, inv)
-        hom = np.c_[pr, np.ones(len(pr))] @ self.rect.P1.T
-        return hom[:, :2] / hom[:, 2:3]
+        return project_rectified(world_pts, self.wfr, self.rect.P1)
 
     # -- leaves ---------------------------------------------------------------------------
     def measure_leaf(self, P: np.ndarray, trip: Triplet, ground: geometry.GroundPlane, stem_axis: geometry.Line3D | None = None,
@@ -456,7 +453,7 @@ class RowPairProcessor:
                 plants.append(None)
                 continue
             tr, radius, whole, centring = self.plant_traits(P, own, colour, ground, stem, radii[k])
-            x_stem = float(stem_point_at(stem, ground, 0.1)[0])
+            x_stem = float(geometry.stem_point_at(stem, ground, 0.1)[0])
             top_from_stem = math.nan
             if "plant_height" in tr:
                 top_pix = pix[vox_top[pix_vox] == k] if self.s.trace_claim_m > 0 else own
@@ -468,7 +465,7 @@ class RowPairProcessor:
                 top_from_stem = abs(float(geometry.top_point(top_pts, ground)[0]) - x_stem)
             across = geometry.trimmed_range(P.reshape(-1, 3)[own] @ ground.across(), 5) if whole else None
             axis = geometry.stem_axis(stem, radius, self.origin) if radius else stem
-            foot = stem_point_at(axis, ground, 0.0)
+            foot = geometry.stem_point_at(axis, ground, 0.0)
             plants.append(PlantView(x_stem, centring, whole, tr, radius, stem, across, top_from_stem,
                                     (float(foot[0]), float(foot[1]))))
         t = tick(timings, "plant_traits", t)

@@ -17,6 +17,7 @@ import numpy as np
 from protocol import topics
 
 from .. import cloud
+from .keypoints import project_left_camera
 
 LEAF_MATCH_PX = 15.0  # a detection is an annotated leaf when its C lies this close to the annotation's C
 PLANT_MATCH_M = 0.05
@@ -42,9 +43,7 @@ def collar_pixels(pt: dict, plant: dict, calibration_world_from_left: np.ndarray
     travel = np.array([pt["travel_m"], 0.0, 0.0])
     cam = cloud.transform(np.array([lf["collar"] for lf in plant["leaves"]]) - travel,
                           np.linalg.inv(calibration_world_from_left))
-    pr = cam @ rect.R1.T
-    hom = np.c_[pr, np.ones(len(pr))] @ rect.P1.T
-    return hom[:, :2] / hom[:, 2:3]
+    return project_left_camera(cam, rect)[0]
 
 
 def truth_leaf(pt: dict | None, plant: dict | None, leaf, rect, tol_px: float = LEAF_MATCH_PX) -> dict | None:

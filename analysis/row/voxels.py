@@ -76,7 +76,7 @@ def _top_owner(V, hgt, tree, top: int, ground: geometry.GroundPlane, stems, s: R
         h = ground.height(path)
         for q in np.flatnonzero((hgt[top] - h >= s.top_min_drop_m) & (h >= s.top_collar_min_share * hgt[top])):
             hits = [j for j, ln in enumerate(stems)
-                    if np.linalg.norm((path[q] - stem_point_at(ln, ground, float(h[q])))[:2]) < s.top_end_stem_m
+                    if np.linalg.norm((path[q] - geometry.stem_point_at(ln, ground, float(h[q])))[:2]) < s.top_end_stem_m
                     and _stem_below(V, hgt, ln, ground, float(h[q]), s.top_end_stem_m)]
             if hits:
                 owners.add(hits[0])
@@ -106,20 +106,13 @@ def _stem_below(V, hgt, ln: geometry.Line3D, ground: geometry.GroundPlane, h: fl
     band = np.flatnonzero((hgt > h - 0.10) & (hgt < h - 0.02))
     if not len(band):
         return False
-    off = V[band] - stem_point_at(ln, ground, 0.0)
+    off = V[band] - geometry.stem_point_at(ln, ground, 0.0)
     radial = off - np.outer(off @ ln.direction, ln.direction)
     return int((np.linalg.norm(radial, axis=1) < radius).sum()) >= 5
 
 
-def stem_point_at(stem: geometry.Line3D, ground: geometry.GroundPlane, height: float) -> np.ndarray:
-    """The stem line's point at that height above the ground."""
-    h0 = float(ground.height(stem.point[None])[0])
-    rate = float(stem.direction @ ground.normal)
-    return stem.point + (height - h0) / rate * stem.direction
-
-
 def stem_foot(stem: geometry.Line3D, ground: geometry.GroundPlane) -> np.ndarray:
-    return stem_point_at(stem, ground, 0.0)
+    return geometry.stem_point_at(stem, ground, 0.0)
 
 
 def regrow(V: np.ndarray, keep: np.ndarray, radius: float, steps: int) -> np.ndarray:
