@@ -82,9 +82,10 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
                        help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
-        p.add_argument("--keypoints", default=None, choices=("detector", "annotations"),
-                       help="row leaves' C-M-S keypoints: detected from the images (default), or the simulator's "
-                            "annotations as an oracle (the same as --set row.keypoints=...)")
+        p.add_argument("--keypoints", default=None, choices=("detector", "geometric", "annotations"),
+                       help="row leaves' C-M-S keypoints: the learned detector on the images (default), the "
+                            "geometric detector on the stereo points, or the simulator's annotations as an oracle "
+                            "(the same as --set row.keypoints=...)")
         p.add_argument("--force", action="store_true", help="replace an existing analysis in the output folder")
         p.add_argument("--allow-damaged", action="store_true",
                        help="analyse what is intact of a damaged log (lost pairs listed in damaged.csv)")

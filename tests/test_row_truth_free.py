@@ -65,6 +65,6 @@ def test_the_annotation_oracle_is_asked_for_and_said(passes, tmp_path):
 def test_a_detector_setting_reaches_the_detector(passes, tmp_path):
     log, _ = passes
     a = analyze(log, tmp_path / "a", rrd=False, kind="row", workers=1,
-                settings_values={"row": {"detector.min_points": 10**6}})
+                settings_values={"row": {"keypoints": "geometric", "geometric.min_points": 10**6}})
     assert not [t for t in a.traits if t.trait == "leaf_angle"]
-    assert "detector.min_points = 1000000" in (tmp_path / "a" / "settings.toml").read_text()
+    assert "geometric.min_points = 1000000" in (tmp_path / "a" / "settings.toml").read_text()

@@ -88,8 +88,9 @@ from ..pairpool import analysed_pairs
 from ..results import Result, tick, truth_rows, write_truth_csv
 from ..stereo import Rectifier
 from ..traits import write_traits_csv
-from . import keypoints as row_keypoints, truth as row_truth
-from .keypoints import AnnotationKeypoints, KeypointSource
+from . import truth as row_truth
+from .heatmap import HeatmapKeypoints
+from .keypoints import ANNOTATIONS, DETECTOR, GEOMETRIC, AnnotationKeypoints, KeypointSource, StemBladeKeypoints
 from .pair import PairResult, RowPairProcessor
 from .selection import select_pass
 from .settings import RowSettings
@@ -98,6 +99,25 @@ from .settings import RowSettings
 def read_pass_records(path: Path) -> tuple[dict[int, dict], dict[int, dict]]:
     """(/rig/pair record, /sim/pair_truth) of every pair, by sequence: for evaluation and benchmarks."""
     return LogReader(path, allow_damaged=True).records(topics.PAIR), row_truth.read_pair_truths(path)
+
+
+def _summed(counts) -> dict:
+    total: dict = {}
+    for c in counts:
+        for k, v in c.items():
+            total[k] = total.get(k, 0) + v
+    return total
+
+
+def keypoint_source(settings: RowSettings) -> KeypointSource:
+    """The source ``row.keypoints`` names, with its settings (``row.heatmap.*``, ``row.geometric.*``)."""
+    if settings.keypoints == DETECTOR:
+        return HeatmapKeypoints(settings.heatmap)
+    if settings.keypoints == GEOMETRIC:
+        return StemBladeKeypoints(settings.geometric)
+    if settings.keypoints == ANNOTATIONS:
+        return AnnotationKeypoints()
+    raise ValueError(f"unknown keypoint source {settings.keypoints!r} (choose {DETECTOR}, {GEOMETRIC} or {ANNOTATIONS})")
 
 
 class RowPairJob:
@@ -118,7 +138,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     processed on ``workers`` processes (default: every core; analysis.pairpool), then tracked and selected here."""
     settings = settings or RowSettings()
     try:
-        keypoints = keypoints if keypoints is not None else row_keypoints.source(settings.keypoints, settings.detector)
+        keypoints = keypoints if keypoints is not None else keypoint_source(settings)
     except ValueError as e:
         raise LogError(f"row.keypoints: {e}") from None
     rect = Rectifier.from_calibration(info.calibration)
@@ -152,8 +172,9 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
     diag = {"pairs": len(results), "tracks": len(tracks),
             "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
             "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
+            "triplets_rejected_by": _summed(r.diagnostics.get("triplets_rejected_by", {}) for r in results),
             "per_pair": [r.diagnostics for r in results],
-            "keypoints": row_keypoints.ANNOTATIONS if oracle else row_keypoints.DETECTOR}
+            "keypoints": settings.keypoints}
     result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
     result.pair_results = results
     pair_truths = pair_truths if oracle else reader.records(topics.SIM_PAIR_TRUTH)

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from .. import cloud
 from . import geometry
 
-DETECTOR, ANNOTATIONS = "detector", "annotations"
+DETECTOR, GEOMETRIC, ANNOTATIONS = "detector", "geometric", "annotations"
 
 
 @dataclass
@@ -69,7 +69,7 @@ class KeypointSource(Protocol):
 
 @dataclass
 class BladeSettings:
-    """The geometric detector's settings (``--set row.detector.NAME=VALUE``)."""
+    """The geometric detector's settings (``--set row.geometric.NAME=VALUE``)."""
 
     inner_gap_m: float = 0.006  # points this far out from the stem's surface and more are blade, not stem
     reach_m: float = 0.09  # ... up to this far out: the straight start of a blade
@@ -265,12 +265,3 @@ def project_left_camera(cam_points: np.ndarray, rect) -> tuple[np.ndarray, np.nd
     pr = cam_points @ rect.R1.T
     hom = np.c_[pr, np.ones(len(pr))] @ rect.P1.T
     return hom[:, :2] / hom[:, 2:3], pr[:, 2]
-
-
-def source(name: str, detector: BladeSettings | None = None) -> KeypointSource:
-    """The keypoint source a ``row.keypoints`` setting names (the detector with ``row.detector.*``)."""
-    if name == DETECTOR:
-        return StemBladeKeypoints(detector)
-    if name == ANNOTATIONS:
-        return AnnotationKeypoints()
-    raise ValueError(f"unknown keypoint source {name!r} (choose {DETECTOR} or {ANNOTATIONS})")

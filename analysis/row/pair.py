@@ -62,6 +62,7 @@ class PairResult:
     diagnostics: dict = field(default_factory=dict)
     points: np.ndarray | None = None  # the plants' voxels in the head's frame (for the row cloud)
     point_plant: np.ndarray | None = None
+    triplets: list = field(default_factory=list)  # every triplet the keypoint source gave, measured or not
 
 
 class RowPairProcessor:
@@ -329,8 +330,7 @@ class RowPairProcessor:
     def measure_leaf(self, P: np.ndarray, trip: Triplet, ground: geometry.GroundPlane, stem_axis: geometry.Line3D | None = None,
                      radius: float = 0.0, stem_radius_px: float | None = None):
         """(leaf angle deg, collar 3D, (midrib score, stem score), flat pixels of the midrib line's inliers) from
-        the stereo points along the triplet's C-M and C-S segments (paper 002), or None when a line fit scores
-        below line_min_score."""
+        the stereo points along the triplet's C-M and C-S segments (paper 002), or why not (a short phrase)."""
         s = self.s
         pm, tm, uvm = segment_points(P, trip.c, trip.m, 0.05, 1.0, s.keypoint_band_px)
         flat_m = (uvm[:, 1] * P.shape[1] + uvm[:, 0]).astype(np.int64)
@@ -343,17 +343,19 @@ class RowPairProcessor:
             off_stem = np.linalg.norm(uvm - trip.c, axis=1) > r_px + 3
         pm, tm, flat_m = pm[off_stem], tm[off_stem], flat_m[off_stem]
         if len(pm) < 10 or len(ps) < 10:
-            return None
+            return "too few stereo points along C-M or C-S"
         lm = geometry.fit_line_ransac(pm, s.line_threshold_m, 300, rng=2)
         ls = geometry.fit_line_ransac(ps, s.line_threshold_m, 300, rng=3)
-        if lm.score <= s.line_min_score or ls.score <= s.line_min_score:
-            return None
+        if lm.score <= s.line_min_score:
+            return "no midrib line fits"
+        if ls.score <= s.line_min_score:
+            return "no stem line fits"
         # a midrib line worth its name spans a few centimetres and starts at C (its line passes C's ray)
         extent = np.ptp((pm[lm.inliers] - lm.point) @ lm.direction) if lm.inliers.sum() > 1 else 0.0
         # ... and its inliers cover most of C-M in the image (a leaf crossing in front is a short stretch of it)
         if extent < s.midrib_min_extent_m or np.ptp(tm[lm.inliers]) < 0.5 or geometry.ray_line_distance(
                 self.origin, self._ray(*trip.c)[None], lm.point, lm.direction)[0] > s.midrib_max_miss_m:
-            return None
+            return "the midrib line is short or misses C"
         up = geometry.oriented(ls.direction, ground.normal)
         if stem_axis is not None:
             # C-S is at most 4 cm of stem, too short for its direction to hold to a degree in stereo depth; the
@@ -404,7 +406,7 @@ class RowPairProcessor:
         radii = [self.stem_radius(colour, P, ground, stem) for stem in stems]
         t = tick(timings, "stems", t)
         # the leaves first: each measured midrib leaves its own plant's stem, so it seeds that plant's voxels
-        measured, rejected = [], 0
+        measured, why, trips = [], {}, []
         if self.keypoints is not None:
             ctx = PairContext(pair, self.rect, left, P, pix[~loose[pix_vox]], stems, radii, ground, self.origin,
                               self.wfr, pair_truth)
@@ -417,9 +419,10 @@ class RowPairProcessor:
                     axis = geometry.stem_axis(stems[k], radii[k], self.origin)
                     dist = float(np.linalg.norm(axis.point - self.origin))
                     r_px = radii[k] * self.rect.focal_px / dist
-                res = self.measure_leaf(P, trip, ground, axis, radii[k] if axis is not None else 0.0, r_px)
-                if res is None or k is None:
-                    rejected += 1
+                res = "no stem found near C" if k is None else self.measure_leaf(
+                    P, trip, ground, axis, radii[k] if axis is not None else 0.0, r_px)
+                if isinstance(res, str):
+                    why[res] = why.get(res, 0) + 1
                     continue
                 path = self.leaf_path(P.reshape(-1, 3)[res[3]], res[1], V, ground) if self.s.trace_leaves else None
                 measured.append((k, trip, res, path))
@@ -472,7 +475,7 @@ class RowPairProcessor:
         leaves = []
         for k, trip, (angle, collar, scores, mid_pix), path in measured:
             if plants[k] is None:
-                rejected += 1
+                why["its plant has too few pixels"] = why.get("its plant has too few pixels", 0) + 1
                 continue
             top, midrib = math.nan, None
             if path is not None:
@@ -481,9 +484,11 @@ class RowPairProcessor:
             leaves.append(LeafView(k, angle, float(ground.height(collar[None])[0]), float(abs(trip.c[0] - self.cx)),
                                    scores, trip.ref, top, midrib, collar, trip))
         if self.keypoints is not None:
-            diag["triplets_rejected"] = rejected
+            diag["triplets_rejected"] = sum(why.values())
+            diag["triplets_rejected_by"] = why
         keep = pix_plant >= 0
-        return PairResult(pair.sequence, plants, leaves, diag, P.reshape(-1, 3)[pix[keep]][::4], pix_plant[keep][::4])
+        return PairResult(pair.sequence, plants, leaves, diag, P.reshape(-1, 3)[pix[keep]][::4], pix_plant[keep][::4],
+                          trips)
 
     def leaf_path(self, midrib_pts: np.ndarray, collar: np.ndarray, V: np.ndarray,
                   ground: geometry.GroundPlane) -> np.ndarray | None:

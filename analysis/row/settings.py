@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .heatmap import HeatmapSettings
 from .keypoints import BladeSettings
 
 
@@ -71,8 +72,10 @@ class RowSettings:
     # plant's height only if every view's is (the top is a leaf's arch out to the side); 0: every view counts
     leaf_top_min_node: float = 0.4  # a followed leaf's top counts only if its collar is at least this share of the
     # views' height up the stem (a low leaf's path that reaches the top has strayed); 0: every leaf counts
-    keypoints: str = "detector"  # the leaves' C-M-S keypoints: "detector" (from the images) or "annotations"
-    # (the simulator's truth: an oracle for the 3D stage's upper bound, never a measurement)
-    detector: BladeSettings = field(default_factory=BladeSettings)  # the keypoint detector's own settings
+    keypoints: str = "detector"  # the leaves' C-M-S keypoints: "detector" (the learned heatmaps of the left image),
+    # "geometric" (stem and blade fits to the stereo points) or "annotations" (the simulator's truth: an oracle for
+    # the 3D stage's upper bound, never a measurement)
+    heatmap: HeatmapSettings = field(default_factory=HeatmapSettings)  # the learned detector's settings
+    geometric: BladeSettings = field(default_factory=BladeSettings)  # the geometric detector's settings
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one

@@ -108,10 +108,11 @@ def match_triplets(detected: list, annotated: list, tol_px: float = LEAF_MATCH_P
     return pairs
 
 
-def keypoint_scores(log: Path, results: list, calibration) -> dict:
-    """Recall, precision and pixel errors (C, M, S) of the triplets the analysis measured leaves from, against
-    the annotated leaves visible in each pair's left image (``row_keypoints.AnnotationKeypoints``). A detection
-    of an annotated leaf that is not visible there is neither right nor wrong: it counts in neither figure."""
+def keypoint_scores(log: Path, results: list, calibration, measured_only: bool = False) -> dict:
+    """Recall, precision and pixel errors (C, M, S) of the triplets the keypoint source gave (``measured_only``:
+    of those the analysis measured a leaf from), against the annotated leaves visible in each pair's left image
+    (``AnnotationKeypoints``). A detection of an annotated leaf that is not visible there is neither right nor
+    wrong: it counts in neither figure."""
     from ..logread import LogReader
     from .keypoints import AnnotationKeypoints, PairContext
     from ..stereo import Rectifier
@@ -128,7 +129,7 @@ def keypoint_scores(log: Path, results: list, calibration) -> dict:
             continue
         left, _ = rect.rectify(pair.left, pair.right)
         ann = oracle.triplets(PairContext(pair, rect, left, pair_truth=truths[pair.sequence]))
-        det = [lf.triplet for lf in r.leaves if lf.triplet is not None]
+        det = [lf.triplet for lf in r.leaves if lf.triplet is not None] if measured_only else list(r.triplets)
         pairs = match_triplets(det, ann)
         seen = {(round(float(a.c[0]), 3), round(float(a.c[1]), 3)) for a in ann}
         hidden = [a for a in every_leaf.triplets(PairContext(pair, rect, left, pair_truth=truths[pair.sequence]))

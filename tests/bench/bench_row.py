@@ -5,8 +5,9 @@ Each seed is a full `phenorig scan --config device/configs/sim-field.toml` (12 p
 at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze`. Environment knobs:
 PHENORIG_BENCH_ROW_SEEDS (how many seeds, default 10), PHENORIG_BENCH_ROW_SEED0 (the first seed, default 300: the
 scored seeds are 300-309, which no choice of method or setting looked at; they are chosen on the tuning seeds 100-119
-and 200-219), PHENORIG_BENCH_ROW_SIZE (default 1280x1024). Leaves are measured with the keypoint detector; the
-annotation oracle's figures (the simulator's keypoints: the 3D stage's upper bound) carry the suffix ``_oracle``.
+and 200-219), PHENORIG_BENCH_ROW_SIZE (default 1280x1024). Leaves are measured with the learned keypoint detector (the default);
+the geometric detector's figures carry the suffix ``_geometric``, the annotation oracle's (the simulator's keypoints:
+the 3D stage's upper bound) ``_oracle``.
 The pairs' instants come from the trigger's wall clock, so the truth (and the figures) move a little between runs
 of the same code: compare variants of the analysis on the same recorded logs. PHENORIG_BENCH_ROW_LOGS=DIR keeps each
 seed's log as DIR/seed_<n>.mcap and analyses a log already there again instead of scanning anew (the scan time is
@@ -42,7 +43,7 @@ def fig(name, value, unit, command=CMD, note=None) -> dict:
 
 def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | None = None):
     """(result, (pairs, drops), scan s or NaN when ``log`` already existed, analysis s, height sway, keypoint
-    scores, the oracle's result)."""
+    scores, {"_geometric": (result, keypoint scores), "_oracle": (...)} of the other keypoint sources)."""
     from analysis.row import truth as row_truth
     from analysis.logread import LogReader
     from analysis.pipeline import analyze
@@ -68,25 +69,49 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | 
     t1 = time.monotonic()
     result = analyze(log, out / "analysis", rrd=False)
     analysis_s = time.monotonic() - t1
-    keypoints = row_truth.keypoint_scores(log, result.pair_results, LogReader(log).info().calibration)
-    oracle = analyze(log, out / "oracle", rrd=False, settings_values={"row": {"keypoints": "annotations"}})
-    return result, (len(records) - drops, drops), scan_s, analysis_s, height_sway(log), keypoints, oracle
+    calibration = LogReader(log).info().calibration
+    def scores(r):  # of the triplets the source gave, and of those a leaf was measured from
+        return {stage: row_truth.keypoint_scores(log, r.pair_results, calibration, stage == "measured")
+                for stage in ("detected", "measured")}
+
+    keypoints = scores(result)
+    others = {}  # the geometric detector and the oracle on the same log: the 3D stage's upper bound
+    for suffix, source in (("_geometric", "geometric"), ("_oracle", "annotations")):
+        r = analyze(log, out / source, rrd=False, settings_values={"row": {"keypoints": source}})
+        others[suffix] = (r, scores(r))
+    return result, (len(records) - drops, drops), scan_s, analysis_s, height_sway(log), keypoints, others
 
 
-def keypoint_figures(counts: dict, pe: list, scored: str) -> list[dict]:
-    """Paper 002's keypoint figures of the detector: recall and precision against the annotated leaves visible in
-    the left image (a detection is a leaf when its C lies within 15 px of the annotation's), and the mean pixel
-    error of C, M and S over the matched ones."""
-    note = f"the triplets leaves were measured from, against the visible annotated leaves; {scored}"
-    out = [fig("row_keypoint_recall", counts.get("matched", 0) / max(counts.get("annotated", 0), 1), "1",
-               note=f"paper 002: 279 of 282; {note}"),
-           fig("row_keypoint_precision", counts.get("matched", 0) / max(counts.get("detections", 0), 1), "1",
-               note=f"paper 002: no false detection; {note}")]
-    total = sum(m for m, _ in pe)
-    for i, (name, paper) in enumerate((("collar", 6.55), ("midrib", 10.41), ("stem", 5.52))):
-        value = sum(m * e[i] for m, e in pe if m) / total if total else float("nan")
-        out.append(fig(f"row_keypoint_pe_px_{name}", value, "px", note=f"paper 002 Table 2: {paper} px; {scored}"))
+def keypoint_figures(tally: dict, scored: str, suffix: str = "") -> list[dict]:
+    """Paper 002's keypoint figures of one source: recall and precision of its triplets against the annotated
+    leaves visible in the left image (a detection is a leaf when its C lies within 15 px of the annotation's),
+    the mean pixel error of C, M and S over the matched ones; and the same recall and precision of the triplets a
+    leaf was measured from (the 3D stage drops a triplet whose midrib or stem line does not fit)."""
+    out = []
+    for stage, name in (("detected", "row_keypoint"), ("measured", "row_measured_leaf")):
+        counts, pe = tally.get(stage, ({}, []))
+        what = ("the source's triplets" if stage == "detected" else "the triplets a leaf was measured from")
+        note = f"{what}, against the visible annotated leaves; {scored}"
+        out += [fig(f"{name}_recall{suffix}", counts.get("matched", 0) / max(counts.get("annotated", 0), 1), "1",
+                    note=f"paper 002: 279 of 282; {note}"),
+                fig(f"{name}_precision{suffix}", counts.get("matched", 0) / max(counts.get("detections", 0), 1), "1",
+                    note=f"paper 002: no false detection; {note}")]
+        if stage == "detected" and suffix != "_oracle":
+            total = sum(m for m, _ in pe)
+            for i, (part, paper) in enumerate((("collar", 6.55), ("midrib", 10.41), ("stem", 5.52))):
+                value = sum(m * e[i] for m, e in pe if m) / total if total else float("nan")
+                out.append(fig(f"row_keypoint_pe_px_{part}{suffix}", value, "px",
+                               note=f"paper 002 Table 2: {paper} px; {scored}"))
     return out
+
+
+def add_scores(tally: dict, scores: dict) -> None:
+    """Sums one seed's ``keypoint_scores`` per stage into ``tally``: stage -> (counts, [(matched, pe_px)])."""
+    for stage, sc in scores.items():
+        counts, pe = tally.setdefault(stage, ({}, []))
+        for k in ("detections", "annotated", "matched"):
+            counts[k] = counts.get(k, 0) + sc[k]
+        pe.append((sc["matched"], sc["pe_px"]))
 
 
 def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
@@ -111,22 +136,22 @@ def run() -> list[dict]:
     errs: dict[str, list[float]] = {}
     steps: dict[str, list[float]] = {}
     scan_s, analysis_s, plants, leaves, pairs, drops, sway, chosen = [], [], [], [], [], [], [], []
-    kp_counts: dict[str, int] = {}
-    kp_pe: list = []
-    oracle_errs: dict[str, list] = {}
+    tally: dict = {}
+    other_errs: dict[str, dict[str, list]] = {"_geometric": {}, "_oracle": {}}
+    other_tally: dict[str, dict] = {"_geometric": {}, "_oracle": {}}
     keep = os.environ.get("PHENORIG_BENCH_ROW_LOGS")
     if keep:
         Path(keep).mkdir(parents=True, exist_ok=True)
     for seed in seeds:
         with tempfile.TemporaryDirectory() as d:
             log = Path(keep) / f"seed_{seed}.mcap" if keep else None
-            result, (n_pairs, n_drops), ts, ta, sway_seed, kp, oracle = scan_and_analyze(seed, width, height,
+            result, (n_pairs, n_drops), ts, ta, sway_seed, kp, others = scan_and_analyze(seed, width, height,
                                                                                           Path(d), log)
-        for k in ("detections", "annotated", "matched"):
-            kp_counts[k] = kp_counts.get(k, 0) + kp[k]
-        kp_pe.append((kp["matched"], kp["pe_px"]))
-        for r in oracle.truth_rows:
-            oracle_errs.setdefault(r["trait"], []).append((r["measured"], r["truth"]))
+        add_scores(tally, kp)
+        for suffix, (other, other_scores) in others.items():
+            for r in other.truth_rows:
+                other_errs[suffix].setdefault(r["trait"], []).append((r["measured"], r["truth"]))
+            add_scores(other_tally[suffix], other_scores)
         sway.extend(sway_seed)
         at_chosen = result.diagnostics.get("plant_height_truth_at_chosen_pair", {})
         chosen.extend((t.value, at_chosen[t.sample]) for t in result.traits
@@ -143,22 +168,25 @@ def run() -> list[dict]:
             steps.setdefault(k, []).extend(v)
     n = len(scan_s)
     scored = f"seeds {seed0}-{seed0 + n - 1}"
-    figs = keypoint_figures(kp_counts, kp_pe, scored)
-    for trait, mt in sorted(oracle_errs.items()):
-        m, t = np.array(mt).T
-        if trait == "leaf_angle":
-            figs.append(fig("row_leaf_angle_mae_deg_oracle", np.abs(m - t).mean(), "deg",
-                            note=f"annotation keypoints (the oracle); {scored}"))
-        elif trait in ("node_height", "plant_height"):
-            unit_fig = (f"row_{trait}_mae_m_oracle", np.abs(m - t).mean(), "m") if trait == "node_height" else (
-                f"row_{trait}_mape_oracle", 100 * np.mean(np.abs(m - t) / np.abs(t)), "%")
-            figs.append(fig(*unit_fig, note=f"annotation keypoints (the oracle); {scored}"))
+    figs = keypoint_figures(tally, scored)
+    for suffix, what in (("_geometric", "the geometric detector"), ("_oracle", "annotation keypoints (the oracle)")):
+        figs += keypoint_figures(other_tally[suffix], scored, suffix)
+        for trait, mt in sorted(other_errs[suffix].items()):
+            m, t = np.array(mt).T
+            if trait == "leaf_angle":
+                figs.append(fig(f"row_leaf_angle_mae_deg{suffix}", np.abs(m - t).mean(), "deg", note=f"{what}; {scored}"))
+                figs.append(fig(f"row_leaf_angle_bias_deg{suffix}", (m - t).mean(), "deg"))
+            elif trait == "node_height":
+                figs.append(fig(f"row_node_height_mae_m{suffix}", np.abs(m - t).mean(), "m", note=f"{what}; {scored}"))
+            elif trait == "plant_height":
+                figs.append(fig(f"row_plant_height_mape{suffix}", 100 * np.mean(np.abs(m - t) / np.abs(t)), "%",
+                                note=f"{what}; {scored}"))
     for trait, mt in sorted(errs.items()):
         m, t = np.array(mt).T
         e = m - t
         if trait == "leaf_angle":
             figs.append(fig("row_leaf_angle_mae_deg", np.abs(e).mean(), "deg",
-                            note=f"{PAPER[trait]}; keypoint detector; {scored}"))
+                            note=f"{PAPER[trait]}; the learned keypoint detector; {scored}"))
             figs.append(fig("row_leaf_angle_bias_deg", e.mean(), "deg"))
         elif trait in ("node_height", "stem_diameter"):
             figs.append(fig(f"row_{trait}_mae_m", np.abs(e).mean(), "m", note=f"{PAPER[trait]}; {scored}"))

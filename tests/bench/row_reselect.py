@@ -25,7 +25,7 @@ from protocol.errors import UserError
 
 def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
     """(pair results, odometry offsets, per-pair truth) of one recorded pass, processed once and then read back."""
-    from analysis.row import analyze as ra, keypoints as row_keypoints
+    from analysis.row import analyze as ra
     from analysis.row.settings import RowSettings
     from analysis.logread import LogReader
     from analysis.pairpool import analysed_pairs
@@ -38,7 +38,7 @@ def pair_results(log: Path, cache: Path) -> tuple[list, list, dict, object]:
     calibration = reader.info().calibration  # a LogError (one line) for a file that is not a readable log
     records, truths = ra.read_pass_records(log)
     settings = RowSettings()
-    job = (calibration, settings, row_keypoints.source(settings.keypoints, settings.detector), {})
+    job = (calibration, settings, ra.keypoint_source(settings), {})
     results, offsets = [], []
     for pair, r in analysed_pairs(ra.RowPairJob, job, reader.pairs(), None, {}):
         results.append(r)
