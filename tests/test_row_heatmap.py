@@ -90,3 +90,28 @@ def test_training_targets_peak_at_each_visible_keypoint_and_leave_hidden_leaves_
     assert mask.sum() == 1 and mask[15, 10] == 1.0
     np.testing.assert_allclose(reg[:, 15, 10], [0.0, 0.0, 32 / VEC_SCALE, -16 / VEC_SCALE, 1 / VEC_SCALE, 20 / VEC_SCALE])
 
+
+
+@pytest.mark.slow
+def test_training_examples_hold_each_pairs_image_and_its_triplets_in_working_pixels(tmp_path, capsys):
+    from analysis.row.heatmap_data import main
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+
+    cfg = config.load(config.builtin("sim-field")).with_values(
+        sim={"width": 320, "height": 256, "seed": 5, "record_pixel_truth": True}, plan={"pairs": 2})
+    with Rig(cfg) as rig:
+        run_scan(rig, tmp_path / "pass.mcap")
+    out = tmp_path / "ex.npz"
+    assert main([str(tmp_path / "pass.mcap"), "--out", str(out), "--width", "160"]) == 0
+    d = np.load(out)
+    n = len(d["images"])
+    assert n >= 1 and d["images"].shape[1:] == (128, 160, 3) and len(d["offsets"]) == n + 1
+    t = d["triplets"]
+    assert len(t) and set(np.unique(t[:, 6])) <= {0.0, 1.0} and t[:, 6].sum() > 0
+    assert (t[:, 0:6:2] >= 0).all() and (t[:, 0:6:2] < 160).all() and (t[:, 1:6:2] < 128).all()
+    assert main([str(tmp_path / "pass.mcap"), "--out", str(out)]) == 2  # never overwritten
+    assert "exists" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path / "b.npz"), "--seeds", "1-2"]) == 2
+    assert "--seeds needs --logs" in capsys.readouterr().err

@@ -7,6 +7,10 @@ miss). This reads the simulator's truth: it is for training only, on logs of tun
 being measured.
 
     python -m analysis.row.heatmap_data LOG.mcap... --out examples.npz [--width 640]
+    python -m analysis.row.heatmap_data --seeds 100-122 --logs DIR --out examples.npz
+
+``--seeds`` first records a simulated pass per seed (``device/configs/sim-field.toml`` at 1280x1024, as the
+row benchmark does) into DIR/seed_<n>.mcap, keeping a log already there.
 """
 
 from __future__ import annotations
@@ -53,14 +57,56 @@ def log_examples(log: Path, width: int):
         yield small, np.array(rows, np.float32).reshape(-1, 7)
 
 
+def scan_seeds(seeds: range, folder: Path) -> list[Path]:
+    """DIR/seed_<n>.mcap of each seed, recorded by the simulated field rig where missing."""
+    import shutil
+    import tempfile
+
+    from device import config
+    from device.rig import Rig
+    from device.scan import run_scan
+
+    folder.mkdir(parents=True, exist_ok=True)
+    logs = []
+    for seed in seeds:
+        log = folder / f"seed_{seed}.mcap"
+        if not log.exists():
+            with tempfile.TemporaryDirectory(dir=folder) as d:
+                cfg = config.load(config.builtin("sim-field")).with_values(
+                    sim={"seed": seed, "width": 1280, "height": 1024})
+                with Rig(cfg) as rig:
+                    run_scan(rig, Path(d) / "pass.mcap")
+                shutil.move(Path(d) / "pass.mcap", log)
+        logs.append(log)
+    return logs
+
+
+def _seed_range(text: str) -> range:
+    try:
+        a, _, b = text.partition("-")
+        return range(int(a), int(b or a) + 1)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a seed range like 100-122: {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m analysis.row.heatmap_data", description=__doc__.split("\n\n")[0])
-    ap.add_argument("logs", nargs="+", type=Path)
+    ap.add_argument("logs", nargs="*", type=Path)
+    ap.add_argument("--seeds", type=_seed_range, help="record simulated passes of these seeds first (A-B)")
+    ap.add_argument("--logs", dest="folder", type=Path, help="where --seeds keeps its logs")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--width", type=int, default=640)
     a = ap.parse_args(argv)
     if a.out.exists():
         print(f"heatmap_data: {a.out} exists; not overwritten", file=sys.stderr)
+        return 2
+    if a.seeds is not None:
+        if a.folder is None:
+            print("heatmap_data: --seeds needs --logs DIR", file=sys.stderr)
+            return 2
+        a.logs = [*a.logs, *scan_seeds(a.seeds, a.folder)]
+    if not a.logs:
+        print("heatmap_data: no logs (give LOG.mcap... or --seeds A-B --logs DIR)", file=sys.stderr)
         return 2
     images, trips, source = [], [], []
     for i, log in enumerate(a.logs):
