@@ -1,6 +1,6 @@
 """Rectification and disparity (OpenCV StereoSGBM) for calibrated stereo pairs.
 
-``sgbm_disparity`` is the bare SGBM call; analysis/disparity.py builds the
+``sgbm_disparity`` is the bare SGBM call; analysis/disparity/ builds the
 refined matcher (left-right check, hole filling, edge-aware clean-up) on top.
 """
 

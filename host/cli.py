@@ -29,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("analysis.calibrate:main", "stereo calibration from chessboard pairs (a log or image folders)"),
     "import": ("analysis.importer:main", "turn existing image pairs into a log that everything downstream reads"),
     "export": ("analysis.export:main", "a log's pairs as PNG images, calibration.json and pairs.csv"),
-    "disparity": ("analysis.disparity:main", "disparity of a rectified pair: float32 pixels, NaN where invalid"),
+    "disparity": ("analysis.disparity.cli:main", "disparity of a rectified pair: float32 pixels, NaN where invalid"),
     "segment": ("analysis.segment_cli:main", "plant mask of each image (PNG, 255 plant) by a kind's segmenter"),
     "batch": ("analysis.batch:main", "reprocess many logs in parallel, resumable, into one results table"),
 }

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from analysis.batch import find_logs, log_name, run_batch
+from analysis.batch import run_batch
+from analysis.batch.logs import find_logs, log_name
 from protocol.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -361,7 +362,7 @@ def test_log_names_are_stable_readable_and_unique(tmp_path):
 
 
 def test_two_batches_into_one_folder_are_refused(tmp_path):
-    from analysis.batch import BatchState
+    from analysis.batch.state import BatchState
 
     state = BatchState(tmp_path / "out")
     try:
@@ -386,12 +387,13 @@ def task_that_dies_on_crash_logs(log, out_dir):
 
 
 def test_a_worker_that_dies_fails_its_own_log_only(tmp_path):
-    from analysis.batch import LogJob, _run_pool
+    from analysis.batch.logs import LogJob
+    from analysis.batch.runners import run_pool
 
     names = ["a", "b", "crash", "c", "d", "e", "f"]
     jobs = [LogJob(tmp_path / f"{n}.mcap", n, 0, 0) for n in names]
     got = {}
-    _run_pool(jobs, tmp_path, 2, lambda job, rec: got.setdefault(job.name, []).append(rec),
+    run_pool(jobs, tmp_path, 2, lambda job, rec: got.setdefault(job.name, []).append(rec),
               task=task_that_dies_on_crash_logs)
     assert sorted(got) == sorted(names) and all(len(v) == 1 for v in got.values())  # each reported once
     assert not got["crash"][0]["ok"] and "the worker process died" in got["crash"][0]["reason"]

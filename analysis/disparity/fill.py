@@ -1,0 +1,160 @@
+"""Hole filling and edge filtering of a checked disparity map (NaN = no disparity)."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import cv2
+import numpy as np
+
+
+def _occluded_runs(disp: np.ndarray, step: float = 1.0) -> np.ndarray:
+    """Holes whose scanline run has a nearer (larger) disparity on its right than on its left: occlusions.
+
+    In the left view a surface hides the background just left of its left edge (Hirschmueller 2008
+    tells occlusions from mismatches with the right view's map; this run rule needs only the left
+    map and scored better on the tuning views). A run that starts at the image's left border counts too.
+    """
+    left_of = _nearest_valid(disp, 0, 1)
+    right_of = _nearest_valid(disp, 0, -1)
+    return np.isnan(disp) & ~(right_of - left_of <= step)
+
+
+def _nearest_valid(disp: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """For every pixel, the disparity of the nearest valid pixel walking from it against (dy, dx); NaN if none."""
+    h, w = disp.shape
+    if dy == 0:  # horizontal
+        d = disp if dx > 0 else disp[:, ::-1]
+        idx = np.where(np.isfinite(d), np.arange(w)[None, :], -1)
+        np.maximum.accumulate(idx, axis=1, out=idx)
+        v = np.take_along_axis(d, np.maximum(idx, 0), axis=1)
+        v[idx < 0] = np.nan
+        return v if dx > 0 else v[:, ::-1]
+    if dx == 0:
+        return _nearest_valid(disp.T, 0, dy).T
+    # diagonal: shear rows so the diagonal becomes a column, walk it, shear back
+    d = disp if dx > 0 else disp[:, ::-1]
+    d = d if dy > 0 else d[::-1]
+    sheared = np.full((h, w + h), np.nan, np.float32)
+    rows = np.arange(h)[:, None]
+    cols = np.arange(w)[None, :] - rows + h  # constant along a down-right diagonal
+    sheared[rows, cols] = d
+    walked = _nearest_valid(sheared.T, 0, 1).T
+    v = walked[rows, cols]
+    v = v if dy > 0 else v[::-1]
+    return v if dx > 0 else v[:, ::-1]
+
+
+_DIRECTIONS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _nearest_valid_source(valid: np.ndarray, dy: int, dx: int, py: np.ndarray, px: np.ndarray):
+    """(flat index, distance) of the nearest valid pixel seen from (py, px) walking against (dy, dx), in one of the
+    4 axis directions; index -1 where there is none."""
+    h, w = valid.shape
+    if dy == 0:
+        v = valid if dx > 0 else valid[:, ::-1]
+        idx = np.where(v, np.arange(w, dtype=np.int32)[None, :], np.int32(-1))
+        np.maximum.accumulate(idx, axis=1, out=idx)
+        col = idx[py, px] if dx > 0 else idx[py, w - 1 - px]
+        found = col >= 0
+        dist = (px - col) if dx > 0 else (w - 1 - px - col)
+        col = col if dx > 0 else w - 1 - col
+        return np.where(found, py * w + col, -1), dist
+    v = valid if dy > 0 else valid[::-1]
+    idx = np.where(v, np.arange(h, dtype=np.int32)[:, None], np.int32(-1))
+    np.maximum.accumulate(idx, axis=0, out=idx)
+    row = idx[py, px] if dy > 0 else idx[h - 1 - py, px]
+    found = row >= 0
+    dist = (py - row) if dy > 0 else (h - 1 - py - row)
+    row = row if dy > 0 else h - 1 - row
+    return np.where(found, row * w + px, -1), dist
+
+
+def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3, beta: float = 4.0) -> np.ndarray:
+    """Fill each NaN pixel from the nearest valid pixel in one of 4 directions: the one most like it in colour.
+
+    Score = mean absolute colour difference (grey levels) + alpha * distance (px), plus, in occluded
+    runs (see _occluded_runs), beta * (candidate disparity - lowest candidate): Hirschmueller's
+    background-favouring rule, softened. A hole beside a depth edge thus takes the disparity of the
+    surface whose colour it shares; on the tuning views this beat Hirschmueller's 8-direction
+    rule (fill_holes) and a plain background fill. ``guide``: the left image, gray or colour.
+    """
+    todo = ~np.isfinite(checked)
+    if not todo.any() or todo.all():
+        return checked.copy()
+    w = checked.shape[1]
+    flat_g = guide.reshape(checked.size, -1)
+    flat_d = checked.ravel()
+    py, px = np.nonzero(todo)
+    py, px = py.astype(np.int32), px.astype(np.int32)
+    where = py * w + px
+    valid = ~todo
+    found = _in_threads(lambda d: _nearest_valid_source(valid, *d, py, px), _DIRECTIONS[:4])
+    src = np.stack([f[0] for f in found])
+    dist = np.stack([f[1] for f in found]).astype(np.float32)
+    ok = src >= 0
+    s0 = np.maximum(src, 0)
+    d = np.where(ok, flat_d[s0], np.inf)
+    colour = flat_g[s0].astype(np.int16)
+    colour -= flat_g[where].astype(np.int16)[None]
+    np.abs(colour, out=colour)
+    channels = colour.shape[2]  # their mean, summed channel by channel: numpy's mean over a short axis is slow
+    score = sum(colour[..., c] for c in range(channels)) / np.float32(channels) + np.float32(alpha) * dist
+    if beta > 0:  # occluded runs (_occluded_runs): a nearer surface on the right, or an open end
+        with np.errstate(invalid="ignore"):  # inf - inf where a direction found nothing; masked by ok
+            occluded = ~(ok[0] & ok[1] & (d[1] - d[0] <= 1.0))
+            above = d - d.min(axis=0)[None]
+        score += np.where(occluded[None] & ok, np.float32(beta) * above, np.float32(0))
+    score[~ok] = np.inf
+    best = np.argmin(score, axis=0)
+    out = checked.copy()
+    out.ravel()[where] = d[best, np.arange(where.size)]
+    return out
+
+
+def _in_threads(f, items) -> list:
+    """[f(x) for x in items], on as many threads as OpenCV may use (numpy's scans and gathers release the GIL);
+    in a pool worker, where OpenCV has one thread because the pool is the parallelism, in this one."""
+    n = min(len(items), cv2.getNumThreads())
+    if n <= 1:
+        return [f(x) for x in items]
+    with ThreadPoolExecutor(n) as pool:
+        return list(pool.map(f, items))
+
+
+def fill_holes(checked: np.ndarray, directions: int = 8) -> np.ndarray:
+    """Fill NaN pixels after Hirschmueller 2008: in occluded runs (_occluded_runs) the second lowest of the
+    nearest valid disparities found in the 8 (or 4) directions, elsewhere their median."""
+    todo = ~np.isfinite(checked)
+    if not todo.any() or todo.all():
+        return checked.copy()
+    c = np.stack([_nearest_valid(checked, dy, dx)[todo] for dy, dx in _DIRECTIONS[:directions]])
+    c.sort(axis=0)  # NaN last
+    n = np.isfinite(c).sum(axis=0)
+    cols = np.arange(c.shape[1])
+    second_lowest = c[np.minimum(1, np.maximum(n - 1, 0)), cols]
+    median = c[np.maximum(n - 1, 0) // 2, cols]
+    occ = _occluded_runs(checked)[todo]
+    out = checked.copy()
+    out[todo] = np.where(occ, second_lowest, median)
+    return out
+
+
+def edge_filter(disp: np.ndarray, holes: np.ndarray, guide: np.ndarray, kind: str = "median", wmf_radius: int = 4,
+                wmf_sigma: float = 25.0) -> np.ndarray:
+    """``kind`` "median": a 5x5 median on the filled pixels (``holes``) and their rim; "wmf": the weighted median
+    guided by ``guide`` everywhere."""
+    if not np.isfinite(disp).any():
+        return disp
+    src = np.nan_to_num(disp, nan=0.0).astype(np.float32)
+    if kind == "wmf":  # also mends matched pixels: applied to the whole map
+        where = np.ones(disp.shape, bool)
+        filtered = cv2.ximgproc.weightedMedianFilter(guide, src, wmf_radius, wmf_sigma)
+    else:
+        where = cv2.dilate(holes.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        filtered = cv2.medianBlur(src, 5)
+    where &= np.isfinite(disp)
+    out = disp.copy()
+    out[where] = filtered[where]
+    return out
