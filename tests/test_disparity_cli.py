@@ -292,3 +292,25 @@ def test_settings_for_a_depth_range_of_a_rectifier():
     s = settings_for_depths(rect, 0.5, 1.0, edge_filter="wmf")
     # f*b = 1600 px * 0.089 m = 142.4 px m: 284.8 px at 0.5 m, 142.4 px at 1 m -> 142..285 searched
     assert s.min_disparity == 142 and s.num_disparities == 144 and s.edge_filter == "wmf"
+
+
+def test_each_hole_finds_its_nearest_valid_pixel_in_four_directions():
+    """The run-boundary search agrees with walking from every hole until a valid pixel, image edges included."""
+    from analysis.disparity.fill import _nearest_valid_sources
+
+    rng = np.random.default_rng(3)
+    holes = rng.random((23, 31)) < 0.4
+    holes[5] = True  # a whole row of holes: nothing on the left or right
+    holes[:, 7] = True  # a whole column: nothing above or below
+    py, px = np.nonzero(holes)
+    src, dist = _nearest_valid_sources(holes, py.astype(np.int32), px.astype(np.int32))
+    h, w = holes.shape
+    for i, (y, x) in enumerate(zip(py, px)):
+        for k, (dy, dx) in enumerate(((0, -1), (0, 1), (-1, 0), (1, 0))):  # left, right, above, below
+            yy, xx, n = y + dy, x + dx, 1
+            while 0 <= yy < h and 0 <= xx < w and holes[yy, xx]:
+                yy, xx, n = yy + dy, xx + dx, n + 1
+            inside = 0 <= yy < h and 0 <= xx < w
+            assert src[k, i] == (yy * w + xx if inside else -1)
+            if inside:
+                assert dist[k, i] == n

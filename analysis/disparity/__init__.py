@@ -32,7 +32,7 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
 4. a check against the right view matched on its own, by the same matcher on
    the mirrored, swapped pair: d_L(x) kept only if |d_L(x) - d_R(x - d_L(x))|
    <= 1 px. By default only in the left border band, where SGBM's own check has
-   no right pixel to look at (a crop about a fifth of a pass wide at 1280 px);
+   no right pixel to look at (a crop about a seventh of a pass wide at 1280 px);
    with ``lr_check="full"`` everywhere, a whole second pass: slower but more
    accurate (docs/benchmarks.md, bench_stereo), and what the canopy and seedling
    analyses use;

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import cv2
 import numpy as np
 
@@ -48,27 +46,41 @@ def _nearest_valid(disp: np.ndarray, dy: int, dx: int) -> np.ndarray:
 _DIRECTIONS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
-def _nearest_valid_source(valid: np.ndarray, dy: int, dx: int, py: np.ndarray, px: np.ndarray):
-    """(flat index, distance) of the nearest valid pixel seen from (py, px) walking against (dy, dx), in one of the
-    4 axis directions; index -1 where there is none."""
-    h, w = valid.shape
-    if dy == 0:
-        v = valid if dx > 0 else valid[:, ::-1]
-        idx = np.where(v, np.arange(w, dtype=np.int32)[None, :], np.int32(-1))
-        np.maximum.accumulate(idx, axis=1, out=idx)
-        col = idx[py, px] if dx > 0 else idx[py, w - 1 - px]
-        found = col >= 0
-        dist = (px - col) if dx > 0 else (w - 1 - px - col)
-        col = col if dx > 0 else w - 1 - col
-        return np.where(found, py * w + col, -1), dist
-    v = valid if dy > 0 else valid[::-1]
-    idx = np.where(v, np.arange(h, dtype=np.int32)[:, None], np.int32(-1))
-    np.maximum.accumulate(idx, axis=0, out=idx)
-    row = idx[py, px] if dy > 0 else idx[h - 1 - py, px]
-    found = row >= 0
-    dist = (py - row) if dy > 0 else (h - 1 - py - row)
-    row = row if dy > 0 else h - 1 - row
-    return np.where(found, row * w + px, -1), dist
+def _run_ends(holes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For every hole in row-major order (np.nonzero's), the column of the valid pixel just before its run of
+    holes along the row and just after it; -1 where the run reaches the image's edge. One pass over the rows'
+    run boundaries instead of a running maximum over the whole image per direction."""
+    h, w = holes.shape
+    m = np.zeros((h, w + 2), np.int8)  # a valid column each side, so no run spans two rows
+    m[:, 1:-1] = holes
+    step = np.diff(m.ravel())
+    before = np.flatnonzero(step == 1)  # the valid pixel before each run (padded flat index)
+    last = np.flatnonzero(step == -1)  # each run's last hole
+    length = last - before
+    before_col = before % (w + 2) - 1  # -1: the padding, no valid pixel
+    after_col = (last + 1) % (w + 2) - 1
+    after_col[after_col == w] = -1
+    return np.repeat(before_col, length).astype(np.int32), np.repeat(after_col, length).astype(np.int32)
+
+
+def _nearest_valid_sources(holes: np.ndarray, py: np.ndarray, px: np.ndarray):
+    """(flat index, distance) of the nearest valid pixel of each hole (py, px: np.nonzero(holes)) on its left, its
+    right, above and below, as 4 x N arrays; index -1 where there is none."""
+    h, w = holes.shape
+    left, right = _run_ends(holes)
+    holes_t = cv2.transpose(holes.view(np.uint8)).view(bool)  # columns as rows; its holes in column-major order
+    up_t, down_t = _run_ends(holes_t)
+    dtype = np.int16 if h < 2 ** 15 else np.int32
+    back = np.empty((w, h), dtype)
+    rows = []
+    for col_t in (up_t, down_t):  # back to row-major order
+        back[holes_t] = col_t
+        rows.append(cv2.transpose(back)[holes].astype(np.int32))
+    up, down = rows
+    src = np.stack([np.where(left >= 0, py * w + left, -1), np.where(right >= 0, py * w + right, -1),
+                    np.where(up >= 0, up * w + px, -1), np.where(down >= 0, down * w + px, -1)])
+    dist = np.stack([px - left, right - px, py - up, down - py])
+    return src, dist
 
 
 def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3, beta: float = 4.0) -> np.ndarray:
@@ -89,10 +101,8 @@ def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3
     py, px = np.nonzero(todo)
     py, px = py.astype(np.int32), px.astype(np.int32)
     where = py * w + px
-    valid = ~todo
-    found = _in_threads(lambda d: _nearest_valid_source(valid, *d, py, px), _DIRECTIONS[:4])
-    src = np.stack([f[0] for f in found])
-    dist = np.stack([f[1] for f in found]).astype(np.float32)
+    src, dist = _nearest_valid_sources(todo, py, px)
+    dist = dist.astype(np.float32)
     ok = src >= 0
     s0 = np.maximum(src, 0)
     d = np.where(ok, flat_d[s0], np.inf)
@@ -111,16 +121,6 @@ def fill_holes_guided(checked: np.ndarray, guide: np.ndarray, alpha: float = 0.3
     out = checked.copy()
     out.ravel()[where] = d[best, np.arange(where.size)]
     return out
-
-
-def _in_threads(f, items) -> list:
-    """[f(x) for x in items], on as many threads as OpenCV may use (numpy's scans and gathers release the GIL);
-    in a pool worker, where OpenCV has one thread because the pool is the parallelism, in this one."""
-    n = min(len(items), cv2.getNumThreads())
-    if n <= 1:
-        return [f(x) for x in items]
-    with ThreadPoolExecutor(n) as pool:
-        return list(pool.map(f, items))
 
 
 def fill_holes(checked: np.ndarray, directions: int = 8) -> np.ndarray:

@@ -187,12 +187,13 @@ def _matcher(s: DisparitySettings, lo: int, num: int, channels: int):
 _RIGHT_PAD = 8
 
 
-def _sgbm(matcher, left: np.ndarray, right: np.ndarray, lo: int, num: int, pad: bool) -> np.ndarray:
-    """SGBM disparity in 1/16 px (int16; below lo * 16 = invalid); with ``pad`` the left border is matched too."""
-    p = lo + num if pad else 0
+def _sgbm(matcher, left: np.ndarray, right: np.ndarray, lo: int, num: int, pad: bool, run_in: bool = False) -> np.ndarray:
+    """SGBM disparity in 1/16 px (int16; below lo * 16 = invalid); with ``pad`` the left border is matched too, or,
+    with ``run_in`` as well, the left border is only run-in for the columns after it and is not padded."""
+    p = lo + num if pad and not run_in else 0
     q = _RIGHT_PAD if pad else 0  # SGBM's last columns come out wrong (disparity 0): match a few spare ones
     w = left.shape[1]
-    if p:
+    if p or q:
         left = cv2.copyMakeBorder(left, 0, 0, p, q, cv2.BORDER_REPLICATE)
         right = cv2.copyMakeBorder(right, 0, 0, p, q, cv2.BORDER_REPLICATE)
     return np.ascontiguousarray(matcher.compute(left, right)[:, p:p + w])
@@ -208,14 +209,15 @@ def _right_view_at_left_border(matcher, left: np.ndarray, right: np.ndarray, lo:
     SGBM's own check takes the right view's disparities from the left view's costs, so a left pixel whose match
     lies outside the right image (the padding matched it against replicated columns) has nothing to be checked
     against and keeps a made-up disparity. Only the first lo + num columns can match that far left; the mirrored
-    pair is matched over a crop that covers them, about a fifth of a second pass at 1280 px.
+    pair is matched over a crop that covers them, about a seventh of a second pass at 1280 px.
     """
     if not pad:
         return None, 0
     w = left.shape[1]
     band = min(w, lo + num)
     c0 = max(0, w - band - (lo + num) - BORDER_RUN_IN)  # in mirrored columns
-    crop = _sgbm(matcher, right[:, ::-1][:, c0:].copy(), left[:, ::-1][:, c0:].copy(), lo, num, pad)[:, ::-1]
+    crop = _sgbm(matcher, right[:, ::-1][:, c0:].copy(), left[:, ::-1][:, c0:].copy(), lo, num, pad,
+                 run_in=c0 > 0)[:, ::-1]
     return np.ascontiguousarray(crop[:, :band]), band
 
 
