@@ -49,9 +49,8 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
 Option ``edge_filter="wmf"``: instead of 7, an edge-aware weighted median
 (cv2.ximgproc.weightedMedianFilter, radius 4, guided by the left image) over
 the *whole* map, which also mends matched pixels: better on all four
-Middlebury scenes (cones 2.5 % instead of 3.3 %) but it takes 0.66 s at 1280x1024,
-over three times the default's 0.19 s, so it is not the default. The
-colour-guided fill (6) is what keeps the default edge-aware.
+Middlebury scenes but several times slower at 1280x1024 (bench_stereo), so it is
+not the default. The colour-guided fill (6) is what keeps the default edge-aware.
 
 ``phenorig disparity LEFT RIGHT --out DISP.pfm`` runs it on two image files;
 ``read_pfm``/``write_pfm`` keep NaN and follow the PFM spec (rows bottom to top).
