@@ -76,7 +76,7 @@ def test_a_missing_or_foreign_model_file_is_named(tmp_path):
     assert SHIPPED_MODEL.name == "cms_heatmap.onnx"
 
 
-def test_training_targets_peak_at_each_visible_keypoint_and_leave_hidden_leaves_untaught():
+def test_training_targets_peak_at_each_visible_keypoint_and_teach_a_hidden_collar_as_no_leaf():
     from analysis.row.heatmap_train import targets
 
     visible = [40.0, 60.0, 72.0, 44.0, 41.0, 80.0, 1.0]  # C, M, S (u, v) and visible
@@ -85,7 +85,9 @@ def test_training_targets_peak_at_each_visible_keypoint_and_leave_hidden_leaves_
     assert heat.shape == weight.shape == (3, 64, 64) and reg.shape == (6, 64, 64)
     for k, (u, v) in enumerate(((40, 60), (72, 44), (41, 80))):
         assert heat[k, v // 4, u // 4] == 1.0 and weight[k, v // 4, u // 4] == 1.0
-    assert weight[0, 100 // 4, 200 // 4] == 0.0 and heat[0, 100 // 4, 200 // 4] == 0.0  # hidden: neither way
+    assert weight[0, 100 // 4, 200 // 4] == 1.0 and heat[0, 100 // 4, 200 // 4] == 0.0  # a hidden collar: no leaf
+    assert weight[1, 90 // 4, 230 // 4] == 0.0  # ... its M is taught neither way
+    assert targets(np.array([visible, hidden], np.float32), 256, "ignore")[1][0, 100 // 4, 200 // 4] == 0.0
     assert weight[0, 10, 10] == 1.0  # empty background is taught as background
     assert mask.sum() == 1 and mask[15, 10] == 1.0
     np.testing.assert_allclose(reg[:, 15, 10], [0.0, 0.0, 32 / VEC_SCALE, -16 / VEC_SCALE, 1 / VEC_SCALE, 20 / VEC_SCALE])

@@ -2,8 +2,8 @@
 
 Each example is one pair's rectified left image, shrunk to the detector's working width, with the annotated
 triplets of its front-row leaves in those pixels: the visible ones (``AnnotationKeypoints``, what the detector
-must find) and the hidden ones (in the image but mostly covered, which it is neither taught to find nor to
-miss). This reads the simulator's truth: it is for training only, on logs of tuning seeds, never on a log
+must find) and the hidden ones (in the image but with the midrib or stem mostly covered, which the 3D stage
+would measure on what covers them). This reads the simulator's truth: it is for training only, on logs of tuning seeds, never on a log
 being measured.
 
     python -m analysis.row.heatmap_data LOG.mcap... --out examples.npz [--width 640]

@@ -108,9 +108,10 @@ def _appearance(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0, 255)
 
 
-def targets(trips: np.ndarray, size: int) -> tuple[np.ndarray, ...]:
-    """(heatmaps 3xHxW, heatmap weights 3xHxW: 0 near a hidden leaf's keypoints, regression 6xHxW and its mask)
-    at stride 4 for a crop of size x size."""
+def targets(trips: np.ndarray, size: int, hidden_collars: str = "negative") -> tuple[np.ndarray, ...]:
+    """(heatmaps 3xHxW, heatmap weights 3xHxW, regression 6xHxW and its mask) at stride 4 for a crop of size x
+    size. A hidden leaf's M and S are not taught either way; its collar is taught as no leaf ("negative": the 3D
+    stage would measure its midrib on the leaf in front of it) or not at all ("ignore")."""
     n = size // STRIDE
     yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
     heat = np.zeros((3, n, n), np.float32)
@@ -123,7 +124,7 @@ def targets(trips: np.ndarray, size: int) -> tuple[np.ndarray, ...]:
             g = np.exp(-((xx - cells[k, 0]) ** 2 + (yy - cells[k, 1]) ** 2) / (2 * SIGMA_CELLS ** 2))
             if t[6] > 0:
                 heat[k] = np.maximum(heat[k], g)
-            else:
+            elif k > 0 or hidden_collars == "ignore":
                 weight[k][g > 0.05] = 0.0
         if t[6] > 0:
             i, j = int(cells[0, 1]), int(cells[0, 0])
@@ -153,18 +154,18 @@ def focal_loss(pred, gt, weight):
     return -(pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1.0)
 
 
-def batch(images, trips_of, idx, rng):
+def batch(images, trips_of, idx, rng, hidden_collars: str = "negative"):
     xs, hs, ws, rs, ms = [], [], [], [], []
     for i in idx:
         x, t = augment(images[i], trips_of[i], rng)
-        h, w, r, m = targets(t, CROP)
+        h, w, r, m = targets(t, CROP, hidden_collars)
         xs.append(x.transpose(2, 0, 1) / 255.0)
         hs.append(h), ws.append(w), rs.append(r), ms.append(m)
     return [np.ascontiguousarray(np.stack(a), dtype=np.float32) for a in (xs, hs, ws, rs, ms)]
 
 
 def train(examples: Path, out: Path, steps: int, batch_size: int, seed: int, hold_out: int | None,
-          checkpoint: int = 0) -> None:
+          checkpoint: int = 0, hidden_collars: str = "negative") -> None:
     import torch
 
     torch.manual_seed(seed)
@@ -181,7 +182,8 @@ def train(examples: Path, out: Path, steps: int, batch_size: int, seed: int, hol
         opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + np.cos(np.pi * min(k, steps) / steps)))
     t0 = time.monotonic()
     for step in range(steps):
-        x, h, w, r, m = (torch.from_numpy(a) for a in batch(images, trips_of, rng.choice(train_idx, batch_size), rng))
+        x, h, w, r, m = (torch.from_numpy(a) for a in batch(images, trips_of, rng.choice(train_idx, batch_size), rng,
+                                                                  hidden_collars))
         x = x.to(memory_format=torch.channels_last)
         net.train()
         heat, reg = net(x)
@@ -218,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hold-out", type=int, default=None, help="index of a log whose pairs are left out of training")
+    ap.add_argument("--hidden-collars", choices=("negative", "ignore"), default="negative",
+                    help="a mostly hidden leaf's collar is taught as no leaf (default) or not taught")
     ap.add_argument("--checkpoint", type=int, default=0, help="also export the network every N steps")
     ap.add_argument("--force", action="store_true", help="replace an existing --out")
     a = ap.parse_args(argv)
@@ -227,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     if not a.examples.is_file():
         print(f"heatmap_train: no such examples file: {a.examples}", file=sys.stderr)
         return 2
-    train(a.examples, a.out, a.steps, a.batch, a.seed, a.hold_out, a.checkpoint)
+    train(a.examples, a.out, a.steps, a.batch, a.seed, a.hold_out, a.checkpoint, a.hidden_collars)
     return 0
 
 
