@@ -161,7 +161,7 @@ def _record(row: PairRow, seq: int, index: int) -> dict:
 
 def import_rows(rows: list[PairRow], calib: StereoCalibration, out: str | Path, kind: str | None = None,
                 calib_source: str = "calibration", source: str | None = None, *, force: bool = False,
-                inputs=()) -> Path:
+                inputs=(), session_extra: dict | None = None) -> Path:
     """Write the rows (analysis/pairs_csv.py) as a phenorig log at out; nothing is written under that name on
     an error. out is never one of the images or ``inputs`` (the calibration file), and replaces an existing
     log only with ``force``.
@@ -186,6 +186,7 @@ def import_rows(rows: list[PairRow], calib: StereoCalibration, out: str | Path, 
     }
     if source:
         session["pairs_csv"] = source
+    session.update(session_extra or {})
     if kind is not None:
         if kind not in KINDS:
             raise ImportInputError(f"unknown kind '{kind}' (known: {', '.join(KINDS)})")
@@ -276,8 +277,10 @@ def _main_romi(args, t0: float) -> int:
         raise ImportInputError(f"a ROMI scan is a {romi.MULTIVIEW} log, not {kind}")
     check_output(args.out, force=getattr(args, "force", False))
     calib, rows = romi.read_scan(args.romi, getattr(args, "colmap_metadata", None))
+    box = romi.read_workspace(args.romi)
     out = import_rows(rows, calib, args.out, romi.MULTIVIEW, "the scan's COLMAP camera", source=str(args.romi),
-                      force=getattr(args, "force", False))
+                      force=getattr(args, "force", False),
+                      session_extra={"workspace_m": json.dumps(box)} if box else None)
     w, h = calib.image_size
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {len(rows)} pairs of consecutive views of {w}x{h} from "
           f"{args.romi}, {time.monotonic() - t0:.1f} s")

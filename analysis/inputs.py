@@ -37,6 +37,13 @@ def check(reader, info, kind: str) -> None:
         return  # the analysis itself says the log has no complete pair
     where = f"{reader.path}:"
     posed = n - _lacking(records, "world_from_left")
+    if kind == "multiview":
+        missing = max(n - posed, _lacking(records, "world_from_right"))
+        if missing:
+            raise LogError(f"{where} {missing} of {n} pairs lack world_from_left / world_from_right poses; a multiview "
+                           "analysis places every view by its own pose (phenorig import --romi records them, "
+                           f"{IMPORT_HINT.format(column='world_from_left and world_from_right')})")
+        return
     if kind != "turntable" and (posed or n - _lacking(records, "world_from_right")):
         raise LogError(f"{where} per-pair camera poses (world_from_left / world_from_right) are used by the turntable "
                        f"analysis only, not by the {kind} analysis: import the pairs without them (the calibration's "

@@ -25,10 +25,10 @@ KINDS = {
     "canopy": "analysis.canopy.analyze:analyze_log",  # paper 000: nadir pairs over a plot, traits per pair
     "row": "analysis.row.analyze:analyze_log",  # papers 001/002: side view along a row, traits per plant
     "seedling": "analysis.seedling.analyze:analyze_log",  # paper 003: seedlings from above, traits per plant/leaf
+    "multiview": "analysis.multiview.analyze:analyze_log",  # a camera moved around the plant (ROMI): carved, organs
 }
 # Kinds a log can record that no analysis handles yet, and what to do with such a log instead
-NOT_ANALYSED = {"multiview": "a camera moved around the plant (phenorig import --romi); `phenorig export` gives its "
-                             "images and per-view poses"}
+NOT_ANALYSED: dict[str, str] = {}
 PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling")  # their analyze_log takes workers=
 _SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 

@@ -3,7 +3,8 @@
 ROMI's scan layout: ``images/NNNNN_rgb.jpg`` and, per image, ``metadata/images/NNNNN_rgb.json`` with the
 commanded pose ``approximate_pose`` [x, y, z (mm), pan, tilt (deg)] in the gantry's frame, and optionally
 ``colmap_camera``: COLMAP's camera model (OPENCV: fx, fy, cx, cy, k1, k2, p1, p2) and world-to-camera
-extrinsics (``rotmat``, ``tvec`` in mm). ``--colmap-metadata DIR2`` names another folder of those files
+extrinsics (``rotmat``, ``tvec`` in mm). The fileset's ``metadata/images.json`` ``workspace`` box (mm), where
+given, goes into the session as ``workspace_m`` (the multiview analysis carves that box). ``--colmap-metadata DIR2`` names another folder of those files
 (ROMI's older layout keeps them apart). Consecutive views are a pair: the same camera moved a few
 centimetres along the circle, each view at its own pose (``world_from_left`` and ``world_from_right``, so the
 pair's stereo geometry comes from the two poses). Without COLMAP extrinsics the commanded pose is used: the
@@ -60,6 +61,20 @@ def pose_from_commanded(x_mm: float, y_mm: float, z_mm: float, pan_deg: float, t
     T[:3, :3] = np.column_stack([right, down, forward])
     T[:3, 3] = np.array([x_mm, y_mm, z_mm]) / 1000.0
     return T
+
+
+def read_workspace(folder: str | Path) -> list[float] | None:
+    """The box the plant stands in, [x0, x1, y0, y1, z0, z1] in metres, from the scan's
+    ``metadata/images.json`` (``workspace``, mm); None where the scan has none."""
+    path = Path(folder) / "metadata" / "images.json"
+    if not path.is_file():
+        return None
+    ws = _metadata(path).get("workspace")
+    try:
+        box = [float(ws[a][i]) / 1000.0 for a in ("x", "y", "z") for i in (0, 1)]
+    except (TypeError, KeyError, IndexError, ValueError):
+        return None
+    return box if all(box[i] < box[i + 1] for i in (0, 2, 4)) else None
 
 
 def read_scan(folder: str | Path, colmap_folder: str | Path | None = None) -> tuple[StereoCalibration, list[PairRow]]:

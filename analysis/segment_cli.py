@@ -52,7 +52,7 @@ METHODS = {
 }
 DEFAULT_METHOD = "hsv"
 # the segmenter each analysis kind's measuring path runs
-KIND_METHOD = {"turntable": "hsv", "canopy": "svm", "row": "hsv_thin", "seedling": "leaf_edge"}
+KIND_METHOD = {"turntable": "hsv", "canopy": "svm", "row": "hsv_thin", "seedling": "leaf_edge", "multiview": "hsv_thin"}
 
 
 class SegmentInputError(UserError):

@@ -28,6 +28,7 @@ KINDS = {
     "canopy": "analysis.canopy.settings:CanopySettings",
     "row": "analysis.row.settings:RowSettings",
     "seedling": "analysis.seedling.settings:SeedlingSettings",
+    "multiview": "analysis.multiview.settings:MultiviewSettings",
 }
 NONE = "none"  # how an unset optional setting is written (TOML has no null)
 

@@ -78,7 +78,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
         _add_settings_arguments(p)
         p.add_argument("--print-settings", action="store_true",
                        help="print every setting of --kind with its default and meaning, and exit (no LOG needed)")
-        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling"),
+        p.add_argument("--kind", default="auto", choices=("auto", "turntable", "canopy", "row", "seedling", "multiview"),
                        help="what the log shows (default: from the log; imported logs are analysed as canopy)")
         p.add_argument("--workers", type=int, default=None,
                        help="processes for the per-pair steps (canopy, row, seedling; default: one per core)")
@@ -145,7 +145,7 @@ def _add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     elif name == "segment":
         p.add_argument("images", nargs="+", help="colour images")
         p.add_argument("--out", required=True, help="mask PNG for one image; a folder for several (<stem>.png)")
-        p.add_argument("--kind", default=None, help="the segmenter of this analysis kind (turntable, canopy, row, seedling)")
+        p.add_argument("--kind", default=None, help="the segmenter of this analysis kind (turntable, canopy, row, seedling, multiview)")
         p.add_argument("--method", default=None, help="a segmenter by name: hsv (default), hsv_thin, svm, exg, leaf_edge")
         p.add_argument("--force", action="store_true", help="replace existing masks")
     elif name == "batch":

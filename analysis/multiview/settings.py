@@ -1,0 +1,42 @@
+"""The multiview analysis's settings (``--set multiview.NAME=VALUE``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class MultiviewSettings:
+    # The box carved (m, world frame: x0, x1, y0, y1, z0, z1); None: the workspace the log records (ROMI's
+    # metadata/images.json), else a cylinder of box_radius_m about the cameras' centre, box_height_m tall.
+    box_m: tuple | None = None
+    box_radius_m: float = 0.1
+    box_height_m: float = 0.4
+    # The plant mask of each view (a `phenorig segment --method` name). A voxel must be in every view's mask,
+    # so a thin stalk the 5x5 median drops in a few views is carved away: hsv_thin keeps the thin parts.
+    segmenter: str = "hsv_thin"
+    voxel_m: float = 0.0005  # the finest voxel of the carving
+    coarse_voxel_m: float = 0.004  # carving starts here and halves the voxel down to voxel_m
+    # A voxel stays when it projects within this many pixels of the mask (plus its own projected radius) in
+    # every view that sees it but max_misses: slack for pose and mask errors of a pixel or two.
+    tolerance_px: float = 1.5
+    max_misses: int = 2
+    min_views: int = 10  # a voxel in frame in fewer views is dropped (unconstrained)
+    # Skeleton: the carved voxels cut into slices of geodesic distance from the lowest voxel, each slice's
+    # connected parts one node.
+    slice_m: float = 0.002
+    min_component_voxels: int = 200  # carved parts smaller than this (specks) are dropped
+    # A carved part apart from the plant (a fruit whose stalk, under a pixel wide, the masks missed) is joined
+    # to the nearest plant voxel when it is at most this far from it (m).
+    bridge_m: float = 0.008
+    # A side branch of the main stem shorter than this is noise, not an organ (m, from the stem axis).
+    min_organ_length_m: float = 0.008
+    # Below the stem base (where the main stem's cross-section last exceeds stem_max_radius_m, e.g. in a
+    # rosette) nothing is an organ of the stem.
+    stem_max_radius_m: float = 0.004
+    # An organ's direction: its skeleton from the stem out to this length (m).
+    organ_direction_m: float = 0.015
+    stem_tangent_m: float = 0.01  # the stem's local direction over this length about each organ (m)
+    # The turning sense of the divergence angle about the upward stem: "ccw" (seen from above), "cw", or
+    # "auto": the sense in which the median angle is below 180 deg (the phyllotactic spiral's own sense).
+    angle_sense: str = "auto"
