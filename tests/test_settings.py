@@ -54,7 +54,7 @@ def test_set_wins_over_the_file_and_tables_of_other_kinds_are_checked_not_applie
 
 
 def test_printed_settings_read_back_as_every_default(tmp_path):
-    assert set(SCANS) == set(S.KINDS)
+    assert set(SCANS) | {"multiview"} == set(S.KINDS)  # multiview logs are imported scans, not simulated ones
     for kind in S.KINDS:
         (tmp_path / f"{kind}.toml").write_text(S.print_settings(kind))
         values = S.load_file(tmp_path / f"{kind}.toml")

@@ -8,10 +8,10 @@ from dataclasses import dataclass
 @dataclass
 class MultiviewSettings:
     # The box carved (m, world frame: x0, x1, y0, y1, z0, z1); None: the workspace the log records (ROMI's
-    # metadata/images.json), else a cylinder of box_radius_m about the cameras' centre, box_height_m tall.
+    # metadata/images.json), else a box about the cameras' centre (box_radius_m, box_height_m).
     box_m: tuple | None = None
-    box_radius_m: float = 0.1
-    box_height_m: float = 0.4
+    box_radius_m: float = 0.1  # without a box or workspace: half the box's width about the cameras' centre (m)
+    box_height_m: float = 0.4  # without a box or workspace: the box's height, centred at the cameras' (m)
     # The plant mask of each view (a `phenorig segment --method` name). A voxel must be in every view's mask,
     # so a thin stalk the 5x5 median drops in a few views is carved away: hsv_thin keeps the thin parts.
     segmenter: str = "hsv_thin"
@@ -20,7 +20,7 @@ class MultiviewSettings:
     # A voxel stays when it projects within this many pixels of the mask (plus its own projected radius) in
     # every view that sees it but max_misses: slack for pose and mask errors of a pixel or two.
     tolerance_px: float = 1.5
-    max_misses: int = 2
+    max_misses: int = 2  # views that may miss a kept voxel (a view where the plant is hidden or badly masked)
     min_views: int = 10  # a voxel in frame in fewer views is dropped (unconstrained)
     # Skeleton: the carved voxels cut into slices of geodesic distance from the lowest voxel, each slice's
     # connected parts one node.
@@ -29,10 +29,10 @@ class MultiviewSettings:
     # A carved part apart from the plant (a fruit whose stalk, under a pixel wide, the masks missed) is joined
     # to the nearest plant voxel when it is at most this far from it (m).
     bridge_m: float = 0.008
-    # A side branch of the main stem shorter than this is noise, not an organ (m, from the stem axis).
+    # A side branch of the main stem reaching less far than this from its stem node is noise, not an organ (m).
     min_organ_length_m: float = 0.008
-    # Below the stem base (where the main stem's cross-section last exceeds stem_max_radius_m, e.g. in a
-    # rosette) nothing is an organ of the stem.
+    # The stem starts above the run of slices at its base wider than this (equivalent radius, m: a rosette or a
+    # pot in the box); nothing below it is an organ.
     stem_max_radius_m: float = 0.004
     # An organ's direction: its skeleton from the stem out to this length (m).
     organ_direction_m: float = 0.015
