@@ -131,3 +131,29 @@ def test_every_setting_is_documented():
     rows = user_settings.describe("multiview")
     assert rows and all(comment for _, _, comment in rows), [n for n, _, c in rows if not c]
     assert math.isfinite(MultiviewSettings().voxel_m)
+
+
+@pytest.mark.slow
+def test_the_romi_scan_imports_and_analyses_end_to_end(tmp_path):
+    from tests.conftest import SHARED_DATA
+
+    scan = SHARED_DATA / "romi" / "real_plant"
+    if not (scan / "images").is_dir():
+        pytest.skip(f"the ROMI scan is not at {scan}")
+    log = tmp_path / "romi.mcap"
+    proc = phenorig("import", "--romi", str(scan), "--colmap-metadata",
+                    str(SHARED_DATA / "romi" / "real_plant_colmap_camera_metadata"), "--out", str(log))
+    assert proc.returncode == 0, proc.stderr
+    proc = phenorig("analyze", str(log), "--out", str(tmp_path / "out"), "--no-rrd")
+    assert proc.returncode == 0, proc.stderr
+    with open(tmp_path / "out" / "traits.csv") as f:
+        rows = list(csv.DictReader(f))
+    organs = sorted({r["sample"] for r in rows if r["sample"].startswith("plant/organ_")})
+    assert 15 <= len(organs) <= 45 and organs[0] == "plant/organ_00"
+    angles = [float(r["value"]) for r in rows if r["trait"] == "divergence_angle"]
+    internodes = [float(r["value"]) for r in rows if r["trait"] == "internode_distance"]
+    assert len(angles) == len(internodes) == len(organs) - 1
+    assert all(0 <= a < 360 for a in angles) and all(0 <= d < 0.1 for d in internodes)
+    height = next(float(r["value"]) for r in rows if r["trait"] == "plant_height")
+    assert 0.15 < height < 0.3  # the workspace box is 285 mm tall
+    assert (tmp_path / "out" / "cloud.ply").stat().st_size > 0

@@ -56,22 +56,26 @@ def test_a_scan_without_a_camera_model_is_one_line(tmp_path):
 
 @needs_scan
 @pytest.mark.slow
-def test_three_views_import_as_a_multiview_log_that_analyze_names_as_not_analysed(tmp_path):
+def test_three_views_import_as_a_multiview_log_with_their_poses_and_workspace(tmp_path):
     scan = tmp_path / "scan"
     (scan / "images").mkdir(parents=True)
     (scan / "metadata" / "images").mkdir(parents=True)
     for k in range(3):
         (scan / "images" / f"{k:05d}_rgb.jpg").symlink_to(SCAN / "images" / f"{k:05d}_rgb.jpg")
         (scan / "metadata" / "images" / f"{k:05d}_rgb.json").symlink_to(SCAN / "metadata" / "images" / f"{k:05d}_rgb.json")
+    (scan / "metadata" / "images.json").symlink_to(SCAN / "metadata" / "images.json")
     log = tmp_path / "romi.mcap"
     proc = phenorig("import", "--romi", str(scan), "--colmap-metadata", str(COLMAP), "--out", str(log))
     assert proc.returncode == 0, proc.stderr
     reader = LogReader(log)
     assert reader.info().session["kind"] == romi.MULTIVIEW
+    # the workspace box of metadata/images.json, mm -> m
+    assert json.loads(reader.info().session["workspace_m"]) == pytest.approx([0.34, 0.44, 0.33, 0.41, -0.18, 0.105])
     records = reader.records(topics.PAIR)
     assert len(records) == 2
     _, rows = romi.read_scan(SCAN, COLMAP)
     for seq, rec in records.items():
         assert np.allclose(np.reshape(rec["world_from_left"], (4, 4)), rows[seq - 1].world_from_left)
         assert np.allclose(np.reshape(rec["world_from_right"], (4, 4)), rows[seq].world_from_left)
-    assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / "out")), "no analysis of multiview")
+    # three views do not surround the plant: a one-line refusal, not a guess
+    assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / "out")), "3 distinct views")

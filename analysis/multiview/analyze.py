@@ -73,7 +73,7 @@ def measure(views, box, settings: MultiviewSettings, timings: dict | None = None
     out = [T("plant", "plant_height", traits.plant_height(tree.points), "m", f"z extent of the carved plant ({METHOD})"),
            T("plant", "main_stem_length", float(stem.arc[-1] - stem.arc[stem.start]), "m",
              "arc length of the skeleton's longest path from the base"),
-           T("plant", "organ_count", float(len(found)), "count", f"side branches of the main stem ({METHOD})")]
+           T("plant", "organ_count", float(len(found)), "1", f"side branches of the main stem ({METHOD})")]
     for k, o in enumerate(found):
         name = f"plant/organ_{k:02d}"
         out.append(T(name, "stem_position", o.position_m - float(stem.arc[stem.start]), "m",
@@ -128,8 +128,9 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         raise LogError(f"multiview.angle_sense: '{settings.angle_sense}' is not auto, ccw or cw")
     views, images, n_pairs = read_views(reader, info, settings.segmenter, keep_images=60 if rrd else 0)
     tick(timings, "read_segment", t)
-    if len(views) < 3:
-        raise LogError(f"{reader.path}: {len(views)} distinct views; carving needs views from all round the plant")
+    if len(views) < max(3, settings.min_views):
+        raise LogError(f"{reader.path}: {len(views)} distinct views; carving needs views from all round the plant "
+                       f"(at least multiview.min_views = {settings.min_views})")
     diag: dict = {"views": len(views)}
     try:
         measured, details = measure(views, workspace_box(info, views, settings), settings, timings, diag)
