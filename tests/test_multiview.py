@@ -20,7 +20,8 @@ from protocol.calibration import CameraIntrinsics, StereoCalibration
 from tests.multiview_scene import make_scene
 from tests.test_cli import assert_one_line_error, phenorig
 
-SMALL = dict(fruits=8, n_views=36, image_size=(720, 540), focal_px=579.4, permutations=1, internodes_mm=(8, 20))
+SMALL = {"fruits": 8, "n_views": 36, "image_size": (720, 540), "focal_px": 579.4, "permutations": 1,
+         "internodes_mm": (8, 20)}
 SETTINGS = MultiviewSettings(voxel_m=0.001)
 
 

@@ -126,7 +126,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
     t = time.perf_counter()
     if settings.angle_sense not in ("auto", "ccw", "cw"):
         raise LogError(f"multiview.angle_sense: '{settings.angle_sense}' is not auto, ccw or cw")
-    views, images, n_pairs = read_views(reader, info, settings.segmenter, keep_images=60 if rrd else 0)
+    views, images, n_pairs = read_views(reader, info, settings.segmenter, keep_images=rrd)
     tick(timings, "read_segment", t)
     if len(views) < max(3, settings.min_views):
         raise LogError(f"{reader.path}: {len(views)} distinct views; carving needs views from all round the plant "

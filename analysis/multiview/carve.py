@@ -64,7 +64,7 @@ def _test(views: list[View], centres: np.ndarray, size: float, tolerance_px: flo
     return (misses <= max_misses) & (seen >= min_views)
 
 
-def carve(views: list[View], box: tuple, voxel: float, coarse_voxel: float, tolerance_px: float = 1.5,
+def carve(views: list[View], box: tuple, voxel: float, coarse_voxel: float, tolerance_px: float = 2.5,
           max_misses: int = 2, min_views: int = 10, chunk: int = 400_000) -> tuple[np.ndarray, np.ndarray, float]:
     """The kept voxels of ``box`` (x0, x1, y0, y1, z0, z1; m) at the finest size: (integer indices (N, 3) on a
     grid with its origin at the box's low corner, the origin, the voxel size reached)."""

@@ -70,15 +70,15 @@ def _subtree(children: list[list[int]], root: int) -> list[int]:
     return out
 
 
-def _node_on_stem(stem: Stem, i: int, pts: np.ndarray, span: float) -> float:
+def _node_on_stem(stem: Stem, i: int, pts: np.ndarray, span: float, above: float) -> float:
     """Arc length where the line through pts (an organ's first part) passes nearest the stem, searched from
-    ``span`` below the stem node i to 2 mm above it; the node's own if the line misses the stem by far."""
+    ``span`` below the stem node i (where the organ's slices part from the stem's) to ``above`` above it."""
     s0 = stem.arc[i]
     if len(pts) < 2:
         return s0
     c = pts.mean(axis=0)
     d = np.linalg.svd(pts - c)[2][0]
-    ss = np.linspace(max(stem.arc[0], s0 - span), min(stem.arc[-1], s0 + 0.002), 64)
+    ss = np.linspace(max(stem.arc[0], s0 - span), min(stem.arc[-1], s0 + above), 64)
     axis = np.stack([stem.at(s) for s in ss])
     rel = axis - c
     off = rel - np.outer(rel @ d, d)
@@ -102,7 +102,7 @@ def find_organs(tree: Tree, stem: Stem, settings: MultiviewSettings) -> list[Org
                 continue
             near = [m for m in nodes if tree.distance[m] - tree.distance[n] <= settings.organ_direction_m]
             pts = tree.centroid[near]
-            s = _node_on_stem(stem, i, pts, settings.organ_direction_m)
+            s = _node_on_stem(stem, i, pts, settings.organ_direction_m, settings.slice_m)
             base = stem.at(s)
             t = stem.tangent(s, settings.stem_tangent_m)
             v = pts.mean(axis=0) - base
@@ -127,4 +127,4 @@ def divergence_angles(stem: Stem, organs: list[Organ], sense: str = "auto") -> t
         sense = "ccw" if not ccw or np.median(ccw) <= 180.0 else "cw"
     if sense not in ("ccw", "cw"):
         raise ValueError(f"multiview.angle_sense: '{sense}' is not auto, ccw or cw")
-    return ([a for a in ccw] if sense == "ccw" else [(360.0 - a) % 360.0 for a in ccw]), sense
+    return (list(ccw) if sense == "ccw" else [(360.0 - a) % 360.0 for a in ccw]), sense

@@ -18,8 +18,9 @@ class MultiviewSettings:
     voxel_m: float = 0.0005  # the finest voxel of the carving
     coarse_voxel_m: float = 0.004  # carving starts here and halves the voxel down to voxel_m
     # A voxel stays when it projects within this many pixels of the mask (plus its own projected radius) in
-    # every view that sees it but max_misses: slack for pose and mask errors of a pixel or two.
-    tolerance_px: float = 1.5
+    # every view that sees it but max_misses: slack for pose and mask errors of a pixel or two (on synthetic
+    # scenes with 0.05 deg / 0.5 mm pose noise 1.5 px carves thin fruits away, 3.5 px merges neighbours).
+    tolerance_px: float = 2.5
     max_misses: int = 2  # views that may miss a kept voxel (a view where the plant is hidden or badly masked)
     min_views: int = 10  # a voxel in frame in fewer views is dropped (unconstrained)
     # Skeleton: the carved voxels cut into slices of geodesic distance from the lowest voxel, each slice's

@@ -57,7 +57,7 @@ def _graph(idx: np.ndarray, size: float) -> sparse.csr_matrix:
     """Each voxel joined to its 26 neighbours, weighted by the distance between their centres."""
     lo = idx.min(axis=0)
     dims = idx.max(axis=0) - lo + 3
-    key = lambda a: np.ravel_multi_index(tuple((a - lo + 1).T), dims)  # noqa: E731
+    key = lambda a: np.ravel_multi_index(tuple((a - lo + 1).T), dims)
     keys = key(idx)
     order = np.argsort(keys)
     rows, cols, w = [], [], []

@@ -13,8 +13,9 @@ from ..segment_cli import METHODS, segment_rgb
 from .carve import View
 
 
-def read_views(reader, info, segmenter: str = "hsv_thin", keep_images: int = 0):
-    """(views, the first ``keep_images`` RGB images, the number of pairs read) of the log, in log order."""
+def read_views(reader, info, segmenter: str = "hsv_thin", keep_images: bool = False):
+    """(views, their RGB images at half size if ``keep_images`` (for the recording), the number of pairs read),
+    in log order."""
     if segmenter not in METHODS:
         raise LogError(f"multiview.segmenter: unknown method '{segmenter}' (known: {', '.join(METHODS)})")
     calib = info.calibration
@@ -35,6 +36,6 @@ def read_views(reader, info, segmenter: str = "hsv_thin", keep_images: int = 0):
             rgb = getattr(pair, side)
             poses.append(pose)
             views.append(View(segment_rgb(rgb, segmenter), np.asarray(cam.K, float), np.asarray(cam.D, float), pose))
-            if len(images) < keep_images:
-                images.append(rgb)
+            if keep_images:
+                images.append(np.ascontiguousarray(rgb[::2, ::2]))
     return views, images, n

@@ -32,7 +32,7 @@ def _sequence(traits_csv: Path) -> tuple[list[float], list[float]]:
     """(divergence angles deg, internodes mm) in stem order from an analysis's traits.csv."""
     with open(traits_csv, newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["sample"].startswith("plant/organ_")]
-    key = lambda r: int(r["sample"].rsplit("_", 1)[1])  # noqa: E731
+    key = lambda r: int(r["sample"].rsplit("_", 1)[1])
     angles = [float(r["value"]) for r in sorted(rows, key=key) if r["trait"] == "divergence_angle"]
     internodes = [1000 * float(r["value"]) for r in sorted(rows, key=key) if r["trait"] == "internode_distance"]
     return angles, internodes
