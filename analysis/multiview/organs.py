@@ -85,6 +85,22 @@ def _node_on_stem(stem: Stem, i: int, pts: np.ndarray, span: float, above: float
     return float(ss[int(np.argmin(np.linalg.norm(off, axis=1)))])
 
 
+def _organ_roots(tree: Tree, children: list[list[int]], root: int, d0: float, settings: MultiviewSettings) -> list:
+    """The organs a side subtree holds: one, unless it forks within ``organ_split_m`` of the stem node (at
+    distance d0) into branches each reaching ``min_organ_length_m``: two organs whose nodes lie closer than a
+    slice or two, carved touching."""
+    n = root
+    while tree.distance[n] - d0 <= settings.organ_split_m:
+        long = [c for c in children[n]
+                if tree.far[_subtree(children, c)].max() - d0 >= settings.min_organ_length_m]
+        if len(long) >= 2:
+            return [r for c in long for r in _organ_roots(tree, children, c, d0, settings)]
+        if len(long) == 0:
+            break
+        n = long[0]
+    return [root]
+
+
 def find_organs(tree: Tree, stem: Stem, settings: MultiviewSettings) -> list[Organ]:
     """The organs along the stem, from its base up."""
     children = tree.children()
@@ -93,13 +109,11 @@ def find_organs(tree: Tree, stem: Stem, settings: MultiviewSettings) -> list[Org
     for i, n in enumerate(stem.path):
         if i < stem.start:
             continue
-        for c in children[n]:
-            if c in on_path:
-                continue
+        sides = [c for c in children[n] if c not in on_path
+                 and tree.far[_subtree(children, c)].max() - tree.distance[n] >= settings.min_organ_length_m]
+        for c in [r for c in sides for r in _organ_roots(tree, children, c, tree.distance[n], settings)]:
             nodes = _subtree(children, c)
             length = float(tree.far[nodes].max() - tree.distance[n])
-            if length < settings.min_organ_length_m:
-                continue
             near = [m for m in nodes if tree.distance[m] - tree.distance[n] <= settings.organ_direction_m]
             pts = tree.centroid[near]
             s = _node_on_stem(stem, i, pts, settings.organ_direction_m, settings.slice_m)

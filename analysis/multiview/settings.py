@@ -35,6 +35,9 @@ class MultiviewSettings:
     # The stem starts above the run of slices at its base wider than this (equivalent radius, m: a rosette or a
     # pot in the box); nothing below it is an organ.
     stem_max_radius_m: float = 0.004
+    # A side branch forking within this distance of the stem (m) into two that each reach min_organ_length_m
+    # is two organs whose nodes lie too close for the slices to part them; 0: never split.
+    organ_split_m: float = 0.006
     # An organ's direction: its skeleton from the stem out to this length (m).
     organ_direction_m: float = 0.015
     stem_tangent_m: float = 0.01  # the stem's local direction over this length about each organ (m)
