@@ -114,8 +114,11 @@ def test_analyze_of_a_multiview_log_writes_the_organs_cloud_and_recording(scene,
     assert np.mean(score.circular_difference(angles, scene.angles_deg)) < 8.0
     assert {r["unit"] for r in rows if r["trait"] == "internode_distance"} == {"m"}
     assert_one_line_error(phenorig(*args), "exists")  # an earlier analysis stays unless --force
-    assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / "o2"), "--set",
-                                   "multiview.angle_sense=up"), "angle_sense")
+    for k, (bad, needle) in enumerate((("angle_sense=up", "angle_sense"), ("voxel_m=-1", "voxel_m"),
+                                       ("box_m=[0, 1, 0, 1, 0, 1]", "smaller box"),
+                                       ("box_m=[1, 0, 0, 1, 0, 1]", "low < high"))):
+        assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / f"bad{k}"), "--set",
+                                       f"multiview.{bad}"), needle)
 
 
 def test_a_multiview_log_without_poses_is_one_line(scene, tmp_path):

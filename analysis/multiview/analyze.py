@@ -29,6 +29,22 @@ from .views import read_views
 METHOD = "space carving of the plant masks, geodesic skeleton"
 
 
+def check_settings(settings: MultiviewSettings) -> None:
+    """A LogError naming the first setting that cannot work."""
+    if settings.angle_sense not in ("auto", "ccw", "cw"):
+        raise LogError(f"multiview.angle_sense: '{settings.angle_sense}' is not auto, ccw or cw")
+    for name in ("voxel_m", "slice_m", "box_radius_m", "box_height_m"):
+        if not getattr(settings, name) > 0:
+            raise LogError(f"multiview.{name} must be above 0, got {getattr(settings, name)}")
+    if not settings.coarse_voxel_m >= settings.voxel_m:
+        raise LogError(f"multiview.coarse_voxel_m ({settings.coarse_voxel_m}) must be at least voxel_m "
+                       f"({settings.voxel_m})")
+    for name in ("tolerance_px", "max_misses", "min_views", "min_component_voxels", "bridge_m", "min_organ_length_m",
+                 "stem_max_radius_m", "organ_split_m", "organ_direction_m", "stem_tangent_m"):
+        if not getattr(settings, name) >= 0:
+            raise LogError(f"multiview.{name} must be at least 0, got {getattr(settings, name)}")
+
+
 def workspace_box(info, views, settings: MultiviewSettings) -> tuple:
     """The box to carve: the setting, else the log's recorded workspace, else one about the cameras' centre."""
     if settings.box_m is not None:
@@ -55,8 +71,11 @@ def measure(views, box, settings: MultiviewSettings, timings: dict | None = None
     timings = {} if timings is None else timings
     diag = {} if diag is None else diag
     t = time.perf_counter()
-    idx, origin, size = carve(views, box, settings.voxel_m, settings.coarse_voxel_m, settings.tolerance_px,
-                              settings.max_misses, settings.min_views)
+    try:
+        idx, origin, size = carve(views, box, settings.voxel_m, settings.coarse_voxel_m, settings.tolerance_px,
+                                  settings.max_misses, settings.min_views)
+    except ValueError as e:
+        raise LogError(f"multiview.box_m / coarse_voxel_m: {e}") from None
     t = tick(timings, "carve", t)
     diag.update(carved_voxels=int(len(idx)), voxel_m=size, box_m=list(box))
     try:
@@ -124,8 +143,7 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
     out = Path(out)
     timings: dict = {}
     t = time.perf_counter()
-    if settings.angle_sense not in ("auto", "ccw", "cw"):
-        raise LogError(f"multiview.angle_sense: '{settings.angle_sense}' is not auto, ccw or cw")
+    check_settings(settings)
     views, images, n_pairs = read_views(reader, info, settings.segmenter, keep_images=rrd)
     tick(timings, "read_segment", t)
     if len(views) < max(3, settings.min_views):

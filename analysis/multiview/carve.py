@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+MAX_COARSE_VOXELS = 4e6  # a box this many coarse voxels big (a 0.6 m cube at 4 mm) is a wrong box or unit, not a plant
+
 
 @dataclass
 class View:
@@ -54,8 +56,12 @@ def _test(views: list[View], centres: np.ndarray, size: float, tolerance_px: flo
     for v in views:
         u, w, z = v.project(centres)
         h, wd = v.mask.shape
-        ui, vi = np.round(u).astype(np.int64, copy=False), np.round(w).astype(np.int64, copy=False)
-        inside = (z > 0) & (ui >= 0) & (ui < wd) & (vi >= 0) & (vi < h)
+        front = z > 0
+        u, w = np.where(front, u, -1.0), np.where(front, w, -1.0)
+        ok = (u > -0.5) & (u < wd - 0.5) & (w > -0.5) & (w < h - 0.5)  # also drops NaN and huge values
+        ui = np.where(ok, np.round(np.where(ok, u, 0)), 0).astype(np.int64)
+        vi = np.where(ok, np.round(np.where(ok, w, 0)), 0).astype(np.int64)
+        inside = front & ok
         seen += inside
         d = np.full(len(centres), 255.0)
         d[inside] = v.distance[vi[inside], ui[inside]]
@@ -73,6 +79,9 @@ def carve(views: list[View], box: tuple, voxel: float, coarse_voxel: float, tole
     levels = max(0, int(np.ceil(np.log2(coarse_voxel / voxel) - 1e-9)))
     size = voxel * 2 ** levels
     n = np.maximum(1, np.ceil((hi - lo) / size).astype(int))
+    if np.prod(n.astype(float)) > MAX_COARSE_VOXELS:
+        raise ValueError(f"the box holds {np.prod(n.astype(float)):.3g} voxels of {size * 1000:g} mm to start "
+                         f"from (at most {MAX_COARSE_VOXELS:.0e}): a smaller box or a larger coarse voxel")
     idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), -1).reshape(-1, 3)
     children = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
     for level in range(levels + 1):
