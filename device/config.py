@@ -1,63 +1,29 @@
 """Rig configuration (TOML): which device is real and which a twin, and the session's settings.
 
-Every device section has a `backend`: `sim` (its twin, started by
-`device/sim_rig.py`), the real link (`serial`, `aravis`, `hid`, `can`, `i2c`,
-`libusb`), or `none` for a part this rig does not have. Every field is checked
-against SCHEMA; a wrong field gets one error naming the file, the section, the
-field and what was expected.
+Every device section is a part of the registry (`device/parts/`) and has a
+`backend`: `sim` (its twin, started by `device/sim_rig.py`), a real link
+(`serial`, `aravis`, `hid`, `can`, `i2c`, `libusb`, ...), or `none` for a part
+this rig does not have. Every field is checked against SCHEMA; a wrong field
+gets one error naming the file, the section, the field and what was expected.
 """
 
 from __future__ import annotations
 
-import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any
 
 from protocol.errors import UserError
+
+from . import parts
+from .fields import NUM as _NUM
+from .fields import Field
+from .fields import choice as _choice
 
 
 class ConfigError(UserError, ValueError):
     """An invalid rig configuration; the message names the file and the field."""
-
-
-class Field(NamedTuple):
-    types: type | tuple
-    default: Any  # None: required
-    check: Callable[[Any], bool] | None
-    what: str  # what a valid value is, for the error message
-
-
-_NUM = (int, float)
-_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
-
-
-def _choice(*values: str) -> Field:
-    return Field(str, values[0], lambda v: v in values, " or ".join(repr(v) for v in values))
-
-
-def _relay_names(names: dict) -> bool:
-    return (all(isinstance(k, str) and _NAME.match(k) for k in names)
-            and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8 for v in names.values())
-            and len(set(names.values())) == len(names))
-
-
-def _usb_devices(devices: list) -> bool:
-    def ok(d):
-        return (isinstance(d, dict) and set(d) <= {"name", "vid", "pid", "serial"}
-                and isinstance(d.get("name"), str) and _NAME.match(d["name"])
-                and all(isinstance(d.get(k), int) and 0 <= d[k] <= 0xFFFF for k in ("vid", "pid"))
-                and isinstance(d.get("serial", ""), str))
-    return all(ok(d) for d in devices) and len({d["name"] for d in devices}) == len(devices)
-
-
-def _camera_head() -> dict[str, Field]:
-    return {
-        "serial": Field(str, "", None, "the camera's serial number (aravis)"),
-        "address": Field(str, "", None, "the camera's IP address (aravis)"),
-        "device_id": Field(str, "", None, "the Aravis device id (aravis)"),
-    }
 
 
 SCHEMA: dict[str, dict[str, Any]] = {
@@ -65,56 +31,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "name": Field(str, "rig", None, "a name"),
         "calibration": Field(str, "", None, "a calibration JSON path, relative to this file (real cameras)"),
     },
-    "cameras": {
-        "backend": _choice("sim", "aravis"),
-        "exposure_s": Field(_NUM, 0.0003, lambda v: 1e-6 <= v <= 1.0, "seconds in 1e-6 .. 1"),
-        "gain": Field(_NUM, 1.0, lambda v: 1.0 <= v <= 16.0, "a gain in 1 .. 16"),
-        "frame_timeout_s": Field(_NUM, 10.0, lambda v: v > 0, "seconds > 0"),
-        "pixel_format": Field(str, "", None, "a GenICam pixel format such as 'RGB8' or 'BayerRG8' (empty: keep)"),
-        "left": _camera_head(),
-        "right": _camera_head(),
-    },
-    "trigger": {
-        "backend": _choice("sim", "serial"),
-        "port": Field(str, "", None, "a serial device path"),
-        "pulse_us": Field(int, 100, lambda v: 1 <= v <= 100_000, "microseconds in 1 .. 100000"),
-        "strobe_delay_us": Field(int, 0, lambda v: v >= 0, "microseconds >= 0"),
-        "strobe_width_us": Field(int, 1500, lambda v: 1 <= v <= 100_000, "microseconds in 1 .. 100000"),
-    },
-    "turntable": {
-        "backend": _choice("sim", "serial", "none"),
-        "port": Field(str, "", None, "a serial device path"),
-        "steps_per_degree": Field(_NUM, 80.0, lambda v: v > 0, "a number > 0"),
-        "settle_tolerance_deg": Field(_NUM, 0.05, lambda v: v > 0, "degrees > 0"),
-        "move_timeout_s": Field(_NUM, 30.0, lambda v: v > 0, "seconds > 0"),
-        "max_rate_deg_s": Field(_NUM, 90.0, lambda v: v > 0, "degrees per second > 0 (twin)"),
-        "accel_deg_s2": Field(_NUM, 180.0, lambda v: v > 0, "degrees per second squared > 0 (twin)"),
-    },
-    "relay": {
-        "backend": _choice("sim", "hid", "none"),
-        "serial": Field(str, "", None, "the board serial inside its feature report (hid)"),
-        "path": Field(str, "", None, "a hidraw path (hid)"),
-        "channels": Field(int, 4, lambda v: v in (1, 2, 4, 8), "1, 2, 4 or 8 (twin)"),
-        "names": Field(dict, {"projector_top": 1, "projector_side": 2, "led_supply": 3, "strobe_power": 4},
-                       _relay_names, "a table of relay names (lower_case) to distinct channels 1 .. 8"),
-    },
-    "odometry": {
-        "backend": _choice("none", "sim", "can"),
-        "interface": Field(str, "socketcan", None, "a python-can interface name"),
-        "channel": Field(str, "can0", None, "a CAN channel"),
-        "bitrate": Field(int, 250_000, lambda v: v > 0, "bits per second > 0"),
-        "speed_m_s": Field(_NUM, 1.5, lambda v: 0 <= v <= 10, "metres per second in 0 .. 10 (twin)"),
-    },
-    "light_sensor": {
-        "backend": _choice("sim", "i2c", "none"),
-        "bus": Field(int, 1, lambda v: v >= 0, "an I2C bus number"),
-        "address": Field(int, 0x10, lambda v: 0x03 <= v <= 0x77, "a 7-bit I2C address"),
-    },
-    "usb": {
-        "backend": _choice("sim", "libusb", "none"),
-        "devices": Field(list, [], _usb_devices,
-                         "a list of {name, vid, pid, serial} tables with distinct lower_case names"),
-    },
+    **parts.schema(),
     "recorder": {
         "max_file_mb": Field(_NUM, 0.0, lambda v: v >= 0, "megabytes per file before rotating (0: no limit)"),
         "max_file_s": Field(_NUM, 0.0, lambda v: v >= 0, "seconds per file before rotating (0: no limit)"),
@@ -160,14 +77,6 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "leaf_shape": _choice("any", "mosaic", "semi_mosaic", "round"),  # seedling scene: paper 003's classes
     },
 }
-
-# The real backends that need an address of some kind, and which field gives it.
-_NEEDS = {
-    ("trigger", "serial"): ("port",),
-    ("turntable", "serial"): ("port",),
-    ("relay", "hid"): ("serial", "path"),
-}
-
 
 @dataclass
 class RigConfig:
@@ -242,14 +151,12 @@ def parse(text: str, source: str = "config") -> RigConfig:
     if unknown:
         raise ConfigError(f"{source}: unknown section [{unknown[0]}] (known: {', '.join(SCHEMA)})")
     sections = {name: _validate(spec, raw.get(name, {}), name, source) for name, spec in SCHEMA.items()}
-    for (section, backend), fields in _NEEDS.items():
-        s = sections[section]
-        if s["backend"] == backend and not any(s[f] for f in fields):
-            raise ConfigError(f"{source}: [{section}] backend '{backend}' needs {' or '.join(fields)}")
-    if sections["cameras"]["backend"] == "aravis":
-        for side in ("left", "right"):
-            if not any(sections["cameras"][side].values()):
-                raise ConfigError(f"{source}: [cameras.{side}] backend 'aravis' needs serial, address or device_id")
+    for part in parts.parts():
+        name = sections[part.name]["backend"]
+        check = parts.backend(part.name, name).check if name != parts.NONE else None
+        wrong = check(sections[part.name]) if check else None
+        if wrong:
+            raise ConfigError(f"{source}: {wrong}")
     light, relay = sections["light"], sections["relay"]
     if relay["backend"] != "none":
         unknown = [r for r in light["projector_relays"] if r not in relay["names"]]
@@ -260,11 +167,6 @@ def parse(text: str, source: str = "config") -> RigConfig:
         raise ConfigError(f"{source}: [plan] mode 'distance' needs odometry ([odometry] backend is 'none')")
     if plan["mode"] == "turntable" and sections["turntable"]["backend"] == "none":
         raise ConfigError(f"{source}: [plan] mode 'turntable' needs a turntable ([turntable] backend is 'none')")
-    if relay["backend"] != "none":
-        too_high = [n for n, ch in relay["names"].items() if relay["backend"] == "sim" and ch > relay["channels"]]
-        if too_high:
-            raise ConfigError(f"{source}: [relay] names: '{too_high[0]}' is on channel "
-                              f"{relay['names'][too_high[0]]} but the board has {relay['channels']}")
     return RigConfig(sections, source, text)
 
 

@@ -14,17 +14,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from device import config
+from device import config, parts
 
 SECTIONS = {
     "rig": "The rig as a whole.",
-    "cameras": "The stereo pair. `[cameras.left]` and `[cameras.right]` find each camera on a real link.",
-    "trigger": "The trigger and strobe controller (a Raspberry Pi Pico running `device/firmware/`).",
-    "turntable": "The turntable, a GRBL 1.1 controller on a serial port.",
-    "relay": "The USB HID relay board that switches the projectors and the LED supply.",
-    "odometry": "The vehicle's odometry on a CAN bus (J1939 PGN 65096, `protocol/odometry.dbc`).",
-    "light_sensor": "The VEML7700 ambient light sensor on I2C.",
-    "usb": "The USB devices the rig expects to find (`phenorig doctor` reports missing ones).",
+    **{p.name: p.summary for p in parts.parts()},  # each part says what it is in its spec
     "recorder": "The MCAP recorder: file rotation, the disk reserve and the buffer between capture and disk.",
     "plan": "What a session does: its trigger mode and that mode's parameters.",
     "light": "Lights and projectors as a session starts them, and the auto-exposure loop.",
