@@ -147,7 +147,7 @@ def page() -> str:
         "# Rig configuration reference",
         "",
         "Made by `python -m tests.config_reference --out docs/configuration.md` from the schema in",
-        "`device/config.py`; do not edit by hand.",
+        "`device/config.py` and the parts in `device/parts/`; do not edit by hand.",
         "",
         "A rig is one TOML file (examples in `device/configs/`). Every section is optional and every field",
         "has a default unless it says \"required\"; a field that is unknown, of the wrong type or out of range",

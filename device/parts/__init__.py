@@ -123,8 +123,8 @@ def _load_object(ref: str, origin: str):
         obj = importlib.import_module(module)
         for name in attr.split("."):
             obj = getattr(obj, name)
-    except (ImportError, AttributeError) as e:
-        raise PartError(f"{origin}: cannot load {ref} ({e})") from None
+    except Exception as e:  # a part package that fails to import is named, whatever the failure
+        raise PartError(f"{origin}: cannot load {ref} ({type(e).__name__}: {e})") from None
     return obj
 
 
@@ -138,6 +138,17 @@ def _load() -> None:
     if _loaded:
         return
     _loaded = True
+    try:
+        _load_all()
+    except BaseException:
+        _parts.clear()
+        _backends.clear()
+        _origin.clear()
+        _loaded = False
+        raise
+
+
+def _load_all() -> None:
     for ref in BUILTIN:
         _register_all(_load_object(ref, ref), ref)
     found = sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda ep: ep.name)
