@@ -47,6 +47,11 @@ class StereoPair:
     truth: dict = field(default_factory=dict)  # sim only: left_labels, left_depth, ...
     record: dict = field(default_factory=dict)  # the pair's whole /rig/pair record (distance, poses, ...)
 
+    @property
+    def synchronised(self) -> bool:
+        """Both frames exposed by one trigger edge (False: free cameras paired by arrival time)."""
+        return "sync" not in self.record
+
 
 @dataclass
 class LogInfo:

@@ -47,6 +47,7 @@ class LogSummary:
     pair_records: int = 0
     pairs_dropped: int = 0  # /rig/pair records with dropped=true
     complete_pairs: int = 0  # pair records (not dropped) whose two images are in the file
+    unsynchronised_pairs: int = 0  # pair records matched by arrival time, not by one trigger edge
     recorder_drops: int = 0  # messages the recorder dropped on a full queue
     faults: list[str] = field(default_factory=list)
     fault_count: int = 0
@@ -92,6 +93,8 @@ def summarise(path: str | Path) -> LogSummary:
             elif topic == topics.PAIR:
                 record = json_fields(rec.data)
                 summary.pair_records += 1
+                if "sync" in record and not record.get("dropped"):
+                    summary.unsynchronised_pairs += 1
                 if record.get("dropped"):
                     summary.pairs_dropped += 1
                 else:
@@ -126,6 +129,8 @@ def format_summary(s: LogSummary) -> str:
     lines.append(f"duration {s.duration_s:.2f} s, {s.messages} messages")
     lines.append(f"pairs: {s.complete_pairs} complete, {s.pairs_dropped} dropped by the rig, "
                  f"{s.recorder_drops} messages dropped by the recorder")
+    if s.unsynchronised_pairs:
+        lines.append(f"  {s.unsynchronised_pairs} pairs not synchronised: free cameras paired by arrival time")
     lines.append("topics:")
     for name in sorted(s.topics):
         t = s.topics[name]

@@ -89,6 +89,9 @@ SCHEMAS: dict[str, dict] = {
             "right_frame_id": _int,
             "skew_ns": _int,
             "dropped": {"type": "boolean"},
+            "sync": {**_str, "description": "how the two frames were matched when not by one trigger edge: "
+                     "'arrival' (free cameras such as webcams, paired by host arrival time: not synchronised); "
+                     "absent: both exposed by the same trigger edge"},
             "turntable_angle_rad": _num,
             "view": _int,
             "projection": {"type": "boolean", "description": "random-dot projectors on for this capture"},

@@ -28,11 +28,16 @@ SECTIONS = {
 MEANINGS = {
     "rig.name": "the rig's name, recorded in every log",
     "rig.calibration": "the stereo calibration JSON (`phenorig calibrate`) of real cameras; the simulator knows its own",
-    "cameras.backend": "`sim`: the simulated cameras; `aravis`: GenICam cameras through Aravis",
+    "cameras.backend": "`sim`: the simulated cameras; `aravis`: GenICam cameras through Aravis; `uvc`: two webcams "
+                       "through OpenCV (software trigger, pairs by arrival time, logged as not synchronised)",
     "cameras.exposure_s": "exposure time of both cameras, seconds",
     "cameras.gain": "analogue gain of both cameras",
     "cameras.frame_timeout_s": "how long a trigger waits for its frames before the pair is a drop",
     "cameras.pixel_format": "the cameras' pixel format; `BayerRG8` logs the raw mosaic (a third of the bytes)",
+    "cameras.pair_tolerance_s": "two webcam frames further apart in arrival time than this are not a pair",
+    "cameras.capture_size": "the frame size asked of the webcams, e.g. `[1280, 720]`",
+    "cameras.left.device": "the left webcam: `/dev/videoN`, an index, or a video file or image sequence",
+    "cameras.right.device": "the right webcam, likewise",
     "cameras.left.serial": "the left camera's serial number",
     "cameras.left.address": "the left camera's IP address",
     "cameras.left.device_id": "the left camera's Aravis device id",
@@ -102,7 +107,8 @@ MEANINGS = {
 
 RULES = [
     "A `serial` trigger or turntable needs `port`; a `hid` relay needs `serial` or `path`; `aravis` cameras "
-    "need `serial`, `address` or `device_id` in both `[cameras.left]` and `[cameras.right]`.",
+    "need `serial`, `address` or `device_id` in both `[cameras.left]` and `[cameras.right]`; `uvc` cameras "
+    "need two different `device`s.",
     "`[light] projector_relays` must name relays of `[relay] names` (unless the relay is `none`); with the "
     "`sim` relay every named channel must exist on its `channels`.",
     "`[plan] mode = \"distance\"` needs odometry, and `mode = \"turntable\"` a turntable.",

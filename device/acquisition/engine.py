@@ -58,6 +58,9 @@ class AcquisitionEngine:
         self.mode = mode or self.cfg["plan"]["mode"]
         self.frame_timeout_s = self.cfg["cameras"]["frame_timeout_s"]
         self.pairer = Pairer(tuple(self.cameras), pair_timeout_s or self.frame_timeout_s)
+        # "trigger" unless a camera cannot be exposed by the trigger edge (a webcam): its pairs say so
+        self.sync = next((c.sync for c in self.cameras.values() if getattr(c, "sync", "trigger") != "trigger"),
+                         "trigger")
         self.light = Light(self.trigger, self.relay, self.cfg["light"]["projector_relays"], recorder,
                            self._trigger_latency_us())
         self.light.exposure_s = self.cfg["cameras"]["exposure_s"]
@@ -507,6 +510,8 @@ class AcquisitionEngine:
                 "strobe_delay_us": light.delay_us, "strobe_width_us": light.width_us, "lines_mask": BOTH_LINES,
             }, result.host_ns, seq)
         record = {"trigger_id": result.trigger_id, "dropped": isinstance(result, Drop), "mode": self.mode}
+        if self.sync != "trigger":
+            record["sync"] = self.sync
         if light.projectors_on is not None:
             record["projection"] = light.projectors_on
         record.update(context)

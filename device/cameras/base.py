@@ -52,6 +52,10 @@ class Frame:
 class Camera(ABC):
     name: str
 
+    # How a pair of these cameras is matched, as the pair record says: "trigger" (one edge exposes both,
+    # paired by trigger id) or "arrival" (free cameras, paired by host arrival time: not synchronised).
+    sync = "trigger"
+
     # Acquisition health since construction: frames delivered, frames the transport lost part of
     # (dropped, never returned), and waits that ended without a frame.
     counters: dict

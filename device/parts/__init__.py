@@ -28,6 +28,7 @@ ENTRY_POINT_GROUP = "phenorig.parts"
 # In configuration, `doctor` and opening order.
 BUILTIN = (
     "device.parts.cameras:PART",
+    "device.cameras.uvc:BACKEND",
     "device.parts.trigger:PART",
     "device.parts.turntable:PART",
     "device.parts.relay:PART",

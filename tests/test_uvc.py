@@ -1,0 +1,155 @@
+"""The UVC webcam backend, tested on what VideoCapture also opens: an MJPG video file and a PNG sequence."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from device import config, devices
+from device.cameras.base import CameraError, CameraLinkLost, Frame
+from device.cameras.uvc import UvcCamera, pair_by_arrival
+from device.config import ConfigError
+from device.logtools import format_summary, summarise
+from tests.test_doctor import doctor, small_sim_config
+
+W, H, N = 64, 48, 6
+
+
+def level(k: int) -> int:
+    return 30 + 40 * k  # frame k's grey level, far enough apart to survive JPEG
+
+
+def frame_image(k: int) -> np.ndarray:
+    img = np.full((H, W, 3), level(k), np.uint8)
+    img[:, : W // 4, 2] = 250  # a red band on the left (BGR): the channel order is checked
+    return img
+
+
+@pytest.fixture
+def video(tmp_path):
+    path = tmp_path / "left.avi"
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (W, H))
+    assert out.isOpened()
+    for k in range(N):
+        out.write(frame_image(k))
+    out.release()
+    return path
+
+
+@pytest.fixture
+def sequence(tmp_path):
+    (tmp_path / "right").mkdir()
+    for k in range(N):
+        cv2.imwrite(str(tmp_path / "right" / f"img_{k:03d}.png"), frame_image(k))
+    return tmp_path / "right" / "img_%03d.png"
+
+
+def take(cam: UvcCamera, n: int) -> list[Frame]:
+    frames = []
+    for _ in range(n):
+        cam.software_trigger()
+        frames.append(cam.get_frame(1.0))
+    return frames
+
+
+@pytest.mark.parametrize("source", ["video", "sequence"])
+def test_each_software_trigger_takes_the_next_frame_in_rgb(source, request):
+    cam = UvcCamera("left", str(request.getfixturevalue(source)))
+    cam.open()
+    try:
+        assert cam.sensor_size == (W, H) and cam.sync == "arrival"
+        cam.set_trigger("software")
+        cam.start()
+        frames = take(cam, N)
+        assert [f.frame_id for f in frames] == list(range(1, N + 1))
+        assert all(a.timestamp_ns < b.timestamp_ns for a, b in zip(frames, frames[1:]))  # host arrival clock
+        for k, f in enumerate(frames):
+            assert f.image.shape == (H, W, 3) and f.image.dtype == np.uint8
+            assert abs(int(f.image[H // 2, W - 4, 1]) - level(k)) <= 6
+            assert f.image[H // 2, 2, 0] > 200  # red is channel 0: RGB, not OpenCV's BGR
+        with pytest.raises(CameraLinkLost, match="no frame .*end of a file"):
+            cam.software_trigger()
+    finally:
+        cam.close()
+
+
+def test_mono_and_a_region_are_cut_from_the_delivered_frame(sequence):
+    cam = UvcCamera("right", str(sequence))
+    cam.open()
+    cam.set_pixel_format("Mono8")
+    cam.set_region(8, 4, 16, 20)
+    cam.start()
+    (f,) = take(cam, 1)
+    assert f.image.shape == (20, 16)
+    with pytest.raises(CameraError, match="cannot change the region while acquiring"):
+        cam.set_region(0, 0, 8, 8)
+    cam.close()
+
+
+def test_a_hardware_trigger_a_missing_device_and_binning_are_one_line_refusals(video, tmp_path):
+    cam = UvcCamera("left", str(video))
+    cam.open()
+    with pytest.raises(CameraError, match=r"camera left \(.*left.avi\): a webcam has no trigger input \(Line0\)"):
+        cam.set_trigger("Line0")
+    with pytest.raises(CameraError, match="does not bin"):
+        cam.set_binning(2, 2)
+    cam.close()
+    with pytest.raises(CameraError, match=r"nope.avi\): VideoCapture cannot open it .*video devices present: "):
+        UvcCamera("right", str(tmp_path / "nope.avi")).open()
+
+
+def _frame(t_ms: float, k: int) -> Frame:
+    return Frame(np.zeros((2, 2, 3), np.uint8), k, int(t_ms * 1e6), 0.01, 1.0)
+
+
+def test_frames_pair_by_arrival_within_the_tolerance_and_never_across_it():
+    left = [_frame(t, k) for k, t in enumerate([0.0, 33.0, 66.0, 140.0], 1)]
+    right = [_frame(t, k) for k, t in enumerate([4.0, 50.0, 70.0, 99.0, 141.0], 1)]
+    pairs, lone_left, lone_right = pair_by_arrival(left, right, 0.010)
+    assert [(a.frame_id, b.frame_id) for a, b in pairs] == [(1, 1), (3, 3), (4, 5)]
+    assert [f.frame_id for f in lone_left] == [2] and [f.frame_id for f in lone_right] == [2, 4]
+
+
+def uvc_config(tmp_path, left, right, **cameras):
+    return small_sim_config(tmp_path, cameras={"backend": "uvc", "left": {"device": str(left)},
+                                               "right": {"device": str(right)}, **cameras})
+
+
+def test_uvc_cameras_are_configured_and_linked_by_device(tmp_path, video, sequence):
+    cfg = config.load(uvc_config(tmp_path, video, sequence, pair_tolerance_s=0.02))
+    assert cfg["cameras"]["pair_tolerance_s"] == 0.02
+    assert devices.link_of(cfg, "camera_left") == str(video) and devices.link_of(cfg, "camera_right") == str(sequence)
+    with pytest.raises(ConfigError, match=r"\[cameras.right\] backend 'uvc' needs device"):
+        config.parse('[cameras]\nbackend = "uvc"\n[cameras.left]\ndevice = "0"\n', "rig.toml")
+    with pytest.raises(ConfigError, match="left and right are the same device '0'"):
+        config.parse('[cameras]\nbackend = "uvc"\n[cameras.left]\ndevice = "0"\n[cameras.right]\ndevice = "0"\n')
+    with pytest.raises(ConfigError, match=r"\[cameras\] capture_size must be \[width, height\]"):
+        config.parse('[cameras]\ncapture_size = [640]\n')
+
+
+def test_doctor_says_what_each_webcam_opened_and_its_size(tmp_path, video, sequence):
+    proc = doctor(uvc_config(tmp_path, video, sequence))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = {r.split()[0]: r for r in proc.stdout.splitlines()[1:-1]}
+    assert rows["camera_left"].split()[1:4] == ["uvc", str(video), "ok"]
+    assert f"opened {video}, {W}x{H}" in rows["camera_left"] and f"opened {sequence}, {W}x{H}" in rows["camera_right"]
+    assert "not synchronised" in rows["camera_right"]
+    missing = doctor(uvc_config(tmp_path, tmp_path / "gone.avi", sequence))
+    assert missing.returncode == 1 and "VideoCapture cannot open it" in missing.stdout
+
+
+def test_pairs_matched_by_arrival_are_marked_for_info_and_analysis(tmp_path):
+    from analysis.logread import LogReader
+    from device.recorder import McapRecorder
+    from protocol import topics
+    from tests.test_log_roundtrip import sample
+
+    with McapRecorder(tmp_path / "a.mcap") as rec:
+        rec.write_calibration(sample())
+        for seq in (1, 2):
+            for cam in ("left", "right"):
+                rec.write_image(cam, np.zeros((8, 10, 3), np.uint8), stamp_ns=seq, sequence=seq)
+            rec.write_json(topics.PAIR, {"trigger_id": seq, "dropped": False, "sync": "arrival"}, sequence=seq)
+    assert "2 pairs not synchronised: free cameras paired by arrival time" in format_summary(summarise(tmp_path / "a.mcap"))
+    assert [p.synchronised for p in LogReader(tmp_path / "a.mcap").pairs()] == [False, False]
