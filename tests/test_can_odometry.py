@@ -183,7 +183,7 @@ def test_random_payloads_never_crash_and_are_only_counted(frames):
             if lie_about_dlc:
                 msg.dlc = (len(data) + 3) % 16
             odo.handle_message(msg, now_ns=i * 100_000_000)
-        c = odo.counters()
+        c = odo.counters
         assert c["decoded"] + c["undecodable"] == len(frames)
         expected_bad = sum(1 for d, r, lie in frames
                            if r or len(d) != 8 or (lie and (len(d) + 3) % 16 != len(d)))
@@ -294,7 +294,7 @@ def test_ecu_counter_reset_on_the_bus(channel):
         assert wait_until(lambda: odo.frames_decoded >= 1)
         odo.wait_distance(0.1, timeout_s=2.0)
         twin.reset_counter()
-        assert wait_until(lambda: odo.resets_seen == 1), odo.counters()
+        assert wait_until(lambda: odo.resets_seen == 1), odo.counters
         before = odo.distance_m
         odo.wait_distance(0.1, timeout_s=2.0)
         assert odo.distance_m >= before + 0.1 - 1e-9  # mm counts; the float sum may round up

@@ -48,7 +48,7 @@ def test_speed_direction_and_travel_from_two_broadcasts():
             assert odo.speed_m_s == pytest.approx(1.5)
             assert odo.direction == "forward"
             assert odo.distance_m == pytest.approx(0.100)
-            assert odo.counters()["decoded"] == 2
+            assert odo.counters["decoded"] == 2
         finally:
             odo.close()
 
@@ -62,7 +62,7 @@ def test_the_distance_counter_wraps_after_0xfaffffff():
         try:
             bus.wait_delivered()
             assert odo.distance_m == pytest.approx(0.100)
-            assert odo.counters()["wraps"] == 1
+            assert odo.counters["wraps"] == 1
         finally:
             odo.close()
 
@@ -79,7 +79,7 @@ def test_reverse_not_available_and_other_messages():
             bus.wait_delivered()
             assert odo.speed_m_s is None
             assert odo.direction == "reverse"
-            got = odo.counters()
+            got = odo.counters
             assert (got["decoded"], got["distance_not_available"], got["ignored"], got["undecodable"]) == (1, 1, 2, 1)
         finally:
             odo.close()
@@ -94,7 +94,7 @@ def test_a_pinned_source_address_ignores_other_ecus():
         try:
             bus.wait_delivered()
             assert odo.speed_m_s == pytest.approx(1.0)
-            assert odo.counters()["ignored"] == 1
+            assert odo.counters["ignored"] == 1
         finally:
             odo.close()
     assert bus.opened_with[0]["can_filters"] == [{"can_id": 0x00FE48F0, "can_mask": 0x03FFFFFF, "extended": True}]

@@ -68,3 +68,16 @@ def test_reconnect_gives_up_at_the_deadline_and_a_permanent_error_at_once():
     with pytest.raises(DeviceError, match="wrong firmware"):
         broken.reconnect(timeout_s=10.0)
     assert broken.opens == 1
+
+
+def test_the_five_link_drivers_share_the_life_cycle():
+    from device.drivers.can_odometry import CanOdometry
+    from device.drivers.grbl_turntable import GrblTurntable
+    from device.drivers.hid_relay import HidRelay
+    from device.drivers.trigger_controller import TriggerController
+    from device.drivers.veml7700 import Veml7700
+
+    for cls in (CanOdometry, GrblTurntable, HidRelay, TriggerController, Veml7700):
+        assert issubclass(cls, Driver), cls
+        own = {"connected", "link_fault", "counters", "__enter__", "__exit__"} & set(vars(cls))
+        assert not own, f"{cls.__name__} repeats {own}"

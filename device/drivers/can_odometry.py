@@ -32,8 +32,8 @@ from functools import lru_cache
 import can
 import cantools
 
+from .base import Driver
 from .errors import DeviceError, DeviceTimeout, DeviceUnavailable, LinkClosed
-from .reconnect import retry_with_backoff
 
 log = logging.getLogger(__name__)
 
@@ -143,15 +143,16 @@ class _StepWatch:
         self.fn = fn
 
 
-class CanOdometry:
+class CanOdometry(Driver):
     def __init__(self, channel, interface: str = "socketcan", bitrate: int = 250000,
                  source_address: int | None = None, bus_factory=can.Bus, stale_after_s: float = 0.5,
-                 name: str = "odometry", poll_s: float = 0.05):
+                 name: str = "odometry", poll_s: float = 0.05, clock=time.monotonic, sleep=time.sleep):
         """Opens the bus and starts the reader thread. source_address: accept WBSD only from that
-        ECU (else from any). stale_after_s: 0.5 s is five missed 100 ms broadcasts."""
+        ECU (else from any). stale_after_s: 0.5 s is five missed 100 ms broadcasts. clock / sleep:
+        what reconnect() waits with."""
+        super().__init__(name, clock=clock, sleep=sleep)
         self.channel = channel
         self.interface = interface
-        self.name = name
         self.source_address = source_address
         self.stale_after_s = stale_after_s
         self.poll_s = poll_s
@@ -163,8 +164,8 @@ class CanOdometry:
         self._last_raw_ns: int | None = None
         self._travelled_mm = 0
         self._watches: list[_StepWatch] = []
-        self._closed = False
-        self._link_error: str | None = None
+        self._closed = True
+        self._bus = None
         self._opened_ns = time.monotonic_ns()
         self.frames_decoded = 0
         self.frames_undecodable = 0
@@ -175,13 +176,11 @@ class CanOdometry:
         self.resets_seen = 0
         self.jumps_rejected = 0
         self.last_decode_error: str | None = None
-        self.reconnects = 0
         mask = 0x03FFFF00 | (0xFF if source_address is not None else 0)
         filters = [{"can_id": WBSD_PGN << 8 | (source_address or 0), "can_mask": mask, "extended": True}]
         self._bus_factory = bus_factory
         self._bus_kwargs = {"channel": channel, "interface": interface, "bitrate": bitrate, "can_filters": filters}
-        self._bus = self._open_bus()
-        self._start_reader()
+        self.open()
 
     def _open_bus(self):
         try:
@@ -207,6 +206,18 @@ class CanOdometry:
             pass
 
     # ---- lifecycle ------------------------------------------------------
+    def open(self) -> "CanOdometry":
+        """Open the bus and start its reader (the constructor does; open() again after close())."""
+        if not self._closed:
+            return self
+        bus = self._open_bus()
+        with self._cond:
+            self._bus = bus
+            self._link_error = None
+            self._closed = False
+        self._start_reader()
+        return self
+
     def close(self) -> None:
         with self._cond:
             if self._closed:
@@ -215,13 +226,10 @@ class CanOdometry:
             self._cond.notify_all()
         self._stop_reader()
 
-    @property
-    def connected(self) -> bool:
-        """True while the bus object works and close() was not called (a quiet bus is `stale`, not this)."""
-        with self._cond:
-            return not self._closed and self._link_error is None
+    def _link_open(self) -> bool:
+        return not self._closed
 
-    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> None:
+    def reconnect(self, timeout_s: float = 10.0, backoff: tuple[float, float] = (0.1, 2.0)) -> "CanOdometry":
         """Recreate the bus through bus_factory (exponential backoff) and restart the reader.
 
         The travelled distance, counters and on_distance registrations carry on: the next frame's
@@ -229,25 +237,10 @@ class CanOdometry:
         once (wraps, ECU resets and implausible jumps handled as ever). `stale` until that frame.
         DeviceTimeout naming the device if the bus cannot be opened within timeout_s.
         """
-        with self._cond:
-            if self._link_error is None:  # called on a working bus: it is down from here until reopened
-                self._link_error = "CAN bus shut down by reconnect(), not reopened yet"
+        with self._cond:  # a working bus is down from here until reopened (a failed one keeps its reason)
+            self._link_lost("CAN bus shut down by reconnect(), not reopened yet")
             self._cond.notify_all()
-        self._stop_reader()
-        bus = retry_with_backoff(self._open_bus, self._who(), timeout_s, backoff)
-        with self._cond:
-            self._bus = bus
-            self._link_error = None
-            self._closed = False
-            self.reconnects += 1
-        self._start_reader()
-        log.info("%s: reconnected (%d so far)", self._who(), self.reconnects)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
+        return super().reconnect(timeout_s, backoff)
 
     # ---- state ----------------------------------------------------------
     @property
@@ -286,7 +279,7 @@ class CanOdometry:
             self._raise_if_down()
             self._raise_if_stale()
 
-    def counters(self) -> dict[str, int]:
+    def _link_counters(self) -> dict[str, int]:
         with self._cond:
             return {"decoded": self.frames_decoded, "undecodable": self.frames_undecodable,
                     "ignored": self.frames_ignored, "error_frames": self.error_frames,
@@ -438,8 +431,8 @@ class CanOdometry:
                 msg = bus.recv(timeout=self.poll_s)
             except Exception as e:  # can.CanError, OSError: interface down, adapter unplugged
                 with self._cond:
-                    if not self._closed and not stop.is_set():
-                        self._link_error = f"CAN receive failed: {e}; reconnect() to recreate the bus"
+                    if not self._closed and not stop.is_set() and self._link_lost(
+                            f"CAN receive failed: {e}; reconnect() to recreate the bus"):
                         log.error("%s: %s", self._who(), self._link_error)
                     self._cond.notify_all()
                 return
