@@ -157,6 +157,10 @@ def parse(text: str, source: str = "config") -> RigConfig:
         wrong = check(sections[part.name]) if check else None
         if wrong:
             raise ConfigError(f"{source}: {wrong}")
+        for other, want in (parts.backend(part.name, name).requires if name != parts.NONE else {}).items():
+            if sections[other]["backend"] != want:
+                raise ConfigError(f"{source}: [{part.name}] backend '{name}' needs [{other}] backend '{want}', "
+                                  f"not '{sections[other]['backend']}'")
     light, relay = sections["light"], sections["relay"]
     if relay["backend"] != "none":
         unknown = [r for r in light["projector_relays"] if r not in relay["names"]]

@@ -117,7 +117,7 @@ def _record(rig, rec, cfg, mode, plan, summary, progress, stop_event, on_pair, o
     else:
         rec.write_json(topics.FAULT, {"device": "rig", "reason": "no calibration configured: the log cannot be "
                                       "analysed until one is given ([rig] calibration)", "recovered": False})
-    if rig.sim is not None:
+    if rig.sim is not None and rig.sim.scene is not None:  # twins without the simulated scene have no truth
         truth = rig.sim.truth()
         rec.write_json(topics.SIM_TRUTH, {"traits": {k: v for k, v in truth.items() if k != "params"},
                                           "scene": truth.get("params", {})})

@@ -44,7 +44,8 @@ MEANINGS = {
     "cameras.right.serial": "the right camera's serial number",
     "cameras.right.address": "the right camera's IP address",
     "cameras.right.device_id": "the right camera's Aravis device id",
-    "trigger.backend": "`sim`: the controller's twin; `serial`: the Pico on `port`",
+    "trigger.backend": "`sim`: the controller's twin; `serial`: the Pico on `port`; `software`: triggers on "
+                       "the host, for `uvc` webcams (no strobe)",
     "trigger.port": "the controller's serial device, e.g. `/dev/serial/by-id/usb-phenorig_trigger-...`",
     "trigger.pulse_us": "width of the camera trigger pulse",
     "trigger.strobe_delay_us": "strobe start after the trigger edge",
@@ -108,7 +109,7 @@ MEANINGS = {
 RULES = [
     "A `serial` trigger or turntable needs `port`; a `hid` relay needs `serial` or `path`; `aravis` cameras "
     "need `serial`, `address` or `device_id` in both `[cameras.left]` and `[cameras.right]`; `uvc` cameras "
-    "need two different `device`s.",
+    "need two different `device`s and go with the `software` trigger, which drives only them.",
     "`[light] projector_relays` must name relays of `[relay] names` (unless the relay is `none`); with the "
     "`sim` relay every named channel must exist on its `channels`.",
     "`[plan] mode = \"distance\"` needs odometry, and `mode = \"turntable\"` a turntable.",

@@ -8,7 +8,7 @@ import pytest
 
 from device import config, devices
 from device.cameras.base import CameraError, CameraLinkLost, Frame
-from device.cameras.uvc import UvcCamera, pair_by_arrival
+from device.cameras.uvc import UvcCamera
 from device.config import ConfigError
 from device.logtools import format_summary, summarise
 from tests.test_doctor import doctor, small_sim_config
@@ -103,27 +103,25 @@ def _frame(t_ms: float, k: int) -> Frame:
     return Frame(np.zeros((2, 2, 3), np.uint8), k, int(t_ms * 1e6), 0.01, 1.0)
 
 
-def test_frames_pair_by_arrival_within_the_tolerance_and_never_across_it():
-    left = [_frame(t, k) for k, t in enumerate([0.0, 33.0, 66.0, 140.0], 1)]
-    right = [_frame(t, k) for k, t in enumerate([4.0, 50.0, 70.0, 99.0, 141.0], 1)]
-    pairs, lone_left, lone_right = pair_by_arrival(left, right, 0.010)
-    assert [(a.frame_id, b.frame_id) for a, b in pairs] == [(1, 1), (3, 3), (4, 5)]
-    assert [f.frame_id for f in lone_left] == [2] and [f.frame_id for f in lone_right] == [2, 4]
-
-
-def uvc_config(tmp_path, left, right, **cameras):
+def uvc_config(tmp_path, left, right, plan=None, **cameras):
     return small_sim_config(tmp_path, cameras={"backend": "uvc", "left": {"device": str(left)},
-                                               "right": {"device": str(right)}, **cameras})
+                                               "right": {"device": str(right)}, **cameras},
+                            trigger={"backend": "software"}, plan=plan or {})
 
 
 def test_uvc_cameras_are_configured_and_linked_by_device(tmp_path, video, sequence):
     cfg = config.load(uvc_config(tmp_path, video, sequence, pair_tolerance_s=0.02))
     assert cfg["cameras"]["pair_tolerance_s"] == 0.02
     assert devices.link_of(cfg, "camera_left") == str(video) and devices.link_of(cfg, "camera_right") == str(sequence)
+    uvc = '[trigger]\nbackend = "software"\n[cameras]\nbackend = "uvc"\n[cameras.left]\ndevice = "0"\n'
     with pytest.raises(ConfigError, match=r"\[cameras.right\] backend 'uvc' needs device"):
-        config.parse('[cameras]\nbackend = "uvc"\n[cameras.left]\ndevice = "0"\n', "rig.toml")
+        config.parse(uvc, "rig.toml")
     with pytest.raises(ConfigError, match="left and right are the same device '0'"):
-        config.parse('[cameras]\nbackend = "uvc"\n[cameras.left]\ndevice = "0"\n[cameras.right]\ndevice = "0"\n')
+        config.parse(uvc + '[cameras.right]\ndevice = "0"\n')
+    with pytest.raises(ConfigError, match=r"\[cameras\] backend 'uvc' needs \[trigger\] backend 'software', not 'sim'"):
+        config.parse(uvc.split("\n", 2)[2] + '[cameras.right]\ndevice = "1"\n')
+    with pytest.raises(ConfigError, match=r"\[trigger\] backend 'software' needs \[cameras\] backend 'uvc'"):
+        config.parse('[trigger]\nbackend = "software"\n')
     with pytest.raises(ConfigError, match=r"\[cameras\] capture_size must be \[width, height\]"):
         config.parse('[cameras]\ncapture_size = [640]\n')
 
@@ -153,3 +151,43 @@ def test_pairs_matched_by_arrival_are_marked_for_info_and_analysis(tmp_path):
             rec.write_json(topics.PAIR, {"trigger_id": seq, "dropped": False, "sync": "arrival"}, sequence=seq)
     assert "2 pairs not synchronised: free cameras paired by arrival time" in format_summary(summarise(tmp_path / "a.mcap"))
     assert [p.synchronised for p in LogReader(tmp_path / "a.mcap").pairs()] == [False, False]
+
+
+def long_video(path, n=40):
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (W, H))
+    for k in range(n):
+        out.write(frame_image(k % 6))
+    out.release()
+    return path
+
+
+@pytest.mark.parametrize("plan", [{"mode": "turntable", "views": 4, "step_deg": 90.0},
+                                  {"mode": "free_run", "rate_hz": 10.0, "pairs": 5}])
+def test_a_session_on_webcams_records_pairs_marked_not_synchronised(tmp_path, plan):
+    from analysis.logread import LogReader
+    from tests.test_cli import phenorig
+
+    rig = uvc_config(tmp_path, long_video(tmp_path / "l.avi"), long_video(tmp_path / "r.avi"), plan=plan,
+                     pair_tolerance_s=0.5)
+    proc = phenorig("scan", "--config", str(rig), "--out", str(tmp_path / "webcams.mcap"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    pairs = list(LogReader(tmp_path / "webcams.mcap").pairs())
+    n = plan.get("views") or plan["pairs"]
+    assert len(pairs) == n and not any(p.synchronised for p in pairs)
+    assert all(p.left.shape == (H, W, 3) and p.record["sync"] == "arrival" for p in pairs)
+    info = phenorig("info", str(tmp_path / "webcams.mcap"))
+    assert f"{n} pairs not synchronised: free cameras paired by arrival time" in info.stdout, info.stdout
+
+
+def test_the_pairer_drops_free_frames_that_arrived_further_apart_than_the_tolerance():
+    from device.acquisition.pairing import Drop, Pair, Pairer
+
+    pairer = Pairer(timeout_s=1.0, max_gap_s=0.010)
+    for tid, (t_left, t_right) in enumerate([(100.0, 104.0), (200.0, 260.0), (300.0, 301.0)], 1):
+        pairer.add_event(tid, controller_us=int(t_left * 1000) - 30_000)  # a webcam's latency: no residual check
+        pairer.add_frame("left", _frame(t_left, tid))
+        pairer.add_frame("right", _frame(t_right, tid))
+    got = [pairer.results.get_nowait() for _ in range(3)]
+    assert [type(r) for r in got] == [Pair, Drop, Pair]
+    assert got[1].missing == ["right"] and "60.0 ms apart, more than the 10 ms tolerance" in got[1].reason
+    assert pairer.counters["apart"] == 1 and pairer.counters["mismatched"] == 0

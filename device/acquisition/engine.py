@@ -57,10 +57,13 @@ class AcquisitionEngine:
         self.odometry = rig.parts.get("odometry")
         self.mode = mode or self.cfg["plan"]["mode"]
         self.frame_timeout_s = self.cfg["cameras"]["frame_timeout_s"]
-        self.pairer = Pairer(tuple(self.cameras), pair_timeout_s or self.frame_timeout_s)
-        # "trigger" unless a camera cannot be exposed by the trigger edge (a webcam): its pairs say so
-        self.sync = next((c.sync for c in self.cameras.values() if getattr(c, "sync", "trigger") != "trigger"),
-                         "trigger")
+        # "trigger": one edge exposes both cameras; "arrival": a software trigger asks free cameras (webcams)
+        # for frames, paired only if they arrived within [cameras] pair_tolerance_s, and the pairs say so
+        self.sync = getattr(self.trigger, "sync", "trigger")
+        if hasattr(self.trigger, "bind_cameras"):
+            self.trigger.bind_cameras(self.cameras)
+        gap = self.cfg["cameras"].get("pair_tolerance_s") if self.sync == "arrival" else None
+        self.pairer = Pairer(tuple(self.cameras), pair_timeout_s or self.frame_timeout_s, max_gap_s=gap)
         self.light = Light(self.trigger, self.relay, self.cfg["light"]["projector_relays"], recorder,
                            self._trigger_latency_us())
         self.light.exposure_s = self.cfg["cameras"]["exposure_s"]
@@ -133,7 +136,7 @@ class AcquisitionEngine:
             cam.stop()
             cam.set_exposure(self.light.exposure_s)
             cam.set_gain(c["cameras"]["gain"] if first else self.gain)
-            cam.set_trigger("Line0")
+            cam.set_trigger("software" if self.sync == "arrival" else "Line0")
             cam.start()
         trig.events()  # events of an earlier epoch must not meet this one's tickets
         self.pairer.rebase(trig.status()["next_trigger_id"])

@@ -24,6 +24,12 @@ shared trigger). Once the estimate is settled, a frame whose residual exceeds
 ``max_residual_us`` does not belong to the trigger its counter maps to (a
 camera that missed an edge): it is counted as ``mismatched`` and the trigger
 becomes a drop, never a wrong pair.
+
+Free cameras (webcams on a software trigger) stamp a frame when it arrives,
+not when it was exposed, so for them (``max_gap_s``) the residual check is off
+and a pair is complete only if its frames arrived within ``max_gap_s`` of
+each other; frames further apart are counted as ``apart`` and the trigger
+becomes a drop.
 """
 
 from __future__ import annotations
@@ -105,10 +111,11 @@ class Pairer:
     """Thread-safe; every outcome (Pair or Drop) goes to ``results`` in the order it was decided."""
 
     def __init__(self, cameras=("left", "right"), timeout_s: float = 10.0, clock=time.monotonic,
-                 max_residual_us: float = DEFAULT_MAX_RESIDUAL_US):
+                 max_residual_us: float = DEFAULT_MAX_RESIDUAL_US, max_gap_s: float | None = None):
         self.cameras = tuple(cameras)
         self.timeout_s = timeout_s
         self.max_residual_us = max_residual_us
+        self.max_gap_s = max_gap_s
         self._clock = clock
         self._lock = threading.Lock()
         self._pending: dict[int, _Pending] = {}
@@ -118,7 +125,7 @@ class Pairer:
         self.clocks = {cam: ClockSync() for cam in self.cameras}
         self.results: queue.Queue[Pair | Drop] = queue.Queue()
         self.counters = {"pairs": 0, "drops": 0, "duplicates": 0, "late": 0, "mismatched": 0,
-                         "after_stop": 0, "frames": 0, "events": 0}
+                         "after_stop": 0, "frames": 0, "events": 0, "apart": 0}
 
     # ---- epochs --------------------------------------------------------
     def rebase(self, next_trigger_id: int, reason: str = "controller re-armed") -> None:
@@ -212,7 +219,9 @@ class Pairer:
         if p.event is None or any(cam not in p.frames for cam in self.cameras):
             return
         controller_us, host_ns = p.event
-        bad = [cam for cam in self.cameras if self.clocks[cam].settled and abs(
+        if self.max_gap_s is not None and self._apart(tid, p):
+            return
+        bad = [cam for cam in self.cameras if self.max_gap_s is None and self.clocks[cam].settled and abs(
             self.clocks[cam].residual_ns(p.frames[cam].timestamp_ns, controller_us)) > self.max_residual_us * 1000]
         if bad:
             self.counters["mismatched"] += len(bad)
@@ -229,6 +238,19 @@ class Pairer:
         skew = residual[self.cameras[0]] - residual[self.cameras[-1]]
         self.counters["pairs"] += 1
         self.results.put(Pair(tid, controller_us, host_ns, dict(p.frames), skew, residual))
+
+    def _apart(self, tid: int, p: _Pending) -> bool:
+        """Free cameras: drop the trigger if its frames arrived more than max_gap_s apart."""
+        stamps = {cam: p.frames[cam].timestamp_ns for cam in self.cameras}
+        gap_ns = max(stamps.values()) - min(stamps.values())
+        if gap_ns <= self.max_gap_s * 1e9:
+            return False
+        late = max(stamps, key=stamps.get)
+        self.counters["apart"] += 1
+        p.frames.pop(late)
+        self._drop(tid, f"frames arrived {gap_ns / 1e6:.1f} ms apart, more than the "
+                        f"{self.max_gap_s * 1000:g} ms tolerance (cameras not synchronised)", missing=[late])
+        return True
 
     def _drop(self, tid: int, reason: str, missing: list[str] | None = None) -> None:
         p = self._pending.pop(tid)

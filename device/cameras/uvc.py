@@ -3,10 +3,11 @@
 A webcam has no trigger input, so it takes software triggers only: each
 `software_trigger()` grabs the next frame the camera delivers and stamps it
 with the host's monotonic clock as it arrives. Two webcams never expose on the
-same edge, so a stereo pair is two frames that arrived within
-`[cameras] pair_tolerance_s` of each other (`pair_by_arrival`), and the log
-marks such pairs unsynchronised (`sync = "arrival"` in `/rig/pair`): moving
-plants or a moving rig give them a disparity error a shared trigger does not.
+same edge: they go with the software trigger (`drivers/software_trigger.py`),
+a stereo pair is two frames that arrived within `[cameras] pair_tolerance_s`
+of each other (the engine's pairer checks it), and the log marks such pairs
+unsynchronised (`sync = "arrival"` in `/rig/pair`): moving plants or a moving
+rig give them a disparity error a shared trigger does not.
 
 Whatever VideoCapture opens is a source: a V4L2 device (`/dev/video0`), a
 camera index (`0`), a video file or an image sequence (`img_%03d.png`), which
@@ -217,12 +218,12 @@ class UvcCamera(Camera):
         cap = self._need_open()
         if not self._acquiring:
             raise CameraError(f"{self._who()}: software trigger before start()")
+        self._count += 1  # a trigger that gets no frame still counts: the next frame answers the next trigger
         ok = cap.grab()
         arrival_ns = self._clock_ns()
         ok, bgr = cap.retrieve() if ok else (False, None)
         if not ok or bgr is None:
             raise CameraLinkLost(f"{self._who()}: no frame (unplugged, or the end of a file); reconnect() to go on")
-        self._count += 1
         self.counters["frames"] += 1
         self._frames.put(Frame(self._shape(bgr), self._count, arrival_ns, self._exposure_s, self._gain,
                                {"arrival_ns": arrival_ns}))
@@ -241,28 +242,6 @@ class UvcCamera(Camera):
         image = image[y:y + h, x:x + w]
         code = cv2.COLOR_BGR2GRAY if self._pixel_format == "Mono8" else cv2.COLOR_BGR2RGB
         return np.ascontiguousarray(cv2.cvtColor(image, code))
-
-
-def pair_by_arrival(left: list[Frame], right: list[Frame], tolerance_s: float):
-    """Frames of two free cameras matched by host arrival time: (pairs, unmatched left, unmatched right).
-
-    Both lists in arrival order; the earliest frames are matched first, and a frame with no frame of the
-    other camera within tolerance_s is unmatched (a drop), never paired with a later one."""
-    tol = int(tolerance_s * 1e9)
-    pairs, lone_left, lone_right = [], [], []
-    i = j = 0
-    while i < len(left) and j < len(right):
-        dt = left[i].timestamp_ns - right[j].timestamp_ns
-        if abs(dt) <= tol:
-            pairs.append((left[i], right[j]))
-            i, j = i + 1, j + 1
-        elif dt < 0:
-            lone_left.append(left[i])
-            i += 1
-        else:
-            lone_right.append(right[j])
-            j += 1
-    return pairs, lone_left + left[i:], lone_right + right[j:]
 
 
 # ---- the `uvc` backend of [cameras] ---------------------------------------------------------
@@ -317,4 +296,5 @@ BACKEND = Backend(
     },
     check=_check,
     describe=_describe,
+    requires={"trigger": "software"},
 )

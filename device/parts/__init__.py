@@ -62,6 +62,7 @@ class Backend:
     check: Callable[[dict], str | None] | None = None  # what the section lacks for this backend, else None
     describe: Callable[[str, Any], str] | None = None  # instead of the part's
     start_twin: Callable[[Any, Any], None] | None = None
+    requires: dict[str, str] = field(default_factory=dict)  # other parts' backends it works with only
 
 
 @dataclass(frozen=True)

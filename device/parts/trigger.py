@@ -18,6 +18,16 @@ def describe(device: str, dev) -> str:
     return f"firmware {h['firmware']} build {h['build']}, protocol {h['protocol']}, fault {st.get('fault', 0)}"
 
 
+def _open_software(device: str, section: dict, sim):
+    from ..drivers.software_trigger import SoftwareTrigger
+
+    return SoftwareTrigger().open()
+
+
+def _describe_software(device: str, dev) -> str:
+    return "on the host: no trigger line or strobe; each trigger asks the webcams for a frame"
+
+
 def _start_twin(sim, config) -> None:
     from hil_sim.trigger_twin import TriggerControllerTwin
 
@@ -41,5 +51,7 @@ PART = Part(
         Backend("trigger", "serial", lambda d, s, sim: _open(s["port"]), lambda d, s: s["port"],
                 fields={"port": Field(str, "", None, "a serial device path")},
                 check=needs("trigger", "serial", "port")),
+        Backend("trigger", "software", _open_software, lambda d, s: "host", describe=_describe_software,
+                requires={"cameras": "uvc"}),
     ),
 )
