@@ -130,3 +130,27 @@ def test_a_reply_with_a_bad_crc_is_dropped_and_the_request_times_out():
         with pytest.raises(DeviceTimeout, match="no reply to HELLO"):
             tc.hello()
         assert tc.counters["bad_crc"] == 1
+
+
+def test_a_fault_right_after_the_arm_reply_is_kept_for_the_wait():
+    """The controller may fault at once after acknowledging ARM (FAULT follows the ACK on the wire): arm()
+    forgets only faults that came before its reply, so the wait still says why no event comes."""
+    fault = frame(FAULT, 0, struct.pack("<H", 3) + text("strobe shorter than the exposure"))
+    for _ in range(20):
+        port = ExpectedSerial([(b"\x00", b""), (frame(ARM, 1), frame(ACK, 1) + fault)], chunk=1 << 16)
+        tc = TriggerController("/dev/ttyACM0", timeout_s=0.5, serial_factory=lambda p, b: port)
+        with expected_protocol(port), tc:
+            tc.arm()
+            with pytest.raises(ControllerFault, match="strobe shorter than the exposure"):
+                tc.wait_event(0.5)
+
+
+def test_a_fault_before_the_arm_reply_is_answered_by_the_arm():
+    fault = frame(FAULT, 0, struct.pack("<H", 2) + text("host silent for 5000 ms"))
+    tc, port = scripted([(frame(GET_STATUS, 1), frame(STATUS, 1, struct.pack("<BBIQH", 0, 0, 1, 7_000_000, 2))
+                          + fault), (frame(ARM, 2), frame(ACK, 2))])
+    with expected_protocol(port), tc:
+        tc.status()
+        tc.arm()
+        with pytest.raises(DeviceTimeout):
+            tc.wait_event(0.2)

@@ -80,6 +80,7 @@ class _Pending:
         self.expected = expected
         self.done = threading.Event()
         self.reply: c.Message | None = None
+        self.faults_before = 0  # faults received before the reply (the wire is ordered)
 
 
 class TriggerController(Driver):
@@ -232,12 +233,17 @@ class TriggerController(Driver):
         self._dimming[channel] = level
 
     def arm(self) -> None:
-        self._request(c.ARM)
-        self._unreported_fault = None
+        self._answer_faults(self._exchange(c.ARM))
 
     def disarm(self) -> None:
-        self._request(c.DISARM)
-        self._unreported_fault = None
+        self._answer_faults(self._exchange(c.DISARM))
+
+    def _answer_faults(self, pending: "_Pending") -> None:
+        """ARM and DISARM clear the controller's fault: forget the one not yet reported if it came before
+        their reply, but keep one that came after it (the controller faulted again at once)."""
+        with self._lock:
+            if len(self.faults) <= pending.faults_before:
+                self._unreported_fault = None
 
     def fire(self, count: int = 1) -> None:
         """Fire now; each trigger's TriggerEvent arrives asynchronously (wait_event)."""
@@ -309,6 +315,11 @@ class TriggerController(Driver):
             raise LinkClosed(f"{self._who()}: link failed on write: {e}") from e
 
     def _request(self, msg_type: int, **fields) -> c.Message:
+        return self._exchange(msg_type, **fields).reply
+
+    def _exchange(self, msg_type: int, **fields) -> "_Pending":
+        """Send one request and wait for its reply (in the returned _Pending); NACK, a timeout and a lost
+        link are errors naming the request."""
         req = c.type_name(msg_type)
         with self._lock:
             if self._link_error is not None or self._ser is None:
@@ -333,7 +344,7 @@ class TriggerController(Driver):
         if reply.type == c.NACK:
             reason = reply["reason"]
             raise DeviceNack(f"{self._who()}: {req} refused: {c.nack_reason(reason)} (NACK {reason})", reason)
-        return reply
+        return pending
 
     def _read_loop(self, ser, gen: int) -> None:
         while not self._closing and gen == self._link_gen:
@@ -362,6 +373,8 @@ class TriggerController(Driver):
                     log.debug("%s: %s for %s (seq %d) dropped", self._who(), msg.name, pending.request, msg.seq)
                     return
                 self._pending.pop(msg.seq, None)
+                if pending is not None:
+                    pending.faults_before = len(self.faults)
             if pending is None:
                 self.unmatched_replies += 1
                 return
@@ -381,8 +394,9 @@ class TriggerController(Driver):
         elif msg.type == c.FAULT:
             log.warning("%s: FAULT %d: %s", self._who(), msg["code"], msg["text"])
             fault = Fault(msg["code"], msg["text"], host_ns)
-            self.faults.append(fault)
-            self._unreported_fault = fault
+            with self._lock:  # with arm()'s check: a fault is counted and pending together
+                self.faults.append(fault)
+                self._unreported_fault = fault
         else:  # a request type coming from the device
             self.unmatched_replies += 1
 
