@@ -49,8 +49,9 @@ PROBE = """
 import json, sys
 before = set(sys.modules)
 from device import config, devices, doctor, logger, rig, scan
-from device.cameras import aravis
-from device.drivers import can_odometry, grbl_turntable, hid_relay, trigger_controller, usb_inventory, veml7700
+from device.cameras import aravis, uvc
+from device.drivers import can_odometry, grbl_turntable, hid_relay, software_trigger, trigger_controller
+from device.drivers import usb_inventory, veml7700
 cfg = config.load(sys.argv[1])
 assert not cfg.uses_sim()
 links = [devices.link_of(cfg, p) for p in devices.configured_parts(cfg)]
