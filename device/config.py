@@ -26,12 +26,12 @@ class ConfigError(UserError, ValueError):
     """An invalid rig configuration; the message names the file and the field."""
 
 
-SCHEMA: dict[str, dict[str, Any]] = {
+# The sections that are not parts of the rig (the parts come from the registry, device/parts/).
+_OTHER_SECTIONS: dict[str, dict[str, Any]] = {
     "rig": {
         "name": Field(str, "rig", None, "a name"),
         "calibration": Field(str, "", None, "a calibration JSON path, relative to this file (real cameras)"),
     },
-    **parts.schema(),
     "recorder": {
         "max_file_mb": Field(_NUM, 0.0, lambda v: v >= 0, "megabytes per file before rotating (0: no limit)"),
         "max_file_s": Field(_NUM, 0.0, lambda v: v >= 0, "seconds per file before rotating (0: no limit)"),
@@ -77,6 +77,20 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "leaf_shape": _choice("any", "mosaic", "semi_mosaic", "round"),  # seedling scene: paper 003's classes
     },
 }
+
+
+def _schema() -> dict[str, dict[str, Any]]:
+    """[rig], then every registered part's section, then the session's sections."""
+    part_sections = parts.schema()
+    clash = sorted(set(part_sections) & set(_OTHER_SECTIONS))
+    if clash:
+        raise parts.PartError(f"part [{clash[0]}]: a configuration section of that name exists already; "
+                              "give the part another name")
+    return {"rig": _OTHER_SECTIONS["rig"], **part_sections, **{k: v for k, v in _OTHER_SECTIONS.items() if k != "rig"}}
+
+
+SCHEMA = _schema()
+
 
 @dataclass
 class RigConfig:

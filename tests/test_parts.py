@@ -45,6 +45,8 @@ PART = Part("scale", "A bench scale.", describe=lambda device, dev: f"{dev.grams
                       Backend("scale", "serial", lambda d, s, sim: Scale(0.0), lambda d, s: s["port"],
                               fields={"port": Field(str, "", None, "a serial device path")})))
 
+PLAN = Part("plan", "A part named as a section of the configuration.", describe=str)
+
 MODBUS = Backend("relay", "modbus", lambda d, s, sim: ModbusRelay(), lambda d, s: f"unit {s['unit']}",
                  fields={"unit": Field(int, 1, lambda v: 1 <= v <= 247, "a Modbus unit in 1 .. 247")},
                  describe=lambda device, dev: f"modbus unit {dev.unit} answers")
@@ -104,3 +106,5 @@ def test_a_misconfigured_or_broken_entry_point_is_one_line(tmp_path):
     assert_one_line_error(doctor_with(site, rig), "[scale] port must be a serial device path, got 4")
     broken = fake_distribution(tmp_path / "broken", "scale = fake_parts:NOPE\n")
     assert_one_line_error(doctor_with(broken, rig), "entry point phenorig.parts 'scale'", "fake_parts:NOPE")
+    clash = fake_distribution(tmp_path / "clash", "plan = fake_parts:PLAN\n")
+    assert_one_line_error(doctor_with(clash, rig), "part [plan]: a configuration section of that name exists")

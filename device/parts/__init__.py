@@ -51,8 +51,8 @@ def twin_link(device: str, section: dict) -> str:
 @dataclass(frozen=True)
 class Backend:
     """One way to reach a part: `open(device, section, sim)` returns the opened driver; `sim` is the SimRig
-    (None on a rig without twins). A twin backend also has `start_twin(sim, config)`, which starts its far
-    end in the SimRig before any driver opens."""
+    (None on a rig without twins). The twin backend is named `sim` and also has `start_twin(sim, config)`,
+    which starts its far end in the SimRig before any driver opens."""
 
     part: str
     name: str
@@ -91,7 +91,10 @@ _loaded = False
 
 
 def register(spec: Part | Backend, origin: str = "") -> None:
-    """Add a part (with its backends) or a backend of a registered part; a name taken twice is refused."""
+    """Add a part (with its backends) or a backend of a registered part; a name taken twice is refused.
+
+    For code that runs before `device.config` is first imported (its SCHEMA is built then); another
+    package registers through the entry point group instead."""
     _load()
     _register(spec, origin)
 
