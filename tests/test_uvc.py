@@ -127,11 +127,11 @@ def test_uvc_cameras_are_configured_and_linked_by_device(tmp_path, video, sequen
 
 
 def test_doctor_says_what_each_webcam_opened_and_its_size(tmp_path, video, sequence):
-    proc = doctor(uvc_config(tmp_path, video, sequence))
+    proc = doctor(uvc_config(tmp_path, video, sequence, capture_size=[1280, 720]))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = {r.split()[0]: r for r in proc.stdout.splitlines()[1:-1]}
     assert rows["camera_left"].split()[1:4] == ["uvc", str(video), "ok"]
-    assert f"opened {video}, {W}x{H}" in rows["camera_left"] and f"opened {sequence}, {W}x{H}" in rows["camera_right"]
+    assert f"opened {video}, {W}x{H} (asked 1280x720)" in rows["camera_left"] and f"opened {sequence}, {W}x{H}" in rows["camera_right"]
     assert "not synchronised" in rows["camera_right"]
     missing = doctor(uvc_config(tmp_path, tmp_path / "gone.avi", sequence))
     assert missing.returncode == 1 and "VideoCapture cannot open it" in missing.stdout

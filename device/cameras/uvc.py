@@ -61,7 +61,7 @@ class UvcCamera(Camera):
         self.name = name
         self.device = str(device)
         self.tolerance_s = tolerance_s
-        self._size = size
+        self.asked_size = tuple(size) if size else None
         self._factory = capture_factory
         self._clock_ns = clock_ns
         self._cap = None
@@ -87,9 +87,9 @@ class UvcCamera(Camera):
             found = present_devices()
             raise CameraError(f"{self._who()}: VideoCapture cannot open it (no such device, busy, or not a video); "
                               f"video devices present: {', '.join(found) or 'none'}")
-        if self._size:
-            cap.set(cv2.CAP_PROP_FRAME_WIDTH, self._size[0])
-            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self._size[1])
+        if self.asked_size:
+            cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.asked_size[0])
+            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.asked_size[1])
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         if w <= 0 or h <= 0:
             cap.release()
@@ -273,7 +273,8 @@ def _describe(device: str, cam: UvcCamera) -> str:
     finally:
         cam.stop()
     w, h = cam.sensor_size
-    return (f"opened {cam.device}, {w}x{h}, frame {f.image.shape[1]}x{f.image.shape[0]} id {f.frame_id}; "
+    asked = f" (asked {cam.asked_size[0]}x{cam.asked_size[1]})" if cam.asked_size not in (None, (w, h)) else ""
+    return (f"opened {cam.device}, {w}x{h}{asked}, frame {f.image.shape[1]}x{f.image.shape[0]} id {f.frame_id}; "
             f"software trigger, paired by arrival within {cam.tolerance_s * 1000:g} ms (not synchronised)")
 
 
