@@ -133,6 +133,7 @@ def test_doctor_says_what_each_webcam_opened_and_its_size(tmp_path, video, seque
     assert rows["camera_left"].split()[1:4] == ["uvc", str(video), "ok"]
     assert f"opened {video}, {W}x{H} (asked 1280x720)" in rows["camera_left"] and f"opened {sequence}, {W}x{H}" in rows["camera_right"]
     assert "not synchronised" in rows["camera_right"]
+    assert rows["trigger"].split()[1:4] == ["software", "host", "ok"] and "no trigger line or strobe" in rows["trigger"]
     missing = doctor(uvc_config(tmp_path, tmp_path / "gone.avi", sequence))
     assert missing.returncode == 1 and "VideoCapture cannot open it" in missing.stdout
 
