@@ -3,7 +3,7 @@
 Both read the file record by record from the start through protocol/mcapscan.py: each record's
 length is checked against the bytes that are there and each chunk against its CRC, and reading
 resumes at the next intact chunk after any damage. The recorder closes a chunk at least every half
-second (device/recorder.py), so a killed recording loses at most that, and a damaged chunk loses
+second (device/acquisition/recorder.py), so a killed recording loses at most that, and a damaged chunk loses
 only its own messages.
 """
 

@@ -18,9 +18,9 @@ from protocol.errors import UserError
 # name -> (module:function, help); arguments in _add_arguments
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("host.demo:main", "scan a simulated plant on the built-in rig, analyse it, print traits beside truth"),
-    "scan": ("device.scan:main", "one acquisition session on the configured rig (real or simulated)"),
+    "scan": ("device.acquisition.scan:main", "one acquisition session on the configured rig (real or simulated)"),
     "analyze": ("analysis.pipeline:main", "traits of one log: traits.csv, truth.csv, cloud.ply, analysis.rrd"),
-    "doctor": ("device.doctor:main", "check every configured device: present, version, answering"),
+    "doctor": ("device.rig.doctor:main", "check every configured device: present, version, answering"),
     "info": ("device.logtools:info_main", "summarise a log: topics, counts, rates, pairs, drops, faults, duration"),
     "recover": ("device.logtools:recover_main", "rescue what a crash left of a log into a new, complete one"),
     "logger": ("device.logger:main", "the headless rig logger: runs sessions on command from the console"),

@@ -24,9 +24,9 @@ def parse_size(text: str) -> tuple[int, int]:
 def run_demo(out: str | Path, seed: int = 0, views: int | None = None, size: tuple[int, int] | None = None,
              rrd: bool = True, echo=print):
     from analysis.pipeline import analyze
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     from analysis.pipeline import OUTPUT_FILES
     from protocol.outpath import check_output

@@ -1,6 +1,6 @@
 """Write a phenorig MCAP log in one thread: the same layout as the rig's recorder, for offline producers.
 
-device/recorder.py is the rig's writer (a queue, a writer thread, crash safety, rotation); a tool
+device/acquisition/recorder.py is the rig's writer (a queue, a writer thread, crash safety, rotation); a tool
 that makes a log from files it already has (``phenorig import``, tests, converters) needs none of
 that, only the same bytes: the same schemas (Foxglove Protobuf for images and calibration, JSON
 Schema from protocol/topics.py for rig records), one channel per topic, LZ4 chunks, the session

@@ -1,4 +1,4 @@
-"""docs/configuration.md from the rig configuration's schema (device/config.py SCHEMA).
+"""docs/configuration.md from the rig configuration's schema (device/rig/config.py SCHEMA).
 
     python -m tests.config_reference [--out docs/configuration.md]
 
@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from device import config, parts
+from device.rig import config, parts
 
 SECTIONS = {
     "rig": "The rig as a whole.",
@@ -154,7 +154,7 @@ def page() -> str:
         "# Rig configuration reference",
         "",
         "Made by `python -m tests.config_reference --out docs/configuration.md` from the schema in",
-        "`device/config.py` and the parts in `device/parts/`; do not edit by hand.",
+        "`device/rig/config.py` and the parts in `device/rig/parts/`; do not edit by hand.",
         "",
         "A rig is one TOML file (examples in `device/configs/`). Every section is optional and every field",
         "has a default unless it says \"required\"; a field that is unknown, of the wrong type or out of range",

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from device import config
+from device.rig import config
 from device.acquisition import AcquisitionEngine, StrobeTimingError, check_strobe
 from device.acquisition.pairing import Drop, Pair
 from device.rig import Rig
-from device.scan import run_scan
+from device.acquisition.scan import run_scan
 from protocol import topics
 
 SMALL = {"width": 160, "height": 128, "record_pixel_truth": False}
@@ -55,7 +55,7 @@ def test_strobe_that_cannot_enclose_the_exposure_is_refused_naming_the_values(de
 
 
 def test_engine_refuses_strobe_and_exposure_that_do_not_fit(tmp_path):
-    from device.recorder import McapRecorder
+    from device.acquisition.recorder import McapRecorder
 
     cfg = sim_config(plan={"mode": "single"})
     with Rig(cfg) as rig, McapRecorder(tmp_path / "x.mcap") as rec:
@@ -86,7 +86,7 @@ def test_config_strobe_that_cannot_enclose_is_refused_before_arming(tmp_path):
 
 def test_dimming_scales_the_strobe_lit_brightness(tmp_path):
     """No ambient light: the image is all strobe, so half the LED level gives about half the brightness."""
-    from device.recorder import McapRecorder
+    from device.acquisition.recorder import McapRecorder
 
     cfg = sim_config(plan={"mode": "single"}, sim={"ambient_lux": 0.0})
     with Rig(cfg) as rig, McapRecorder(tmp_path / "x.mcap") as rec:
@@ -181,7 +181,7 @@ def test_single_shots(tmp_path):
 
 
 def test_shoot_once_with_a_withheld_frame_returns_a_drop(tmp_path):
-    from device.recorder import McapRecorder
+    from device.acquisition.recorder import McapRecorder
 
     cfg = sim_config(plan={"mode": "single"}, cameras={"frame_timeout_s": 0.5})
     with Rig(cfg) as rig, McapRecorder(tmp_path / "x.mcap") as rec:
@@ -206,9 +206,9 @@ def test_auto_exposure_in_the_loop_pulls_an_overexposed_rig_back(tmp_path):
 
     from mcap.reader import make_reader
 
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
     from protocol import topics
 
     cfg = config.load(config.builtin("sim")).with_values(
@@ -230,9 +230,9 @@ def test_auto_exposure_in_the_loop_pulls_an_overexposed_rig_back(tmp_path):
 
 
 def test_scan_rotates_files_by_duration_from_the_config(tmp_path):
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     cfg = config.load(config.builtin("sim")).with_values(
         sim={"width": 160, "height": 128, "record_pixel_truth": False},
@@ -249,7 +249,7 @@ def test_phenorig_scan_closes_its_log_cleanly_on_sigterm(tmp_path):
     import sys
     import time
 
-    from device import config
+    from device.rig import config
 
     cfg = config.load(config.builtin("sim")).with_values(
         sim={"width": 160, "height": 128, "record_pixel_truth": False}, plan={"mode": "free_run", "rate_hz": 10.0})
@@ -275,9 +275,9 @@ def test_streaming_modes_resume_after_the_controller_drops_off(tmp_path, mode):
 
     from mcap.reader import make_reader
 
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
     from protocol import topics
 
     cfg = config.load(config.builtin("sim")).with_values(
@@ -315,9 +315,9 @@ def test_a_camera_that_drops_off_is_reconnected_and_pairing_goes_on(tmp_path, mo
 
     from mcap.reader import make_reader
 
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
     from protocol import topics
 
     cfg = config.load(config.builtin("sim")).with_values(

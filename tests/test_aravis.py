@@ -366,7 +366,7 @@ def test_doctor_on_the_aravis_fake_rig(fake_cameras):
     import subprocess
     import sys
 
-    from device import config
+    from device.rig import config
 
     proc = subprocess.run([sys.executable, "-m", "host.cli", "doctor", "--config",
                            str(config.builtin("aravis-fake"))], capture_output=True, text=True, timeout=120)

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from device.autoexposure import (
+from device.acquisition.autoexposure import (
     AutoExposure,
     ExposureStats,
     motion_blur_exposure_limit_s,

@@ -62,10 +62,10 @@ def assert_same_table(rows, expected):
 @pytest.fixture(scope="session")
 def logs(tmp_path_factory):
     from analysis.logread import LogReader
-    from device import config
-    from device.recorder import McapRecorder
+    from device.rig import config
+    from device.acquisition.recorder import McapRecorder
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
     from protocol import topics
 
     root = tmp_path_factory.mktemp("batch-logs")

@@ -157,7 +157,7 @@ def test_wind_moves_the_leaves_and_the_truth_follows():
 
 
 def test_scene_registry_builds_the_canopy_from_the_config():
-    from device.config import parse
+    from device.rig.config import parse
     from hil_sim.scenes import build
 
     cfg = parse('[sim]\nscene = "canopy"\nwidth = 320\nheight = 256\nseed = 3\ncanopy_lai = 1.5\n', "t.toml")

@@ -1,7 +1,7 @@
 import pytest
 
-from device import config
-from device.config import ConfigError
+from device.rig import config
+from device.rig.config import ConfigError
 
 
 def test_builtin_aravis_fake_config_is_valid():

@@ -29,7 +29,7 @@ if not Path(CHROMIUM).exists():
                 allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api", reason="browser tests need playwright for Python")
 
-from device.control_server import ControlServer  # noqa: E402
+from device.logger.control_server import ControlServer  # noqa: E402
 from device.logger import LoggerService, read_temperatures  # noqa: E402
 from tests.logger_process import free_port, wait_for  # noqa: E402
 from tests.test_logger import sim_config  # noqa: E402

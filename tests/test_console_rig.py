@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 from websockets.sync.client import connect
 
-from device.control_server import ControlServer
+from device.logger.control_server import ControlServer
 from device.logger import LoggerService
 from protocol import topics
 from tests.logger_process import Client, wait_for

@@ -14,7 +14,7 @@ import aiohttp
 import pytest
 from rerun.chunk import RrdReader
 
-from device.control_server import ControlServer
+from device.logger.control_server import ControlServer
 from device.logger import LoggerService
 from host.console import parse_host_port
 from host.console.history import History, health_points

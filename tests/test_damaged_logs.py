@@ -94,9 +94,9 @@ def test_the_reader_refuses_a_damaged_log_unless_allowed_and_then_skips_only_its
 @pytest.fixture(scope="module")
 def sim_logs(tmp_path_factory):
     """A three-view simulated scan in one chunk per pair, and a copy with bit flips in the second pair's chunk."""
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     root = tmp_path_factory.mktemp("damaged")
     cfg = config.load(config.builtin("sim")).with_values(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from device import config
+from device.rig import config
 from protocol import topics
 from tests import config_reference, schema_reference
 

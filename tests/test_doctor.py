@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-from device import config
+from device.rig import config
 
 
 def small_sim_config(tmp_path, **changes):

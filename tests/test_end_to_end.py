@@ -84,9 +84,9 @@ def test_scan_resumes_after_a_device_drops_off(tmp_path, twin_name, device, reco
     import threading
 
     from analysis.logread import LogReader
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
     from protocol import topics
 
     cfg = config.load(config.builtin("sim")).with_values(sim={"width": 160, "height": 128},
@@ -117,9 +117,9 @@ def test_a_raw_bayer_scan_records_a_third_of_the_bytes_and_analyses_the_same(tmp
     """[cameras] pixel_format = "BayerRG8": the cameras' raw mosaic goes to the log; readers demosaic it."""
     from analysis.logread import LogReader
     from analysis.pipeline import analyze
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     sizes = {}
     for fmt in ("RGB8", "BayerRG8"):

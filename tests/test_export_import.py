@@ -30,9 +30,9 @@ SCANS = {
 
 
 def scan(path, kind, **cameras):
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     name, plan, (w, h) = SCANS[kind]
     cfg = config.load(config.builtin(name)).with_values(

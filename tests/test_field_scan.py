@@ -7,9 +7,9 @@ import numpy as np
 from mcap.reader import make_reader
 
 from analysis.logread import LogReader
-from device import config
+from device.rig import config
 from device.rig import Rig
-from device.scan import run_scan
+from device.acquisition.scan import run_scan
 from protocol import topics
 
 

@@ -67,9 +67,9 @@ JOB_LAYOUT = {("2D", "live/left"), ("2D", "live/right"), ("2D", "live/disparity"
 @pytest.fixture(scope="module")
 def scan_log(tmp_path_factory):
     """A 3-view turntable scan of the sim plant at 320x256, with a mark and a pause in the log."""
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import ScanPlan, run_scan
+    from device.acquisition.scan import ScanPlan, run_scan
     from protocol import topics
 
     out = tmp_path_factory.mktemp("scan") / "scan.mcap"

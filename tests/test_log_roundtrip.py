@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from analysis.logread import LogError, LogReader
-from device.recorder import McapRecorder
+from device.acquisition.recorder import McapRecorder
 from protocol import topics
 from tests.test_calibration import sample
 

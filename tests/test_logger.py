@@ -11,8 +11,8 @@ import time
 import pytest
 from websockets.sync.client import connect
 
-from device import config
-from device.control_server import ControlServer, EndpointConfigError
+from device.rig import config
+from device.logger.control_server import ControlServer, EndpointConfigError
 from device.logger import LoggerService
 
 
@@ -190,7 +190,8 @@ class _FullDisk(io.FileIO):
 
 
 def test_a_full_disk_ends_the_session_with_a_fault_and_the_pairs_the_log_holds(tmp_path, monkeypatch, caplog):
-    from device import logtools, recorder
+    from device import logtools
+    from device.acquisition import recorder
 
     monkeypatch.setattr(recorder, "open", lambda path, mode: io.BufferedWriter(_FullDisk(path, mode)), raising=False)
     service = LoggerService(sim_config(rate_hz=10.0), tmp_path / "logs")

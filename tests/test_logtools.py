@@ -14,7 +14,7 @@ from mcap.stream_reader import breakup_chunk
 
 from analysis.logread import LogReader
 from device import logtools
-from device.recorder import McapRecorder
+from device.acquisition.recorder import McapRecorder
 from protocol import topics
 from protocol.errors import UserError
 from tests.test_calibration import sample

@@ -159,7 +159,7 @@ def test_recover_replaces_an_earlier_output_only_when_forced(tmp_path):
 
 
 def test_scan_refuses_an_earlier_recording_and_its_rotated_files(tmp_path):
-    from device import config
+    from device.rig import config
 
     (tmp_path / "rig.toml").write_text(config.builtin("sim").read_text())
     (tmp_path / "old.mcap").write_bytes(b"an earlier recording")

@@ -210,9 +210,9 @@ def test_a_field_pass_gives_the_same_table_on_one_or_two_processes(tmp_path):
     import csv
 
     from analysis.pipeline import analyze
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     cfg = config.load(config.builtin("sim-field")).with_values(sim={"width": 640, "height": 512, "n_plants": 30},
                                                                plan={"pairs": 4})

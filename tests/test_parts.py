@@ -9,15 +9,15 @@ from pathlib import Path
 
 import pytest
 
-from device import config, devices, parts
+from device.rig import config, devices, parts
 from tests.test_cli import assert_one_line_error
 from tests.test_doctor import small_sim_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
 FAKE_PART = '''
-from device.fields import Field
-from device.parts import Backend, Part
+from device.rig.fields import Field
+from device.rig.parts import Backend, Part
 
 
 class Scale:

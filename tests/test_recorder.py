@@ -12,7 +12,7 @@ import pytest
 
 from analysis.logread import LogReader
 from device import logtools
-from device.recorder import (
+from device.acquisition.recorder import (
     McapRecorder,
     RecorderStopped,
     encode_raw_image,
@@ -28,7 +28,7 @@ WAIT = 60.0  # generous real-time limit for a background step to happen; never a
 CHILD = r"""
 import sys, time
 import numpy as np
-from device.recorder import McapRecorder, install_signal_handlers
+from device.acquisition.recorder import McapRecorder, install_signal_handlers
 from protocol import topics
 from tests.test_calibration import sample
 rec = McapRecorder(sys.argv[1], chunk_size=1 << 20, disk_reserve_bytes=0)

@@ -48,7 +48,9 @@ devices = [{ name = "hub", vid = 0x2109, pid = 0x2817 }]
 PROBE = """
 import json, sys
 before = set(sys.modules)
-from device import config, devices, doctor, logger, rig, scan
+from device import logger, rig
+from device.acquisition import scan
+from device.rig import config, devices, doctor
 from device.cameras import aravis, uvc
 from device.drivers import can_odometry, grbl_turntable, hid_relay, software_trigger, trigger_controller
 from device.drivers import usb_inventory, veml7700

@@ -156,9 +156,9 @@ def test_scan_then_analyze_a_field_pass(tmp_path):
     and leaf, truth of the same samples."""
     from analysis.logread import LogReader
     from analysis.pipeline import analyze, detect_kind
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     # 30 plants: the simulated vehicle drives from the moment the rig is built, and a loaded machine takes a while
     cfg = config.load(config.builtin("sim-field")).with_values(sim={"width": 640, "height": 512, "n_plants": 30},

@@ -11,9 +11,9 @@ from tests.strip_sim import strip_sim, topics_of
 
 
 def _scan(path, keep_truth: bool):
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     cfg = config.load(config.builtin("sim-field")).with_values(
         sim={"width": 640, "height": 512, "seed": 3, "record_pixel_truth": keep_truth}, plan={"pairs": 4})

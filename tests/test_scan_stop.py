@@ -10,10 +10,11 @@ import time
 
 import pytest
 
-from device import config, logtools
-from device import scan as scan_cli
+from device import logtools
+from device.rig import config
+from device.acquisition import scan as scan_cli
 from device.rig import Rig
-from device.scan import run_scan
+from device.acquisition.scan import run_scan
 
 MiB = 1 << 20
 

@@ -119,7 +119,7 @@ def test_render_small():
 
 
 def test_config_builds_the_scene():
-    from device.config import load
+    from device.rig.config import load
     from hil_sim.scenes import build
 
     cfg = load("device/configs/sim-seedling.toml")

@@ -3,7 +3,7 @@
 import numpy as np
 
 from analysis.logread import LogReader
-from device.recorder import McapRecorder
+from device.acquisition.recorder import McapRecorder
 from protocol import images, topics
 from tests.strip_sim import strip_sim, topics_of
 from tests.test_calibration import sample

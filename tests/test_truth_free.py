@@ -13,9 +13,9 @@ CONFIGS = Path(__file__).resolve().parent.parent / "device" / "configs"
 
 
 def scan(config: str, log: Path, **changes) -> Path:
-    from device import config as cfg_mod
+    from device.rig import config as cfg_mod
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     cfg = cfg_mod.load(CONFIGS / config).with_values(**changes)
     with Rig(cfg) as rig:

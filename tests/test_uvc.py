@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from device import config, devices
+from device.rig import config, devices
 from device.cameras.base import CameraError, CameraLinkLost, Frame
 from device.cameras.uvc import UvcCamera
-from device.config import ConfigError
+from device.rig.config import ConfigError
 from device.logtools import format_summary, summarise
 from tests.test_doctor import doctor, small_sim_config
 
@@ -140,7 +140,7 @@ def test_doctor_says_what_each_webcam_opened_and_its_size(tmp_path, video, seque
 
 def test_pairs_matched_by_arrival_are_marked_for_info_and_analysis(tmp_path):
     from analysis.logread import LogReader
-    from device.recorder import McapRecorder
+    from device.acquisition.recorder import McapRecorder
     from protocol import topics
     from tests.test_log_roundtrip import sample
 

@@ -78,9 +78,9 @@ def test_strobe_outside_the_exposure_leaves_the_frame_dark(sim):
 
 def test_ambient_light_reaches_the_light_sensor_and_the_frames(sim):
     """One sun for the scene: the VEML7700 twin reads it and unlit frames brighten with it."""
-    from device import config
+    from device.rig import config
     from device.drivers.veml7700 import Veml7700
-    from device.sim_rig import SimRig
+    from device.rig.sim_rig import SimRig
 
     world, tc = sim
     tc.configure_lines(0b11, 100)

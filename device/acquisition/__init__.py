@@ -1,4 +1,5 @@
-"""Acquisition: trigger modes, frame pairing with drop accounting, the light, the engine that runs a session."""
+"""Acquisition: trigger modes, frame pairing with drop accounting, the light, the engine that runs a session,
+the crash-safe MCAP recorder it writes to (`recorder`) and one session from the command line (`scan`)."""
 
 from .engine import AcquisitionEngine
 from .light import StrobeTimingError, check_strobe

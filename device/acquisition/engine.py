@@ -25,10 +25,10 @@ from typing import Callable
 from protocol import images, topics
 
 from ..cameras.base import CameraError, FrameTimeout
-from ..config import ConfigError
+from ..rig.config import ConfigError
 from ..drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from ..drivers.trigger_controller import ControllerFault
-from ..recorder import RecorderStopped
+from .recorder import RecorderStopped
 from .light import DEFAULT_TRIGGER_LATENCY_US, Light
 from .exposure import ExposureLoop
 from .pairing import Drop, Pair, Pairer

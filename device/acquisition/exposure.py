@@ -1,4 +1,4 @@
-"""Auto-exposure in the acquisition loop: every recorded pair feeds device/autoexposure.py.
+"""Auto-exposure in the acquisition loop: every recorded pair feeds device/acquisition/autoexposure.py.
 
 Runs on the engine's writer thread (its on_pair hook): measures both frames,
 asks the controller for one setting for the pair, applies it to both cameras
@@ -16,7 +16,7 @@ import numpy as np
 
 from protocol import images, topics
 
-from ..autoexposure import AutoExposure, ExposureStats
+from .autoexposure import AutoExposure, ExposureStats
 
 log = logging.getLogger(__name__)
 

@@ -28,9 +28,9 @@ import time
 import cv2
 import numpy as np
 
-from ..fields import NUM, Field
-from ..parts import Backend
-from ..parts.cameras import SIDES, opened, side_of
+from ..rig.fields import NUM, Field
+from ..rig.parts import Backend
+from ..rig.parts.cameras import SIDES, opened, side_of
 from .base import TRIGGER_SOURCES, Camera, CameraError, CameraLinkLost, Frame, FrameTimeout
 
 UVC_PIXEL_FORMATS = ("RGB8", "Mono8")

@@ -21,9 +21,9 @@ LOGS = {"canopy": ("sim-canopy", 8), "row": ("sim-field", 12), "seedling": ("sim
 
 
 def scan(config_name: str, pairs: int, out: Path) -> None:
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     # the row's keypoints are the simulator's annotations, checked against its per-pixel labels
     sim = {} if config_name == "sim-field" else {"record_pixel_truth": False}

@@ -1,4 +1,4 @@
-"""Auto-exposure (device/autoexposure.py) driven by the sim under changing sun.
+"""Auto-exposure (device/acquisition/autoexposure.py) driven by the sim under changing sun.
 
 Scenario: the field case, where the sun, not the strobe, is the light. The strobe is off (a
 software trigger: the world computes a strobe overlap of 0), so the image is ambient * exposure
@@ -47,7 +47,7 @@ def sun_lux(frame: int) -> float:
 def simulate(target: float = TARGET) -> list[dict]:
     """One row per frame: light, settings used, saturated shares, plant mid-tone, the decision."""
     from analysis.segment import plant_mask
-    from device.autoexposure import AutoExposure, ExposureStats
+    from device.acquisition.autoexposure import AutoExposure, ExposureStats
     from hil_sim.optics import SimStereoRig
     from hil_sim.render import StereoRenderer
     from hil_sim.scene import PlantScene

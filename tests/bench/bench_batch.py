@@ -21,9 +21,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def make_logs(folder: Path) -> list[Path]:
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     scans = []
     for seed in (0, 1):

@@ -24,9 +24,9 @@ CMD = ".venv/bin/python -m tests.bench --only bench_engine"
 
 
 def capture_through_engine(directory: Path, seconds: float = SECONDS, pixel_format: str = "BayerRG8") -> dict:
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
     from hil_sim.render import ReplayRenderer
 
     cfg = config.load(config.builtin("sim")).with_values(

@@ -22,7 +22,7 @@ CMD = ".venv/bin/python -m tests.bench --only bench_logger"
 
 def kill9_logger(directory: Path, run_s: float = 4.0) -> tuple[int, int, int]:
     """(pairs lost among those older than 1 s, pairs older than 1 s, pairs recovered)."""
-    from device import config
+    from device.rig import config
     from device.logtools import recover, summarise
 
     cfg = config.load(config.builtin("sim")).with_values(

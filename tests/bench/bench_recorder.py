@@ -75,7 +75,7 @@ def disk_raw_write_mb_per_s(directory: str, total: int = 1 << 30) -> float:
 def capture(frames, encoding: str | None, directory: str, seconds: float = SECONDS) -> dict:
     """Log pairs at RATE_HZ on an absolute schedule for `seconds`; closed rotated files are deleted
     as we go so a minute of 330 MB/s fits on the disk."""
-    from device.recorder import McapRecorder
+    from device.acquisition.recorder import McapRecorder
     from protocol import images, topics
 
     if encoding:

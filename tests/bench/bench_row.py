@@ -47,15 +47,15 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | 
     from analysis.logread import LogReader
     from analysis.pipeline import analyze
     from analysis.row.analyze import read_pass_records
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     log = log or out / "field.mcap"
     t0 = time.monotonic()
     scan_s = float("nan")
     if not log.exists():
-        # The simulated vehicle waits at the row's start until the distance pass begins (device/sim_rig.py), so
+        # The simulated vehicle waits at the row's start until the distance pass begins (device/rig/sim_rig.py), so
         # the config's 12 plants (2.2 m of row) fill the 12 pairs' 2.4 m.
         cfg = config.load(config.builtin("sim-field")).with_values(sim={"seed": seed, "width": width, "height": height})
         with Rig(cfg) as rig:

@@ -26,9 +26,9 @@ def seeds() -> list[int]:
 
 def scan_and_analyze(name: str, seed: int, out: Path):
     from analysis.pipeline import analyze
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     cfg = config.load(config.builtin(name)).with_values(sim={"seed": seed})
     with Rig(cfg) as rig:

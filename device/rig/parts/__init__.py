@@ -27,14 +27,14 @@ ENTRY_POINT_GROUP = "phenorig.parts"
 
 # In configuration, `doctor` and opening order.
 BUILTIN = (
-    "device.parts.cameras:PART",
+    "device.rig.parts.cameras:PART",
     "device.cameras.uvc:BACKEND",
-    "device.parts.trigger:PART",
-    "device.parts.turntable:PART",
-    "device.parts.relay:PART",
-    "device.parts.odometry:PART",
-    "device.parts.light_sensor:PART",
-    "device.parts.usb:PART",
+    "device.rig.parts.trigger:PART",
+    "device.rig.parts.turntable:PART",
+    "device.rig.parts.relay:PART",
+    "device.rig.parts.odometry:PART",
+    "device.rig.parts.light_sensor:PART",
+    "device.rig.parts.usb:PART",
 )
 
 NONE = "none"  # the backend of a part this rig does not have
@@ -93,7 +93,7 @@ _loaded = False
 def register(spec: Part | Backend, origin: str = "") -> None:
     """Add a part (with its backends) or a backend of a registered part; a name taken twice is refused.
 
-    For code that runs before `device.config` is first imported (its SCHEMA is built then); another
+    For code that runs before `device.rig.config` is first imported (its SCHEMA is built then); another
     package registers through the entry point group instead."""
     _load()
     _register(spec, origin)

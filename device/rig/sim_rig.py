@@ -1,6 +1,6 @@
 """Start the twins for every part a configuration marks as `sim`.
 
-Each part's `sim` backend (`device/parts/`) starts its own far end here
+Each part's `sim` backend (`device/rig/parts/`) starts its own far end here
 (pseudo-terminals, a virtual CAN bus, HID/I2C/USB transport objects) through
 `start_twin`, importing `hil_sim` only then; the real drivers then open them
 exactly as they would open hardware. What the twins share lives here: the

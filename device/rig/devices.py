@@ -3,7 +3,7 @@
 `Rig` opens them all for a session; `phenorig doctor` opens and checks each in
 turn, so one broken device does not hide the state of the others. A `sim`
 backend opens the same driver on the far end its twin provides (`SimRig`).
-What each part does is its spec's business (`device/parts/`); this module
+What each part does is its spec's business (`device/rig/parts/`); this module
 only walks the registry.
 """
 

@@ -7,7 +7,7 @@ from . import Backend, Part, needs
 
 
 def _open(port: str, section: dict):
-    from ..drivers.grbl_turntable import GrblTurntable
+    from ...drivers.grbl_turntable import GrblTurntable
 
     return GrblTurntable(port, steps_per_degree=section["steps_per_degree"]).open()
 

@@ -22,12 +22,12 @@ from pathlib import Path
 from protocol import topics
 from protocol.outpath import check_output
 
-from . import __version__
-from .acquisition.engine import AcquisitionEngine
-from .acquisition.modes import runner_for
-from .config import ConfigError, RigConfig
+from .. import __version__
+from .engine import AcquisitionEngine
+from .modes import runner_for
+from ..rig.config import ConfigError, RigConfig
 from .recorder import McapRecorder, RecorderStopped, install_signal_handlers
-from .rig import Rig
+from ..rig import Rig
 
 
 @dataclass
@@ -139,7 +139,7 @@ def _record(rig, rec, cfg, mode, plan, summary, progress, stop_event, on_pair, o
 
 def main(args) -> int:
     """`phenorig scan --config RIG.toml --out LOG.mcap`: the config's mode until pairs / duration_s / Ctrl-C."""
-    from .config import load
+    from ..rig.config import load
 
     cfg = load(args.config)
     check_scan_output(args.out, cfg, getattr(args, "force", False))

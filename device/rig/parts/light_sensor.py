@@ -7,7 +7,7 @@ from . import Backend, Part
 
 
 def _open(bus, section: dict):
-    from ..drivers.veml7700 import Veml7700
+    from ...drivers.veml7700 import Veml7700
 
     return Veml7700(bus, address=section["address"]).open()
 

@@ -32,13 +32,13 @@ def describe(device: str, cam) -> str:
 
 
 def _open_sim(device: str, section: dict, sim):
-    from ..cameras.sim import SimCamera
+    from ...cameras.sim import SimCamera
 
     return opened(SimCamera(side_of(device), sim.world.heads[side_of(device)]), section)
 
 
 def _open_aravis(device: str, section: dict, sim):
-    from ..cameras.aravis import AravisCamera
+    from ...cameras.aravis import AravisCamera
 
     head = section[side_of(device)]
     return opened(AravisCamera(side_of(device), device_id=head["device_id"] or None, serial=head["serial"] or None,

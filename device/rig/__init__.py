@@ -1,4 +1,8 @@
-"""Open every device of a rig configuration through its driver."""
+"""The rig and its parts: `Rig` opens every device of a rig configuration through its driver.
+
+Beside it: the configuration (`config`, `fields`), the part registry (`parts/`), each device's
+opening and check (`devices`), the twins (`sim_rig`) and `phenorig doctor` (`doctor`).
+"""
 
 from __future__ import annotations
 

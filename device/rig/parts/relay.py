@@ -20,14 +20,14 @@ def describe(device: str, dev) -> str:
 
 
 def _open_sim(device: str, section: dict, sim):
-    from ..drivers.hid_relay import HidRelay
+    from ...drivers.hid_relay import HidRelay
 
     return HidRelay(serial=sim.relay_serial, names=section["names"], device_factory=sim.hid_bus.device,
                     enumerate_fn=sim.hid_bus.enumerate)
 
 
 def _open_hid(device: str, section: dict, sim):
-    from ..drivers.hid_relay import HidRelay
+    from ...drivers.hid_relay import HidRelay
 
     return HidRelay(serial=section["serial"] or None, path=section["path"] or None, names=section["names"])
 

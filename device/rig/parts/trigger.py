@@ -7,7 +7,7 @@ from . import Backend, Part, needs
 
 
 def _open(port: str):
-    from ..drivers.trigger_controller import TriggerController
+    from ...drivers.trigger_controller import TriggerController
 
     return TriggerController(port, keepalive_s=1.0).open()
 
@@ -19,7 +19,7 @@ def describe(device: str, dev) -> str:
 
 
 def _open_software(device: str, section: dict, sim):
-    from ..drivers.software_trigger import SoftwareTrigger
+    from ...drivers.software_trigger import SoftwareTrigger
 
     return SoftwareTrigger().open()
 

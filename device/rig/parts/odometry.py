@@ -13,7 +13,7 @@ _channels = itertools.count()
 
 
 def _open(channel: str, **kw):
-    from ..drivers.can_odometry import CanOdometry
+    from ...drivers.can_odometry import CanOdometry
 
     return CanOdometry(channel, **kw)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..drivers.errors import DeviceError
+from ...drivers.errors import DeviceError
 from ..fields import NAME, Field
 from . import Backend, Part
 
@@ -17,7 +17,7 @@ def _usb_devices(devices: list) -> bool:
 
 
 def _open(section: dict, backend):
-    from ..drivers.usb_inventory import UsbInventory
+    from ...drivers.usb_inventory import UsbInventory
 
     return UsbInventory(section["devices"], backend=backend)
 

@@ -26,13 +26,13 @@ import numpy as np
 
 from protocol import images
 
-from .config import RigConfig, load
+from ..rig.config import RigConfig, load
 from .control_server import CommandRefused, ControlServer, EndpointConfigError
-from .rig import Rig
+from ..rig import Rig
 
 log = logging.getLogger(__name__)
 
-SATURATED_DN = 254  # as device/autoexposure.py counts a saturated pixel
+SATURATED_DN = 254  # as device/acquisition/autoexposure.py counts a saturated pixel
 PREVIEW_WIDTH = 320  # the live stream is downsampled and JPEG-compressed; the log keeps full frames
 LUX_PERIOD_S = 5.0
 
@@ -118,7 +118,7 @@ class LoggerService:
             return handler(**args) or {}
 
     def _cmd_hello(self):
-        from . import __version__
+        from .. import __version__
         from protocol import control
 
         return {"logger": __version__, "protocol": control.PROTOCOL_VERSION, "rig": self.config["rig"]["name"]}
@@ -149,7 +149,7 @@ class LoggerService:
             ready.set()
 
         def run():
-            from .scan import run_scan
+            from ..acquisition.scan import run_scan
 
             try:
                 summary = run_scan(rig, path, stop_event=stop, on_pair=self._on_pair, on_engine=on_engine,
@@ -236,7 +236,7 @@ class LoggerService:
         return {"calibration": calib.to_dict() if calib is not None else None}
 
     def _cmd_shoot_once(self):
-        from .acquisition.pairing import Drop
+        from ..acquisition.pairing import Drop
 
         outcome = self._need_session().shoot_once()
         return {"trigger_id": outcome.trigger_id, "dropped": isinstance(outcome, Drop)}

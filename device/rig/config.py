@@ -1,7 +1,7 @@
 """Rig configuration (TOML): which device is real and which a twin, and the session's settings.
 
-Every device section is a part of the registry (`device/parts/`) and has a
-`backend`: `sim` (its twin, started by `device/sim_rig.py`), a real link
+Every device section is a part of the registry (`device/rig/parts/`) and has a
+`backend`: `sim` (its twin, started by `device/rig/sim_rig.py`), a real link
 (`serial`, `aravis`, `hid`, `can`, `i2c`, `libusb`, ...), or `none` for a part
 this rig does not have. Every field is checked against SCHEMA; a wrong field
 gets one error naming the file, the section, the field and what was expected.
@@ -26,7 +26,7 @@ class ConfigError(UserError, ValueError):
     """An invalid rig configuration; the message names the file and the field."""
 
 
-# The sections that are not parts of the rig (the parts come from the registry, device/parts/).
+# The sections that are not parts of the rig (the parts come from the registry, device/rig/parts/).
 _OTHER_SECTIONS: dict[str, dict[str, Any]] = {
     "rig": {
         "name": Field(str, "rig", None, "a name"),
@@ -198,7 +198,7 @@ def load(path: str | Path) -> RigConfig:
     return parse(text, str(path))
 
 
-BUILTIN = Path(__file__).parent / "configs"
+BUILTIN = Path(__file__).parents[1] / "configs"
 
 
 def builtin(name: str) -> Path:

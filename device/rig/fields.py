@@ -1,6 +1,6 @@
 """A configuration field: its type, default, check and what a valid value is (for the one-line error).
 
-Kept apart from `config` so that the part specs (`device/parts/`) can declare
+Kept apart from `config` so that the part specs (`device/rig/parts/`) can declare
 their fields without importing the loader that iterates over them.
 """
 
