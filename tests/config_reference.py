@@ -1,4 +1,4 @@
-"""docs/configuration.md from the rig configuration's schema (device/config.py SCHEMA).
+"""docs/configuration.md from the rig configuration's schema (device/rig/config.py SCHEMA).
 
     python -m tests.config_reference [--out docs/configuration.md]
 
@@ -14,17 +14,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from device import config
+from device.rig import config, parts
 
 SECTIONS = {
     "rig": "The rig as a whole.",
-    "cameras": "The stereo pair. `[cameras.left]` and `[cameras.right]` find each camera on a real link.",
-    "trigger": "The trigger and strobe controller (a Raspberry Pi Pico running `device/firmware/`).",
-    "turntable": "The turntable, a GRBL 1.1 controller on a serial port.",
-    "relay": "The USB HID relay board that switches the projectors and the LED supply.",
-    "odometry": "The vehicle's odometry on a CAN bus (J1939 PGN 65096, `protocol/odometry.dbc`).",
-    "light_sensor": "The VEML7700 ambient light sensor on I2C.",
-    "usb": "The USB devices the rig expects to find (`phenorig doctor` reports missing ones).",
+    **{p.name: p.summary for p in parts.parts()},  # each part says what it is in its spec
     "recorder": "The MCAP recorder: file rotation, the disk reserve and the buffer between capture and disk.",
     "plan": "What a session does: its trigger mode and that mode's parameters.",
     "light": "Lights and projectors as a session starts them, and the auto-exposure loop.",
@@ -34,18 +28,24 @@ SECTIONS = {
 MEANINGS = {
     "rig.name": "the rig's name, recorded in every log",
     "rig.calibration": "the stereo calibration JSON (`phenorig calibrate`) of real cameras; the simulator knows its own",
-    "cameras.backend": "`sim`: the simulated cameras; `aravis`: GenICam cameras through Aravis",
+    "cameras.backend": "`sim`: the simulated cameras; `aravis`: GenICam cameras through Aravis; `uvc`: two webcams "
+                       "through OpenCV (software trigger, pairs by arrival time, logged as not synchronised)",
     "cameras.exposure_s": "exposure time of both cameras, seconds",
     "cameras.gain": "analogue gain of both cameras",
     "cameras.frame_timeout_s": "how long a trigger waits for its frames before the pair is a drop",
     "cameras.pixel_format": "the cameras' pixel format; `BayerRG8` logs the raw mosaic (a third of the bytes)",
+    "cameras.pair_tolerance_s": "two webcam frames further apart in arrival time than this are not a pair",
+    "cameras.capture_size": "the frame size asked of the webcams, e.g. `[1280, 720]`",
+    "cameras.left.device": "the left webcam: `/dev/videoN`, an index, or a video file or image sequence",
+    "cameras.right.device": "the right webcam, likewise",
     "cameras.left.serial": "the left camera's serial number",
     "cameras.left.address": "the left camera's IP address",
     "cameras.left.device_id": "the left camera's Aravis device id",
     "cameras.right.serial": "the right camera's serial number",
     "cameras.right.address": "the right camera's IP address",
     "cameras.right.device_id": "the right camera's Aravis device id",
-    "trigger.backend": "`sim`: the controller's twin; `serial`: the Pico on `port`",
+    "trigger.backend": "`sim`: the controller's twin; `serial`: the Pico on `port`; `software`: triggers on "
+                       "the host, for `uvc` webcams (no strobe)",
     "trigger.port": "the controller's serial device, e.g. `/dev/serial/by-id/usb-phenorig_trigger-...`",
     "trigger.pulse_us": "width of the camera trigger pulse",
     "trigger.strobe_delay_us": "strobe start after the trigger edge",
@@ -108,7 +108,8 @@ MEANINGS = {
 
 RULES = [
     "A `serial` trigger or turntable needs `port`; a `hid` relay needs `serial` or `path`; `aravis` cameras "
-    "need `serial`, `address` or `device_id` in both `[cameras.left]` and `[cameras.right]`.",
+    "need `serial`, `address` or `device_id` in both `[cameras.left]` and `[cameras.right]`; `uvc` cameras "
+    "need two different `device`s and go with the `software` trigger, which drives only them.",
     "`[light] projector_relays` must name relays of `[relay] names` (unless the relay is `none`); with the "
     "`sim` relay every named channel must exist on its `channels`.",
     "`[plan] mode = \"distance\"` needs odometry, and `mode = \"turntable\"` a turntable.",
@@ -153,7 +154,7 @@ def page() -> str:
         "# Rig configuration reference",
         "",
         "Made by `python -m tests.config_reference --out docs/configuration.md` from the schema in",
-        "`device/config.py`; do not edit by hand.",
+        "`device/rig/config.py` and the parts in `device/rig/parts/`; do not edit by hand.",
         "",
         "A rig is one TOML file (examples in `device/configs/`). Every section is optional and every field",
         "has a default unless it says \"required\"; a field that is unknown, of the wrong type or out of range",

@@ -25,10 +25,10 @@ from typing import Callable
 from protocol import images, topics
 
 from ..cameras.base import CameraError, FrameTimeout
-from ..config import ConfigError
+from ..rig.config import ConfigError
 from ..drivers.errors import DeviceError, DeviceTimeout, LinkClosed
 from ..drivers.trigger_controller import ControllerFault
-from ..recorder import RecorderStopped
+from .recorder import RecorderStopped
 from .light import DEFAULT_TRIGGER_LATENCY_US, Light
 from .exposure import ExposureLoop
 from .pairing import Drop, Pair, Pairer
@@ -57,7 +57,13 @@ class AcquisitionEngine:
         self.odometry = rig.parts.get("odometry")
         self.mode = mode or self.cfg["plan"]["mode"]
         self.frame_timeout_s = self.cfg["cameras"]["frame_timeout_s"]
-        self.pairer = Pairer(tuple(self.cameras), pair_timeout_s or self.frame_timeout_s)
+        # "trigger": one edge exposes both cameras; "arrival": a software trigger asks free cameras (webcams)
+        # for frames, paired only if they arrived within [cameras] pair_tolerance_s, and the pairs say so
+        self.sync = getattr(self.trigger, "sync", "trigger")
+        if hasattr(self.trigger, "bind_cameras"):
+            self.trigger.bind_cameras(self.cameras)
+        gap = self.cfg["cameras"].get("pair_tolerance_s") if self.sync == "arrival" else None
+        self.pairer = Pairer(tuple(self.cameras), pair_timeout_s or self.frame_timeout_s, max_gap_s=gap)
         self.light = Light(self.trigger, self.relay, self.cfg["light"]["projector_relays"], recorder,
                            self._trigger_latency_us())
         self.light.exposure_s = self.cfg["cameras"]["exposure_s"]
@@ -130,7 +136,7 @@ class AcquisitionEngine:
             cam.stop()
             cam.set_exposure(self.light.exposure_s)
             cam.set_gain(c["cameras"]["gain"] if first else self.gain)
-            cam.set_trigger("Line0")
+            cam.set_trigger("software" if self.sync == "arrival" else "Line0")
             cam.start()
         trig.events()  # events of an earlier epoch must not meet this one's tickets
         self.pairer.rebase(trig.status()["next_trigger_id"])
@@ -507,6 +513,8 @@ class AcquisitionEngine:
                 "strobe_delay_us": light.delay_us, "strobe_width_us": light.width_us, "lines_mask": BOTH_LINES,
             }, result.host_ns, seq)
         record = {"trigger_id": result.trigger_id, "dropped": isinstance(result, Drop), "mode": self.mode}
+        if self.sync != "trigger":
+            record["sync"] = self.sync
         if light.projectors_on is not None:
             record["projection"] = light.projectors_on
         record.update(context)
