@@ -97,9 +97,9 @@ def test_training_targets_peak_at_each_visible_keypoint_and_teach_a_hidden_colla
 @pytest.mark.slow
 def test_training_examples_hold_each_pairs_image_and_its_triplets_in_working_pixels(tmp_path, capsys):
     from analysis.row.heatmap_data import main
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     cfg = config.load(config.builtin("sim-field")).with_values(
         sim={"width": 320, "height": 256, "seed": 5, "record_pixel_truth": True}, plan={"pairs": 2})

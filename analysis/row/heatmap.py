@@ -27,7 +27,7 @@ class HeatmapSettings:
 
     model: str = ""  # an ONNX file of the network; empty: the one shipped with phenorig
     width: int = 640  # the rectified left image is shrunk to this width (the training's working width)
-    threshold: float = 0.5  # a collar heatmap peak at least this high is a leaf (chosen on a held-out tuning seed)
+    threshold: float = 0.35  # a collar heatmap peak at least this high is a leaf (chosen on held-out tuning seeds)
     threads: int = 1  # onnxruntime's threads per analysis worker
 
 

@@ -62,9 +62,9 @@ def scan_seeds(seeds: range, folder: Path) -> list[Path]:
     import shutil
     import tempfile
 
-    from device import config
+    from device.rig import config
     from device.rig import Rig
-    from device.scan import run_scan
+    from device.acquisition.scan import run_scan
 
     folder.mkdir(parents=True, exist_ok=True)
     logs = []

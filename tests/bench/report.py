@@ -46,11 +46,15 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
     "bench_batch": ("`phenorig batch` of many logs", "", "8 copies of two turntable logs, scene seeds 0 and 1"),
     "bench_segment_real": ("Plant segmentation on real photographs (ROMI real_plant)", "",
                            "real views 0, 10, 20, 30, 40, 50 against hand-stroke GrabCut references"),
+    "bench_romi": ("A real Arabidopsis (ROMI real_plant, 60 views) against its hand measurements", "",
+                   "the real scan; synthetic scenes of its geometry, seeds 0-2"),
 }
 
 # figure name -> the papers' figure, for figures whose benchmark does not carry one
 PAPER: dict[str, str] = {
     "turntable_leaf_area_mape": "003: 3.68 %",
+    "romi_angle_mae_deg": "a constant guess: 26 deg",
+    "romi_internode_mae_mm": "a constant guess: 5.2 mm",
     "turntable_plant_height_mape": "003: 6.18 %; 004: 8.1 %",
     "turntable_mean_tilt_angle_mae_deg": "000: 3.5-4 deg (lab)",
     "turntable_leaf_detection_recall": "004: 0.97",
@@ -99,6 +103,8 @@ HEADLINE: list[tuple[str, str, str]] = [
     ("real photographs (ROMI): plant pixel precision, default segmenter", "bench_segment_real",
      "segment_real_precision_hsv"),
     ("real photographs (ROMI): plant pixel recall, default segmenter", "bench_segment_real", "segment_real_recall_hsv"),
+    ("real plant (ROMI scan): divergence angle MAE", "bench_romi", "romi_angle_mae_deg"),
+    ("real plant (ROMI scan): internode MAE", "bench_romi", "romi_internode_mae_mm"),
     ("stereo, Middlebury cones: bad pixels > 1 px", "bench_stereo", "middlebury_cones_bad1_dense"),
     ("stereo, 1280x1024: time over the bare SGBM call", "bench_stereo", "stereo_1280x1024_overhead_over_bare_sgbm"),
     ("capture: sustained pairs/s, two 1280x1024 cameras", "bench_engine", "capture_sustained_pairs_per_s"),
