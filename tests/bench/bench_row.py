@@ -4,8 +4,8 @@ at each pair's instant, over several scene seeds, beside the papers' figures; ti
 Each seed is a full `phenorig scan --config device/configs/sim-field.toml` (12 pairs, 1280x1024, 0.2 m apart
 at 1.5 m/s, wind 3 m/s, a background row) with that seed, then `phenorig analyze`. Environment knobs:
 PHENORIG_BENCH_ROW_SEEDS (how many seeds, default 10), PHENORIG_BENCH_ROW_SEED0 (the first seed, default 300: the
-scored seeds are 300-309, which no choice of method or setting looked at; they are chosen on the tuning seeds 100-119
-and 200-219), PHENORIG_BENCH_ROW_SIZE (default 1280x1024). Leaves are measured with the learned keypoint detector (the default);
+scored seeds are 300-309, which no choice of method or setting looked at; they are chosen, and the keypoint network
+trained, on the tuning seeds 100-122 and 200-219), PHENORIG_BENCH_ROW_SIZE (default 1280x1024). Leaves are measured with the learned keypoint detector (the default);
 the geometric detector's figures carry the suffix ``_geometric``, the annotation oracle's (the simulator's keypoints:
 the 3D stage's upper bound) ``_oracle``.
 The pairs' instants come from the trigger's wall clock, so the truth (and the figures) move a little between runs
@@ -206,7 +206,9 @@ def run() -> list[dict]:
     figs.append(fig("row_plant_height_sway_pct", 100 * np.mean(sway), "%",
                     note="true height's mean abs deviation over the pairs that see a plant (wind): the floor of a "
                          "height combined over pairs against the truth at one pair's instant"))
-    figs += [fig("row_seeds", n, "1"), fig("row_first_seed", seed0, "1", note=f"{scored} scored; methods chosen on 100-119 and 200-219"),
+    figs += [fig("row_seeds", n, "1"),
+             fig("row_first_seed", seed0, "1",
+                 note=f"{scored} scored; methods and the keypoint network chosen on 100-122 and 200-219"),
              fig("row_pairs_per_pass", np.mean(pairs), "1", note="of 12 triggered"),
              fig("row_drops_per_pass", np.mean(drops), "1", note="pairs the simulated cameras did not deliver in time"),
              fig("row_plants_per_pass", np.mean(plants), "1"),

@@ -26,7 +26,8 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
                         "scene seeds 0-9; the wrong-pose ICP runs on seeds 0-2"),
     "bench_demo": ("`phenorig demo` and the time of each analysis step", "004", "scene seeds 0-2"),
     "bench_row": ("Maize row, side view, wind 3 m/s (papers 001, 002)", "001/002",
-                  "scene seeds 300-309 (methods chosen on 100-119 and 200-219); each figure's note names its seeds"),
+                  "scene seeds 300-309 (methods and the keypoint network chosen on 100-122 and 200-219); "
+                  "each figure's note names its seeds"),
     "bench_canopy": ("Wheat canopy, nadir (paper 000)", "000", "plot seeds 0-9; wind repeatability on plot 3"),
     "bench_seedling": ("Rape seedlings, top view (paper 003)", "003",
                        "scene seeds 0-9; the shape classifiers on 200 simulated leaves per class"),
