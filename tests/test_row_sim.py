@@ -187,3 +187,18 @@ def test_scan_then_analyze_a_field_pass(tmp_path):
     for _ in range(2):
         again = truth_rows(*pair_results(tmp_path / "field.mcap", tmp_path / "cache"), RowSettings())
         assert again == result.truth_rows
+
+
+def test_the_neither_set_of_the_keypoint_scores_keeps_leaves_whose_m_or_s_leaves_the_image(view):
+    proc = view["proc"]
+    ctx = rk.PairContext(view["pair"], proc.rect, view["left"], pair_truth=view["pt"])
+    whole = rk.AnnotationKeypoints(min_visible=0.0).triplets(ctx)
+    collar_in = rk.AnnotationKeypoints(min_visible=0.0, whole_in_image=False).triplets(ctx)
+    refs = {t.ref for t in whole}
+    assert refs <= {t.ref for t in collar_in}
+    extra = [t for t in collar_in if t.ref not in refs]
+    assert extra  # in this view some leaves reach out of the image
+    h, w = view["left"].shape[:2]
+    for t in extra:
+        assert 0 <= t.c[0] < w and 0 <= t.c[1] < h
+        assert not all(8 <= p[0] < w - 8 and 8 <= p[1] < h - 8 for p in (t.c, t.m, t.s))

@@ -221,8 +221,9 @@ class AnnotationKeypoints:
 
     method = "C-M-S keypoints from the simulator's annotations (truth triplets projected into the left image, visible ones)"
 
-    def __init__(self, min_visible: float = 0.7, margin_px: int = 8):
-        self.min_visible, self.margin = min_visible, margin_px
+    def __init__(self, min_visible: float = 0.7, margin_px: int = 8, whole_in_image: bool = True):
+        # whole_in_image False: a triplet whose collar is in the image counts even with its M or S outside it
+        self.min_visible, self.margin, self.whole = min_visible, margin_px, whole_in_image
 
     def triplets(self, ctx: PairContext) -> list[Triplet]:
         pt = ctx.pair_truth
@@ -246,7 +247,8 @@ class AnnotationKeypoints:
                                       c3 + np.linspace(0.2, 1.0, 9)[:, None] * (s3 - c3)])
                 cam = cloud.transform(pts - travel, left_from_world)  # left camera frame
                 uv, z_rect = project_left_camera(cam, rect)
-                if not (np.all(z_rect > 0) and np.all((uv[:4] >= self.margin) & (uv[:4] < [w - self.margin, h - self.margin]))):
+                inside = uv[:4] if self.whole else uv[3:4]
+                if not (np.all(z_rect > 0) and np.all((inside >= self.margin) & (inside < [w - self.margin, h - self.margin]))):
                     continue
                 # C where the annotator sees the midrib leave the stem: the collar on the stem's surface
                 uv, cam = np.concatenate([uv[3:4], uv[1:3], uv[4:]]), np.concatenate([cam[3:4], cam[1:3], cam[4:]])

@@ -111,8 +111,8 @@ def match_triplets(detected: list, annotated: list, tol_px: float = LEAF_MATCH_P
 def keypoint_scores(log: Path, results: list, calibration, measured_only: bool = False) -> dict:
     """Recall, precision and pixel errors (C, M, S) of the triplets the keypoint source gave (``measured_only``:
     of those the analysis measured a leaf from), against the annotated leaves visible in each pair's left image
-    (``AnnotationKeypoints``). A detection of an annotated leaf that is not visible there is neither right nor
-    wrong: it counts in neither figure."""
+    (``AnnotationKeypoints``). A detection of a leaf that is not visible there (mostly hidden, or with its M or
+    S outside the image) is neither right nor wrong: it counts in neither figure."""
     from ..logread import LogReader
     from .keypoints import AnnotationKeypoints, PairContext
     from ..stereo import Rectifier
@@ -120,7 +120,7 @@ def keypoint_scores(log: Path, results: list, calibration, measured_only: bool =
     rect = Rectifier.from_calibration(calibration)
     truths = read_pair_truths(log)
     by_seq = {r.sequence: r for r in results}
-    oracle, every_leaf = AnnotationKeypoints(), AnnotationKeypoints(min_visible=0.0)
+    oracle, every_leaf = AnnotationKeypoints(), AnnotationKeypoints(min_visible=0.0, whole_in_image=False)
     n_det = n_ann = n_tp = 0
     errors = []
     for pair in LogReader(log).pairs():
