@@ -41,7 +41,7 @@ EXTRA_OF_MODULE = {
     "libusb_package": "rig", "websockets": "rig",
     "embreex": "sim",
     "scipy": "analysis", "sklearn": "analysis", "threadpoolctl": "analysis", "rerun": "analysis",
-    "pyarrow": "analysis", "matplotlib": "analysis", "tqdm": "analysis",
+    "pyarrow": "analysis", "matplotlib": "analysis", "tqdm": "analysis", "onnxruntime": "analysis",
     "aiohttp": "console",
     "distributed": "cluster", "dask": "cluster",
 }

@@ -3,12 +3,13 @@
 The network (``heatmap_train``) sees only the rectified left image, shrunk to a working width, and gives at
 stride 4 a heatmap per keypoint and, at each collar, the vectors to that leaf's M and S. A leaf is a peak of
 the collar heatmap (the highest in its 3x3 cells, at least ``threshold``); its M and S are where its vectors
-point. (The M and S heatmaps help the training; moving M and S onto their peaks placed them worse.) The weights ship in
-``models/cms_heatmap.onnx``; ``model`` names another file (a network trained for another rig's plants).
+point (the M and S heatmaps serve the training). The weights ship in ``models/cms_heatmap.onnx``; ``model``
+names another file (a network trained for another rig's plants).
 """
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,8 @@ import numpy as np
 from .keypoints import PairContext, Triplet
 
 SHIPPED_MODEL = Path(__file__).with_name("models") / "cms_heatmap.onnx"
-STRIDE, VEC_SCALE = 4, 16.0  # as trained (heatmap_train)
+STRIDE = 4  # the network's output cell, in working pixels
+VEC_SCALE = 16.0  # the M and S vectors come out in units of this many working pixels
 
 
 @dataclass
@@ -27,7 +29,8 @@ class HeatmapSettings:
 
     model: str = ""  # an ONNX file of the network; empty: the one shipped with phenorig
     width: int = 640  # the rectified left image is shrunk to this width (the training's working width)
-    threshold: float = 0.35  # a collar heatmap peak at least this high is a leaf (chosen on held-out tuning seeds)
+    threshold: float = 0.35  # a collar heatmap peak at least this high is a leaf (the one that maximises the
+    # smaller of recall and precision on tuning seeds the network was not trained on)
     threads: int = 1  # onnxruntime's threads per analysis worker
 
 
@@ -41,6 +44,8 @@ class HeatmapKeypoints:
         self.path = Path(self.s.model) if self.s.model else SHIPPED_MODEL
         if not self.path.is_file():
             raise ValueError(f"row.heatmap.model: no such file: {self.path}")
+        if importlib.util.find_spec("onnxruntime") is None:  # said before the workers start, with its extra
+            raise ModuleNotFoundError("No module named 'onnxruntime'", name="onnxruntime")
         self._session = None
 
     def __getstate__(self):  # a session does not pickle: each analysis worker opens its own

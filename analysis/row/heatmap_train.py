@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-STRIDE = 4
-VEC_SCALE = 16.0  # the M and S vectors are regressed in units of this many working pixels
+from .heatmap import STRIDE, VEC_SCALE
+
 SIGMA_CELLS = 1.0  # the keypoint heatmaps' Gaussian, in stride-4 cells
 CROP = 256
 
