@@ -30,7 +30,7 @@ import numpy as np
 
 from ..rig.fields import NUM, Field
 from ..rig.parts import Backend
-from ..rig.parts.cameras import SIDES, opened, side_of
+from ..rig.parts.cameras import SIDES, describe, opened, side_of
 from .base import TRIGGER_SOURCES, Camera, CameraError, CameraLinkLost, Frame, FrameTimeout
 
 UVC_PIXEL_FORMATS = ("RGB8", "Mono8")
@@ -265,16 +265,10 @@ def _check(section: dict) -> str | None:
 
 
 def _describe(device: str, cam: UvcCamera) -> str:
-    cam.set_trigger("software")
-    cam.start()
-    try:
-        cam.software_trigger()
-        f = cam.get_frame(5.0)
-    finally:
-        cam.stop()
+    grabbed = describe(device, cam)  # one frame on a software trigger, as every camera backend is checked
     w, h = cam.sensor_size
     asked = f" (asked {cam.asked_size[0]}x{cam.asked_size[1]})" if cam.asked_size not in (None, (w, h)) else ""
-    return (f"opened {cam.device}, {w}x{h}{asked}, frame {f.image.shape[1]}x{f.image.shape[0]} id {f.frame_id}; "
+    return (f"opened {cam.device}, {w}x{h}{asked}, {grabbed}; "
             f"software trigger, paired by arrival within {cam.tolerance_s * 1000:g} ms (not synchronised)")
 
 
