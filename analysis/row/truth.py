@@ -108,32 +108,40 @@ def match_triplets(detected: list, annotated: list, tol_px: float = LEAF_MATCH_P
     return pairs
 
 
-def keypoint_scores(log: Path, results: list, calibration, measured_only: bool = False) -> dict:
-    """Recall, precision and pixel errors (C, M, S) of the triplets the keypoint source gave (``measured_only``:
-    of those the analysis measured a leaf from), against the annotated leaves visible in each pair's left image
-    (``AnnotationKeypoints``). A detection of a leaf that is not visible there (mostly hidden, or with its M or
-    S outside the image) is neither right nor wrong: it counts in neither figure."""
+def annotated_leaves(log: Path, calibration) -> dict[int, tuple[list, list]]:
+    """Per pair, by sequence: (the annotated leaves visible in its left image (``AnnotationKeypoints``), the
+    other annotated leaves whose collar is in that image: mostly hidden, or with M or S outside it)."""
     from ..logread import LogReader
     from .keypoints import AnnotationKeypoints, PairContext
     from ..stereo import Rectifier
 
     rect = Rectifier.from_calibration(calibration)
     truths = read_pair_truths(log)
-    by_seq = {r.sequence: r for r in results}
     oracle, every_leaf = AnnotationKeypoints(), AnnotationKeypoints(min_visible=0.0, whole_in_image=False)
-    n_det = n_ann = n_tp = 0
-    errors = []
+    out = {}
     for pair in LogReader(log).pairs():
-        r = by_seq.get(pair.sequence)
-        if r is None or pair.sequence not in truths:
+        if pair.sequence not in truths:
             continue
         left, _ = rect.rectify(pair.left, pair.right)
-        ann = oracle.triplets(PairContext(pair, rect, left, pair_truth=truths[pair.sequence]))
-        det = [lf.triplet for lf in r.leaves if lf.triplet is not None] if measured_only else list(r.triplets)
-        pairs = match_triplets(det, ann)
+        ctx = PairContext(pair, rect, left, pair_truth=truths[pair.sequence])
+        ann = oracle.triplets(ctx)
         seen = {(round(float(a.c[0]), 3), round(float(a.c[1]), 3)) for a in ann}
-        hidden = [a for a in every_leaf.triplets(PairContext(pair, rect, left, pair_truth=truths[pair.sequence]))
-                  if (round(float(a.c[0]), 3), round(float(a.c[1]), 3)) not in seen]
+        out[pair.sequence] = (ann, [a for a in every_leaf.triplets(ctx)
+                                    if (round(float(a.c[0]), 3), round(float(a.c[1]), 3)) not in seen])
+    return out
+
+
+def keypoint_scores(annotated: dict[int, tuple[list, list]], detections: dict[int, list]) -> dict:
+    """Recall, precision and pixel errors (C, M, S) of each pair's detected triplets (by sequence) against its
+    ``annotated_leaves``. A detection of a leaf that is not visible there is neither right nor wrong: it counts
+    in neither figure."""
+    n_det = n_ann = n_tp = 0
+    errors = []
+    for seq, det in detections.items():
+        if seq not in annotated:
+            continue
+        ann, hidden = annotated[seq]
+        pairs = match_triplets(det, ann)
         rest = [det[i] for i in range(len(det)) if i not in {i for i, _ in pairs}]
         n_det += len(det) - len(match_triplets(rest, hidden))
         n_ann, n_tp = n_ann + len(ann), n_tp + len(pairs)

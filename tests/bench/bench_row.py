@@ -70,9 +70,13 @@ def scan_and_analyze(seed: int, width: int, height: int, out: Path, log: Path | 
     result = analyze(log, out / "analysis", rrd=False)
     analysis_s = time.monotonic() - t1
     calibration = LogReader(log).info().calibration
+    annotated = row_truth.annotated_leaves(log, calibration)  # read once, scored against every source
+
     def scores(r):  # of the triplets the source gave, and of those a leaf was measured from
-        return {stage: row_truth.keypoint_scores(log, r.pair_results, calibration, stage == "measured")
-                for stage in ("detected", "measured")}
+        given = {p.sequence: list(p.triplets) for p in r.pair_results}
+        measured = {p.sequence: [lf.triplet for lf in p.leaves if lf.triplet is not None] for p in r.pair_results}
+        return {"detected": row_truth.keypoint_scores(annotated, given),
+                "measured": row_truth.keypoint_scores(annotated, measured)}
 
     keypoints = scores(result)
     others = {}  # the geometric detector and the oracle on the same log: the 3D stage's upper bound
