@@ -8,10 +8,14 @@ window, scaled by the LED dimming level the controller's PWM outputs are at
 controller's clock never waits on it. ``CameraHead.drop_next(n)`` withholds
 the next n exposures (the frame counter still advances, as a GigE camera's
 block id does when the transport loses a frame), for drop-handling tests.
+A head that stops acquiring (AcquisitionStop) drops its exposures still
+waiting for their render at once, as a camera discards frames it has not sent,
+so a session that ends early never spends the machine on frames nobody takes.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import queue
 import threading
@@ -41,6 +45,7 @@ class CameraHead:
         self.connected = False
         self.acquiring = False
         self.frame_counter = 0
+        self.epoch = 0  # acquisition runs since connect: a render queued in one run is never delivered in another
         self._clock_offset_ns = clock_offset_ns
         self.dropped = 0  # frames lost to a full buffer queue
         self.withheld = 0  # frames lost on purpose (drop_next)
@@ -74,12 +79,17 @@ class CameraHead:
         with self._fault_lock:
             self.frame_counter = 0
             self._withhold_ids.clear()
+            self.epoch += 1
         while not self.frames.empty():
             self.frames.get_nowait()
         self.acquiring = True
 
     def stop(self) -> None:
+        """AcquisitionStop: exposures of this head still waiting for their render are dropped now."""
         self.acquiring = False
+        with self._fault_lock:
+            self.epoch += 1
+        self.world.discard_exposures(self)
 
     def software_trigger(self) -> None:
         self.world.expose([self], time.monotonic_ns(), strobe_window_us=None)
@@ -87,8 +97,10 @@ class CameraHead:
     def device_time_ns(self, host_ns: int) -> int:
         return host_ns + self._clock_offset_ns
 
-    def deliver(self, frame: dict) -> None:
+    def deliver(self, frame: dict, epoch: int) -> None:
         with self._fault_lock:
+            if epoch != self.epoch or not self.acquiring:  # rendered for an acquisition that has ended
+                return
             if frame["frame_id"] in self._withhold_ids:
                 self._withhold_ids.discard(frame["frame_id"])
                 self.withheld += 1
@@ -126,7 +138,12 @@ class SimWorld:
             "right": CameraHead(self, "right", 0b10, clock_offset_ns=2_000_000_000),
         }
         self._unplugged: set[str] = set()
-        self._jobs: queue.Queue = queue.Queue()
+        # The controller clock's offset from the host's monotonic clock (us), when the trigger twin
+        # says it: an edge then exposes the cameras at its own instant, not when its callback ran.
+        self.controller_offset_us: int | None = None
+        self._jobs: collections.deque = collections.deque()  # exposures waiting for their render
+        self._jobs_cv = threading.Condition()
+        self.discarded = 0  # exposures dropped unrendered (their heads stopped acquiring)
         self._worker = threading.Thread(target=self._render_loop, name="sim-render", daemon=True)
         self._worker.start()
         self.renders = 0
@@ -152,7 +169,9 @@ class SimWorld:
         heads = [h for h in self.heads.values()
                  if h.connected and h.acquiring and h.trigger_source == "Line0" and lines_mask & h.line]
         if heads:
-            self.expose(heads, time.monotonic_ns(), (strobe_delay_us, strobe_width_us))
+            host_ns = time.monotonic_ns() if self.controller_offset_us is None else \
+                (t_us - self.controller_offset_us) * 1000
+            self.expose(heads, host_ns, (strobe_delay_us, strobe_width_us))
 
     def expose(self, heads, host_ns: int, strobe_window_us) -> None:
         """Freeze the instant (angle now), then render off-thread."""
@@ -161,7 +180,31 @@ class SimWorld:
         travel_m = float(self.travel_m_source()) if self.travel_m_source is not None else 0.0
         t_s = time.monotonic() - self._t0
         counters = [h._count_exposure() for h in heads]
-        self._jobs.put((list(heads), counters, host_ns, angle_deg, strobe_window_us, level, travel_m, t_s))
+        with self._jobs_cv:
+            self._jobs.append(([(h, n, h.epoch) for h, n in zip(heads, counters)], host_ns, angle_deg,
+                               strobe_window_us, level, travel_m, t_s))
+            self._jobs_cv.notify()
+
+    @property
+    def pending_renders(self) -> int:
+        """Exposures waiting for their render (the one under way not included)."""
+        with self._jobs_cv:
+            return len(self._jobs)
+
+    def discard_exposures(self, head: CameraHead) -> None:
+        """Forget head's exposures still waiting for their render; a job left with no head is dropped."""
+        with self._jobs_cv:
+            kept = collections.deque()
+            for job in self._jobs:
+                if job is None:  # closing
+                    kept.append(job)
+                    continue
+                shots = [s for s in job[0] if s[0] is not head]
+                if shots:
+                    kept.append((shots, *job[1:]))
+                else:
+                    self.discarded += 1
+            self._jobs = kept
 
     @staticmethod
     def strobe_overlap_s(exposure_s: float, strobe_window_us) -> float:
@@ -175,17 +218,30 @@ class SimWorld:
 
     def close(self) -> None:
         """Stop rendering: exposures still queued are discarded (nobody takes their frames any more)."""
-        while True:
-            try:
-                self._jobs.get_nowait()
-            except queue.Empty:
-                break
-        self._jobs.put(None)
+        with self._jobs_cv:
+            self.discarded += len(self._jobs)
+            self._jobs.clear()
+            self._jobs.append(None)
+            self._jobs_cv.notify()
         self._worker.join(timeout=5)
 
+    def _next_job(self):
+        """The oldest exposure whose heads still acquire in the run it was taken in (None: closing)."""
+        with self._jobs_cv:
+            while True:
+                while not self._jobs:
+                    self._jobs_cv.wait()
+                job = self._jobs.popleft()
+                if job is None:
+                    return None
+                shots = [s for s in job[0] if s[0].acquiring and s[0].epoch == s[2]]
+                if shots:
+                    return (shots, *job[1:])
+                self.discarded += 1
+
     def _render_loop(self) -> None:
-        while (job := self._jobs.get()) is not None:
-            heads, counters, host_ns, angle_deg, strobe, level, travel_m, t_s = job
+        while (job := self._next_job()) is not None:
+            shots, host_ns, angle_deg, strobe, level, travel_m, t_s = job
             field = {} if self.field_scene is None else {
                 "rig_offset_m": (travel_m, 0.0, 0.0), "surfaces": self.field_scene.at_time(t_s)}
             # The scene's truth at this trigger's instant (leaves sway), recorded with the pair (/sim/pair_truth).
@@ -193,8 +249,8 @@ class SimWorld:
                           and hasattr(self.field_scene, "pair_truth") else None)
             # One render per distinct camera setting (normally one for the pair).
             by_setting: dict[tuple, list] = {}
-            for h, n in zip(heads, counters):
-                by_setting.setdefault((h.exposure_s, h.gain), []).append((h, n))
+            for h, n, epoch in shots:
+                by_setting.setdefault((h.exposure_s, h.gain), []).append((h, n, epoch))
             for (exposure_s, gain), group in by_setting.items():
                 out = self.renderer.render(
                     math.radians(angle_deg), exposure_s=exposure_s, gain=gain,
@@ -202,11 +258,11 @@ class SimWorld:
                     ambient=self.ambient_dn_per_s(),
                     noise_seed=(self.noise_seed * 100_003 + group[0][1]) & 0xFFFFFFFF, **field)
                 self.renders += 1
-                for h, n in group:
+                for h, n, epoch in group:
                     view = out.left if h.side == "left" else out.right
                     truth = {"depth": view.depth, "labels": view.labels, "angle_deg": angle_deg,
                              "travel_m": travel_m, "time_s": t_s} if self.record_truth else {}
                     if pair_truth is not None:
                         truth["pair_truth"] = pair_truth
                     h.deliver({"image": view.image, "frame_id": n, "timestamp_ns": h.device_time_ns(host_ns),
-                               "exposure_s": exposure_s, "gain": gain, "truth": truth})
+                               "exposure_s": exposure_s, "gain": gain, "truth": truth}, epoch)

@@ -75,7 +75,14 @@ MEANINGS = {
     "recorder.max_file_mb": "start a new file after this many MB",
     "recorder.max_file_s": "start a new file after this many seconds",
     "recorder.disk_reserve_mb": "recording stops cleanly, with a fault record, before free space falls below this",
-    "recorder.queue_mb": "frames buffered between capture and disk; when full the newest image is dropped and counted",
+    "recorder.queue_mb": "frames buffered between capture and disk; when full the newest image is dropped and counted "
+                         "(1 GB: about 4 s of two 1280x1024 Bayer cameras at 90 pairs/s, enough to ride out a busy "
+                         "machine's stalls)",
+    "recorder.compression": "how log chunks are compressed, on two worker threads: none stores frames as they are "
+                            "(the least CPU, which line-rate capture runs short of); zstd (level 1) takes about a "
+                            "quarter off the simulator's frames at ~400 MB/s a core; auto uses zstd only while the "
+                            "queue is over a quarter full (a disk slower than the frames, cores to spare); lz4 "
+                            "saves next to nothing on sensor noise",
     "plan.mode": "`turntable`: step and shoot; `free_run`: at `rate_hz`; `distance`: every `spacing_m` of travel; "
                  "`single`: shots on request",
     "plan.views": "turntable views per scan",
@@ -104,6 +111,8 @@ MEANINGS = {
     "sim.sun_azimuth_deg": "the sun's azimuth over the canopy",
     "sim.sun_lux": "direct sun on the canopy",
     "sim.leaf_shape": "the seedling's leaf shape class (paper 003's classes), `any`: drawn from the seed",
+    "sim.look": "the scene's appearance: `main`, or `second` (other leaf shapes and colours, soil, light and "
+                "camera, outside what any model was trained on; the canopy's own low sun)",
 }
 
 RULES = [

@@ -121,11 +121,13 @@ class FakeCameraPair:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"fake cameras {serials} not discovered within {timeout_s:g} s (seen: {seen})")
 
-    def restart(self, serial: str, *extra_args: str) -> None:
-        cam = self.cameras[serial]
-        cam.stop()
-        cam.start(*extra_args)
-        self.wait_discovered([serial])
+    def restart(self, serial: str | list[str], *extra_args: str) -> None:
+        """Restart one camera or several at once (one discovery wait for all)."""
+        serials = [serial] if isinstance(serial, str) else list(serial)
+        for s in serials:
+            self.cameras[s].stop()
+            self.cameras[s].start(*extra_args)
+        self.wait_discovered(serials)
 
     def stop(self) -> None:
         for cam in self.cameras.values():
@@ -153,6 +155,7 @@ def fake_cameras(tmp_path_factory):
 def restartable_camera(fake_cameras):
     """The pair, for tests that kill or restart a camera: afterwards both run normally again."""
     yield fake_cameras
-    for serial, cam in fake_cameras.cameras.items():
-        if not cam.running or cam.extra_args:  # killed, or restarted with extra options
-            fake_cameras.restart(serial)
+    changed = [serial for serial, cam in fake_cameras.cameras.items()
+               if not cam.running or cam.extra_args]  # killed, or restarted with extra options
+    if changed:
+        fake_cameras.restart(changed)

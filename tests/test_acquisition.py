@@ -257,9 +257,16 @@ def test_phenorig_scan_closes_its_log_cleanly_on_sigterm(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "host.cli", "scan", "--config", str(tmp_path / "rig.toml"),
                              "--out", str(tmp_path / "run.mcap")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
-    time.sleep(4.0)
-    proc.send_signal(signal.SIGTERM)
-    out, _ = proc.communicate(timeout=60)
+    try:
+        deadline = time.monotonic() + 60
+        while not ((tmp_path / "run.mcap").exists() and (tmp_path / "run.mcap").stat().st_size > 20_000):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()  # pairs are being written
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
     info = subprocess.run([sys.executable, "-m", "host.cli", "info", str(tmp_path / "run.mcap")],
                           capture_output=True, text=True)
     assert info.returncode == 0 and "complete" in info.stdout, out + info.stdout

@@ -226,7 +226,7 @@ def test_software_trigger_delivers_one_frame_per_trigger(left):
     assert len(set(devices_ids)) == 4
     with pytest.raises(FrameTimeout):  # no trigger, no frame: exactly one per trigger
         left.get_frame(0.3)
-    assert left.counters == {"frames": 4, "incomplete": 0, "timeouts": 1}
+    assert left.counters == {**aravis.COUNTERS, "frames": 4, "timeouts": 1}
 
 
 def test_a_frame_larger_than_the_default_socket_buffer_arrives_whole(left):
@@ -317,11 +317,48 @@ def test_incomplete_frames_are_counted_and_never_returned(restartable_camera):
         cam.start()
         for n in (1, 2, 3):  # more frames than buffers: each incomplete buffer went back to the pool
             cam.software_trigger()
-            with pytest.raises(FrameTimeout, match=f"{n} incomplete so far"):
+            with pytest.raises(FrameTimeout, match=r"\d+ incomplete so far"):
                 cam.get_frame(0.5)
-        assert cam.counters == {"frames": 0, "incomplete": 3, "timeouts": 3}
+            assert cam.counters["incomplete"] >= n
+        c = cam.counters
+        assert (c["frames"], c["timeouts"]) == (0, 3)
+        assert c["retriggers"] == c["incomplete"]  # each incomplete frame asked again while it was awaited
     finally:
         cam.close()
+
+
+def test_both_lossy_cameras_grab_a_frame_at_once_every_time(restartable_camera):
+    """doctor's one-frame check on the two cameras at the same time, five times over links that lose
+    10 % of their stream packets: missing packets are asked for again, and a frame that still comes
+    incomplete is triggered again within the wait, so every check gets its frame and says what it cost."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from device.rig.parts.cameras import describe
+
+    restartable_camera.restart(["PHNR-L", "PHNR-R"], "-r", "100")
+    cams = [AravisCamera("left", address="127.0.0.1", serial="PHNR-L"),
+            AravisCamera("right", address="127.0.0.2", serial="PHNR-R")]
+    try:
+        for cam in cams:
+            cam.open()
+            cam.set_pixel_format("Mono8")
+            cam.set_binning(1, 1)
+            cam.set_region(0, 0, 64, 48)  # 3 data packets, a leader and a trailer: about 4 in 10 lose one
+        cams[0].start()
+        Aravis, _ = aravis._aravis()
+        assert cams[0]._stream.get_property("packet-resend") == Aravis.GvStreamPacketResend.ALWAYS
+        cams[0].stop()
+        with ThreadPoolExecutor(2) as pool:  # one thread per camera, as the engine's readers
+            rows = list(pool.map(lambda cam: [describe(f"camera_{cam.name}", cam) for _ in range(5)], cams))
+        for cam, checks in zip(cams, rows):
+            assert all(row.startswith("frame 64x48 ") for row in checks), checks
+            c = cam.counters
+            assert (c["frames"], c["timeouts"]) == (5, 0) and c["retriggers"] == c["incomplete"], c
+            if c["incomplete"]:
+                assert f"({c['incomplete']} incomplete, {c['retriggers']} re-triggered; " in checks[-1]
+    finally:
+        for cam in cams:
+            cam.close()
 
 
 def test_a_killed_camera_is_a_clear_error_and_the_driver_reconnects(restartable_camera):

@@ -6,6 +6,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -51,30 +52,51 @@ def test_a_scan_that_fills_the_disk_stops_in_one_line_with_the_pairs_the_log_hol
 
 
 def test_in_flight_triggers_are_not_rendered_once_the_recorder_stopped(tmp_path):
-    """Frames that could no longer be recorded are neither waited for nor rendered."""
-    cfg = config.load(config.builtin("sim")).with_values(
-        sim={"width": 640, "height": 512, "record_pixel_truth": False}, cameras={"frame_timeout_s": 60.0},
-        plan={"mode": "distance", "spacing_m": 0.03, "pairs": 0}, odometry={"speed_m_s": 3.0})
-    at_stop = {}
+    """Frames that could no longer be recorded are neither waited for nor rendered.
 
-    def stop_when_busy(engine):
+    The renderer is held on its first exposure until the scan has returned, so the triggers fired
+    meanwhile are still waiting for their render when the recorder stops, however loaded the machine."""
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 160, "height": 128, "n_leaves": 2, "record_pixel_truth": False},
+        cameras={"frame_timeout_s": 60.0}, plan={"mode": "distance", "spacing_m": 0.03, "pairs": 0},
+        odometry={"speed_m_s": 3.0})
+    release, begun, at_stop = threading.Event(), [], {}
+
+    def hold_renders_and_stop(engine):
         world = engine.rig.sim.world
+        render = world.renderer.render
+
+        def held(*args, **kwargs):
+            begun.append(world.pending_renders)
+            release.wait(60)
+            return render(*args, **kwargs)
+
+        world.renderer.render = held
 
         def stop():
             deadline = time.monotonic() + 60
-            while world._jobs.qsize() < 5 and time.monotonic() < deadline:  # triggers waiting for their render
-                time.sleep(0.02)
-            at_stop.update(queued=world._jobs.qsize(), renders=world.renders)
+            while world.pending_renders < 5 and time.monotonic() < deadline:  # triggers waiting for their render
+                time.sleep(0.01)
+            at_stop.update(queued=world.pending_renders, begun=len(begun))
             engine.rec.request_stop("SIGTERM received")  # what the signal handler does
 
-        import threading
         threading.Thread(target=stop, daemon=True).start()
 
-    with Rig(cfg) as rig:
-        summary = run_scan(rig, tmp_path / "d.mcap", on_engine=stop_when_busy)
-        world = rig.sim.world
-    assert summary.stopped == "SIGTERM received" and at_stop["queued"] >= 5
-    assert world.renders - at_stop["renders"] <= 2  # at most the render under way (and one just taken)
+    try:
+        with Rig(cfg) as rig:
+            world = rig.sim.world
+            summary = run_scan(rig, tmp_path / "d.mcap", on_engine=hold_renders_and_stop)
+            queued_after_scan = world.pending_renders
+            release.set()
+            deadline = time.monotonic() + 30
+            while world.renders < 1 and time.monotonic() < deadline:  # the render under way completes
+                time.sleep(0.01)
+    finally:
+        release.set()
+    assert summary.stopped == "SIGTERM received" and at_stop == {"queued": at_stop["queued"], "begun": 1}
+    assert at_stop["queued"] >= 5 and world.discarded >= at_stop["queued"]
+    assert queued_after_scan == 0, "exposures still queued for rendering after the recording stopped"
+    assert len(begun) == 1, "renders begun after the recording stopped"
     assert summary.pairs == logtools.summarise(tmp_path / "d.mcap").complete_pairs
 
 

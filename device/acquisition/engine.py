@@ -158,6 +158,8 @@ class AcquisitionEngine:
 
     def stop(self, drain_s: float | None = None) -> None:
         """Stop triggering, let the frames in flight pair (up to drain_s), stop threads and cameras."""
+        if self.recording_stopped:  # nothing more can be recorded: the cameras stop exposing now
+            self._stop_cameras()
         if self.streaming:
             self.stop_streaming()
         try:
@@ -174,15 +176,23 @@ class AcquisitionEngine:
         for t in self._threads:
             t.join(timeout=5.0)
         self._threads.clear()
-        for cam in self.cameras.values():
-            try:
-                cam.stop()
-            except (DeviceError, CameraError):
-                pass
+        self._stop_cameras()
         if self.relay is not None and self.light.projectors_on:
             try:
                 self.light.set_projectors(False)
             except DeviceError:
+                pass
+
+    def _stop_cameras(self) -> None:
+        """AcquisitionStop on every camera, its reader held first (a camera is driven by one thread at a time)."""
+        self._pause_readers.set()
+        if any(t.is_alive() for t in self._threads):
+            for idle in self._readers_idle.values():
+                idle.wait(2.0)
+        for cam in self.cameras.values():
+            try:
+                cam.stop()
+            except (DeviceError, CameraError):
                 pass
 
     def wait_idle(self, timeout_s: float) -> bool:

@@ -13,12 +13,18 @@ Why it is built this way:
   with O(1) work in the capture thread. Every drop is counted (`dropped`) and logged in the file
   as a `/rig/fault` record naming the topic and sequence, and `/rig/recorder` state records carry
   the running totals.
-- Chunks are LZ4-compressed (lossless; zstd costs several times the write speed on noisy frames for
-  little space). The mcap Writer closes a chunk only by size, so the writer thread calls
-  `mcap.writer.Writer.flush()` (public API since mcap 1.2: finishes the open chunk and its message
-  index and flushes the stream) and then `os.fsync` every `flush_interval_s` (0.5 s) of the
-  recorder's clock. A kill -9 or power loss then leaves a file whose every chunk but the last
-  half-second is complete; `phenorig recover` (device/logtools.py) rescues it.
+- Chunks are stored uncompressed by default: LZ4 saves nothing on sensor noise, and at the
+  cameras' line rate the CPU is what a rig computer runs short of (on two busy cores, compressing
+  recorded fewer pairs than not). "zstd" (level 1, lossless) takes about a quarter off the
+  simulator's frames at ~400 MB/s a core, for a rig with cores to spare; "auto" compresses only
+  while the queue holds more than a quarter of its capacity, for a rig whose disk is slower than
+  its frames and which has cores to spare. Chunks are written by
+  `mcap_chunks.ChunkWriter`: images go into a chunk as buffer lists (no copy of the pixels), and
+  each full chunk's CRC and compression run on two worker threads while the writer thread builds
+  the next, so one thread's speed is not the capture's limit. A chunk closes by size, and the
+  writer thread seals and writes the open one and then calls `os.fsync` every `flush_interval_s`
+  (0.5 s) of the recorder's clock. A kill -9 or power loss then leaves a file whose every chunk
+  but the last half-second is complete; `phenorig recover` (device/logtools.py) rescues it.
 - Rotation by size or duration cuts only between pairs (after a `/rig/pair` record) and repeats the
   session metadata, attachments (calibration.json) and the calibration and truth messages at the
   start of every file, so each `NAME-0001.mcap`, `NAME-0002.mcap`, ... stands alone.
@@ -40,19 +46,23 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from protocol import images, topics
 from protocol.calibration import StereoCalibration
 from protocol.errors import UserError
 
+from .mcap_chunks import ChunkWriter
+
 MiB = 1024 * 1024
+SEAL_WORKERS = 2  # threads that checksum and compress full chunks (the rig computer's cores)
+AUTO_ZSTD_QUEUE_SHARE = 0.25  # compression "auto": zstd while the queue holds more than this share
 
 # Topics whose latest message is repeated at the start of every rotated file.
 LATCHED_TOPICS = {topics.calibration_topic("left"), topics.calibration_topic("right"), topics.SIM_TRUTH}
@@ -82,17 +92,22 @@ def _varint(n: int) -> bytes:
 _RAW_IMAGE_DATA_TAG = _varint((6 << 3) | 2)  # foxglove.RawImage field 6 `data`, length-delimited
 
 
-def encode_raw_image(image: np.ndarray, frame_id: str, stamp_ns: int, encoding: str | None = None) -> bytes:
-    """A serialised foxglove.RawImage with one copy of the pixels instead of three.
+def raw_image_pieces(image: np.ndarray, frame_id: str, stamp_ns: int, encoding: str | None = None) -> list:
+    """A serialised foxglove.RawImage as buffers: its small fields, then the pixels straight from the array.
 
     Protobuf allows fields in any order, so the small fields are serialised by protobuf and the
-    pixel field is appended straight from the array's buffer.
+    pixel field follows as the array's own buffer (the recorder writes it without copying it).
     """
     image = np.ascontiguousarray(image)
     header = images.raw_image(image[:1], frame_id, stamp_ns, encoding)  # same fields, one row of data
     header.height = image.shape[0]
     header.ClearField("data")
-    return b"".join((header.SerializeToString(), _RAW_IMAGE_DATA_TAG, _varint(image.nbytes), memoryview(image).cast("B")))
+    return [header.SerializeToString() + _RAW_IMAGE_DATA_TAG + _varint(image.nbytes), memoryview(image).cast("B")]
+
+
+def encode_raw_image(image: np.ndarray, frame_id: str, stamp_ns: int, encoding: str | None = None) -> bytes:
+    """The same message as one bytes object."""
+    return b"".join(raw_image_pieces(image, frame_id, stamp_ns, encoding))
 
 
 @dataclass
@@ -117,8 +132,8 @@ class McapRecorder:
     (directory -> free bytes) are injectable for tests.
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = 8 * MiB, *, compression: str = "lz4",
-                 queue_bytes: int = 256 * MiB, flush_interval_s: float = 0.5,
+    def __init__(self, path: str | Path, chunk_size: int = 8 * MiB, *, compression: str = "none",
+                 queue_bytes: int = 1024 * MiB, flush_interval_s: float = 0.5,
                  max_file_bytes: int | None = None, max_file_seconds: float | None = None,
                  disk_reserve_bytes: int = 500 * MiB, max_bytes_total: int | None = None,
                  disk_check_interval_s: float = 1.0, state_interval_s: float = 1.0,
@@ -129,8 +144,7 @@ class McapRecorder:
         self.base_path.parent.mkdir(parents=True, exist_ok=True)
         self.rotating = max_file_bytes is not None or max_file_seconds is not None
         self.chunk_size = chunk_size
-        self.compression = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD,
-                            "none": CompressionType.NONE}[compression]
+        self.compression = {"lz4": "lz4", "zstd": "zstd", "none": "", "auto": "auto"}[compression]
         self.queue_capacity_bytes = queue_bytes
         self.flush_interval_s = flush_interval_s
         self.max_file_bytes = max_file_bytes
@@ -167,6 +181,7 @@ class McapRecorder:
             raise RecorderStopped(
                 f"{self.base_path.parent}: only {self._free_at_check / MiB:.0f} MB free, the recorder keeps "
                 f"{self.disk_reserve_bytes / MiB:.0f} MB in reserve")
+        self._sealers = ThreadPoolExecutor(SEAL_WORKERS, thread_name_prefix="mcap-seal")
         self._open_file(first=True)
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=False)
         self._thread.start()
@@ -220,7 +235,7 @@ class McapRecorder:
         frame_id = topics.CAMERA_FRAMES.get(camera, camera)
         if encoding is not None and encoding not in images.BAYER_ENCODINGS:
             raise ValueError(f"write_image: encoding '{encoding}' is inferred from the array; give only a Bayer one")
-        self._msg(topics.image_topic(camera), lambda: encode_raw_image(image, frame_id, stamp_ns, encoding),
+        self._msg(topics.image_topic(camera), lambda: raw_image_pieces(image, frame_id, stamp_ns, encoding),
                   ("protobuf", images.RawImage), log_time_ns, sequence, image.nbytes)
 
     def write_calibration(self, calib: StereoCalibration, log_time_ns: int | None = None) -> None:
@@ -294,7 +309,8 @@ class McapRecorder:
         path = self._file_name(len(self.paths) + 1)
         self._file = open(path, "wb")  # noqa: SIM115 - lives until _finish_file
         self.paths.append(path)
-        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=self.compression)
+        self._writer = ChunkWriter(self._file, self._sealers, chunk_size=self.chunk_size,
+                                   compression="" if self.compression == "auto" else self.compression)
         self._writer.start(profile="", library="phenorig")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -322,8 +338,9 @@ class McapRecorder:
         self._unsynced_tallies.clear()
 
     def _file_bytes(self) -> int:
+        """The open file's size, counting the chunks still being sealed (they are on their way to it)."""
         try:
-            return self._file.tell()
+            return self._file.tell() + self._writer.pending_bytes
         except ValueError:  # closed
             return 0
 
@@ -359,6 +376,9 @@ class McapRecorder:
                 self._sticky_attach.append(item)
         else:
             data = item.payload() if callable(item.payload) else item.payload
+            if self.compression == "auto":  # the disk falls behind: spend CPU to write less
+                behind = self._queued_bytes > self.queue_capacity_bytes * AUTO_ZSTD_QUEUE_SHARE
+                self._writer.compression = "zstd" if behind else ""
             self._writer.add_message(channel_id=self._channel(item.topic, item.schema), log_time=item.log_time,
                                      publish_time=item.log_time, data=data, sequence=item.sequence)
             if replay:
@@ -494,6 +514,7 @@ class McapRecorder:
                 self._finish_file()
             except BaseException as e:  # noqa: BLE001 - report the first failure only
                 self._error = self._error or e
+            self._sealers.shutdown(wait=True)
 
 
 def install_signal_handlers(recorder: McapRecorder, signals=(signal.SIGTERM, signal.SIGINT)) -> dict:

@@ -76,7 +76,8 @@ def run_scan(rig: Rig, out: str | Path, plan: ScanPlan | None = None, progress=N
     t0 = time.monotonic()
     r, mib = cfg["recorder"], 1 << 20
     recorder = McapRecorder(out, queue_bytes=int(r["queue_mb"] * mib), disk_reserve_bytes=int(r["disk_reserve_mb"] * mib),
-                            max_file_bytes=int(r["max_file_mb"] * mib) or None, max_file_seconds=r["max_file_s"] or None)
+                            max_file_bytes=int(r["max_file_mb"] * mib) or None, max_file_seconds=r["max_file_s"] or None,
+                            compression=r["compression"])
     previous_handlers: dict = {}
     try:
         if install_signals:

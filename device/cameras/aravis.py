@@ -9,7 +9,11 @@ What the driver adds to Aravis's own camera API:
 - every setting is checked against the camera's own bounds and list of formats
   before it is written, and read back, so a refusal names what the camera offers;
 - frames from buffers that arrived incomplete are counted and re-queued, never
-  returned;
+  returned; on a GigE Vision link the stream asks the camera to resend the
+  packets it missed (GVSP packet resend), and a frame asked by software trigger
+  that still arrives incomplete is asked again (re-triggered) while the wait
+  for it lasts; `counters` tallies the resends asked and received and the
+  re-triggers;
 - frame ids count from 1 at acquisition start (the contract of `base.Frame`, on
   which stereo pairing relies), unwrapped across the 16-bit GVSP block id; the
   device's own id is kept in `Frame.extras["device_frame_id"]`;
@@ -54,6 +58,8 @@ _FORMAT_BY_CODE = {code: (name, kind) for name, (code, kind) in PIXEL_FORMATS.it
 _GENICAM_TRIGGER = {"software": "Software", "Line0": "Line0"}
 SOCKET_BUFFER_MIN = 1 << 20  # bytes
 _POP_SLICE_S = 0.1  # a wait for a frame is sliced so a lost link (heartbeat thread) is noticed promptly
+COUNTERS = {"frames": 0, "incomplete": 0, "timeouts": 0, "retriggers": 0, "resend_requests": 0, "resent_packets": 0}
+_STREAM_INFOS = {"resend_requests": "n_resend_requests", "resent_packets": "n_resent_packets"}
 
 _gi = None  # (Aravis, GLib) once imported
 
@@ -147,8 +153,10 @@ class AravisCamera(Camera):
         self.name = name
         self.device_id, self.serial, self.address = device_id, serial, address
         self.n_buffers = n_buffers
-        self.counters = {"frames": 0, "incomplete": 0, "timeouts": 0}
+        self.counters = dict(COUNTERS)
         self.reconnects = 0
+        self._owed = 0  # software triggers whose frame has not come whole yet
+        self._stream_base: dict[str, int] = {}  # the resend tallies of the streams before this one
         self._camera = None
         self._device = None
         self._stream = None
@@ -463,10 +471,14 @@ class AravisCamera(Camera):
             # request at net.core.rmem_max.
             stream.set_property("socket-buffer", Aravis.GvStreamSocketBuffer.FIXED)
             stream.set_property("socket-buffer-size", max(4 * payload, SOCKET_BUFFER_MIN))
+            # A packet lost on the link is asked for again (GVCP PACKETRESEND) before the frame is given up.
+            stream.set_property("packet-resend", Aravis.GvStreamPacketResend.ALWAYS)
         for _ in range(self.n_buffers):
             stream.push_buffer(Aravis.Buffer.new_allocate(payload))
         self._stream = stream
+        self._stream_base = {k: self.counters[k] for k in _STREAM_INFOS}
         self._frame_ids = _FrameCounter()
+        self._owed = 0
         try:
             self._io("start acquisition", cam.start_acquisition)
         except CameraError:
@@ -476,8 +488,10 @@ class AravisCamera(Camera):
     def stop(self) -> None:
         """AcquisitionStop and drop the stream; no device I/O once the link is known lost (never hangs)."""
         self._acquiring = False
+        self._owed = 0
         if self._stream is None:
             return
+        self._read_stream_tallies()
         try:
             if not self._link_lost.is_set():
                 self._io("stop acquisition", self._camera.stop_acquisition)
@@ -489,12 +503,23 @@ class AravisCamera(Camera):
         if self._trigger != "software":
             raise CameraError(f"{self._who()}: software trigger while the trigger source is {self._trigger}")
         self._io("software trigger", cam.software_trigger)
+        self._owed += 1
+
+    def _read_stream_tallies(self) -> None:
+        """The stream's resend figures (Aravis counts them per stream) added to those of earlier streams."""
+        for key, info in _STREAM_INFOS.items():
+            try:
+                n = int(self._stream.get_info_uint64_by_name(info))
+            except (AttributeError, TypeError):  # an Aravis before 0.8.11, or not a GigE Vision stream
+                return
+            self.counters[key] = self._stream_base.get(key, 0) + n
 
     def get_frame(self, timeout_s: float) -> Frame:
-        """The next complete frame; incomplete buffers are counted and re-queued.
+        """The next complete frame; incomplete buffers are counted and re-queued, and a frame owed to a
+        software trigger is triggered again after an incomplete one (within timeout_s).
 
-        FrameTimeout after timeout_s with the link alive; CameraLinkLost if the device
-        no longer answers (this takes up to about 2.5 s more to tell).
+        FrameTimeout after timeout_s with the link alive (the owed frames are then given up);
+        CameraLinkLost if the device no longer answers (this takes up to about 2.5 s more to tell).
         """
         self._need_open()
         if self._stream is None:
@@ -509,15 +534,22 @@ class AravisCamera(Camera):
                 continue
             try:
                 count = self._frame_ids.advance(buf.get_frame_id())
-                if buf.get_status() != Aravis.BufferStatus.SUCCESS:
-                    self.counters["incomplete"] += 1
-                    log.debug("%s: frame %d %s, dropped", self._who(), count, buf.get_status().value_nick)
-                    continue
-                frame = self._frame(buf, count)
+                status = buf.get_status()
+                frame = self._frame(buf, count) if status == Aravis.BufferStatus.SUCCESS else None
             finally:
                 self._stream.push_buffer(buf)
+            self._read_stream_tallies()
+            if frame is None:
+                self.counters["incomplete"] += 1
+                log.debug("%s: frame %d %s, dropped", self._who(), count, status.value_nick)
+                if self._owed and self._trigger == "software":  # ask for the frame once more
+                    self._io("software trigger", self._camera.software_trigger)
+                    self.counters["retriggers"] += 1
+                continue
+            self._owed = max(0, self._owed - 1)
             self.counters["frames"] += 1
             return frame
+        self._owed = 0
         self.counters["timeouts"] += 1
         self._probe_link()
         raise FrameTimeout(f"{self._who()}: no frame within {timeout_s:.2f} s "

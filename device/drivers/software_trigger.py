@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from .base import Driver
 from .errors import DeviceError, DeviceTimeout, LinkClosed
-from .trigger_controller import TriggerEvent
+from .trigger_controller import TriggerEvent, drain_events
 
 log = logging.getLogger(__name__)
 
@@ -138,14 +138,7 @@ class SoftwareTrigger(Driver):
             raise DeviceTimeout(f"{self.name}: no trigger event within {timeout_s:g} s") from None
 
     def events(self, timeout_s: float = 0.0) -> list[TriggerEvent]:
-        out = []
-        deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                out.append(self._events.get(timeout=left) if left > 0 else self._events.get_nowait())
-            except queue.Empty:
-                return out
+        return drain_events(self._events, timeout_s)
 
     # ---- internals ------------------------------------------------------------------------
     def _fire_one(self) -> None:

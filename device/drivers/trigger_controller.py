@@ -57,6 +57,19 @@ class ControllerFault(DeviceError):
 _EXPECTED_REPLY = {c.HELLO: c.HELLO_REPLY, c.GET_STATUS: c.STATUS}
 
 
+def drain_events(events: queue.Queue, timeout_s: float) -> list:
+    """Every item the queue yields within timeout_s (0: just those already queued): a trigger driver's events()."""
+    out = []
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            out.append(events.get(timeout=left) if left > 0 else events.get_nowait())
+        except queue.Empty:
+            if left <= 0:
+                return out
+
+
 @dataclass(frozen=True)
 class TriggerEvent:
     trigger_id: int
@@ -287,15 +300,7 @@ class TriggerController(Driver):
 
     def events(self, timeout_s: float = 0.0) -> list[TriggerEvent]:
         """All events that arrive within timeout_s (0: just those already queued)."""
-        out = []
-        deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                out.append(self._events.get(timeout=left) if left > 0 else self._events.get_nowait())
-            except queue.Empty:
-                if left <= 0:
-                    return out
+        return drain_events(self._events, timeout_s)
 
     # ---- internals ------------------------------------------------------
     def _who(self) -> str:

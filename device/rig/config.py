@@ -36,7 +36,8 @@ _OTHER_SECTIONS: dict[str, dict[str, Any]] = {
         "max_file_mb": Field(_NUM, 0.0, lambda v: v >= 0, "megabytes per file before rotating (0: no limit)"),
         "max_file_s": Field(_NUM, 0.0, lambda v: v >= 0, "seconds per file before rotating (0: no limit)"),
         "disk_reserve_mb": Field(_NUM, 500.0, lambda v: v >= 0, "megabytes kept free: recording stops cleanly before"),
-        "queue_mb": Field(_NUM, 256.0, lambda v: 8 <= v <= 16384, "megabytes of frames buffered for the disk, 8 .. 16384"),
+        "queue_mb": Field(_NUM, 1024.0, lambda v: 8 <= v <= 16384, "megabytes of frames buffered for the disk, 8 .. 16384"),
+        "compression": _choice("none", "auto", "zstd", "lz4"),
     },
     "plan": {
         "mode": _choice("turntable", "free_run", "distance", "single"),
@@ -75,6 +76,7 @@ _OTHER_SECTIONS: dict[str, dict[str, Any]] = {
         "sun_azimuth_deg": Field(_NUM, 30.0, lambda v: -360 <= v <= 360, "degrees in -360 .. 360 (canopy scene)"),
         "sun_lux": Field(_NUM, 85_000.0, lambda v: 0 <= v <= 150_000, "lux of direct sun in 0 .. 150000, 0: overcast (canopy scene)"),
         "leaf_shape": _choice("any", "mosaic", "semi_mosaic", "round"),  # seedling scene: paper 003's classes
+        "look": _choice("main", "second"),  # every scene: hil_sim/looks.py's second appearance
     },
 }
 

@@ -72,6 +72,11 @@ def disk_raw_write_mb_per_s(directory: str, total: int = 1 << 30) -> float:
     return n / dt / MB
 
 
+def _delete(paths) -> None:
+    for p in paths:
+        p.unlink(missing_ok=True)
+
+
 def capture(frames, encoding: str | None, directory: str, seconds: float = SECONDS) -> dict:
     """Log pairs at RATE_HZ on an absolute schedule for `seconds`; closed rotated files are deleted
     as we go so a minute of 330 MB/s fits on the disk."""
@@ -100,19 +105,15 @@ def capture(frames, encoding: str | None, directory: str, seconds: float = SECON
         rec.write_image("left", left, stamp, sequence=sent, encoding=encoding)
         rec.write_image("right", right, stamp, sequence=sent, encoding=encoding)
         rec.write_json(topics.PAIR, {"trigger_id": sent, "dropped": False}, sequence=sent)
-        if sent % 42 == 0:
-            for p in rec.paths[:-1]:
-                if p.exists():
-                    p.unlink()
+        if sent % 42 == 0:  # deleting a 1 GB file can take a while: off the trigger schedule's thread
+            threading.Thread(target=_delete, args=(rec.paths[:-1],), daemon=True).start()
     capture_s = time.monotonic() - t0  # the trigger schedule: seconds of pairs offered
     rec.close()
     elapsed = time.monotonic() - t0
     drain_s = elapsed - capture_s  # how long the queue took to reach the disk after the last trigger
     cpu = cpu_percent(cpu0, cpu_times())
     state = rec.state()
-    for p in rec.paths:
-        if p.exists():
-            p.unlink()
+    _delete(rec.paths)
     image_drops = sum(rec.dropped.values())
     written_pairs = min(rec.counts.get(topics.image_topic("left"), 0), rec.counts.get(topics.image_topic("right"), 0))
     # Sustained = pairs written per second of capture, provided the queue drained promptly (drain_s

@@ -28,7 +28,16 @@ def describe(device: str, cam) -> str:
         f = cam.get_frame(5.0)
     finally:
         cam.stop()
-    return f"frame {f.image.shape[1]}x{f.image.shape[0]} id {f.frame_id}"
+    return f"frame {f.image.shape[1]}x{f.image.shape[0]} id {f.frame_id}{link_tallies(getattr(cam, 'counters', {}))}"
+
+
+def link_tallies(counters: dict) -> str:
+    """What the link cost the frame, when it cost anything: incomplete frames, re-triggers, packet resends."""
+    if not any(counters.get(k) for k in ("incomplete", "retriggers", "resend_requests")):
+        return ""
+    return (f" ({counters.get('incomplete', 0)} incomplete, {counters.get('retriggers', 0)} re-triggered; "
+            f"{counters.get('resent_packets', 0)} packets resent of {counters.get('resend_requests', 0)} "
+            "resend requests)")
 
 
 def _open_sim(device: str, section: dict, sim):

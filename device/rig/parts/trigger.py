@@ -29,10 +29,11 @@ def _describe_software(device: str, dev) -> str:
 
 
 def _start_twin(sim, config) -> None:
-    from hil_sim.trigger_twin import TriggerControllerTwin
+    from hil_sim.trigger_twin import DEFAULT_CLOCK_OFFSET_US, TriggerControllerTwin
 
     world = sim.ensure_world(config)
-    sim.trigger = TriggerControllerTwin(on_fire=world.on_fire)
+    world.controller_offset_us = DEFAULT_CLOCK_OFFSET_US  # the cameras are exposed at the edge's instant
+    sim.trigger = TriggerControllerTwin(on_fire=world.on_fire, clock_offset_us=DEFAULT_CLOCK_OFFSET_US)
     sim.on_close(sim.trigger.close)
 
 
