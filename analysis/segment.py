@@ -1,9 +1,9 @@
 """Plant / background segmentation by colour.
 
-The walking-skeleton method: a hue-saturation window around green in HSV,
-cleaned by a 5x5 median filter as paper 000 does after its pixel classifier.
-The SVM of paper 000 replaces it in the analysis issue; this one stays as the
-baseline it is compared against.
+The simplest method: a hue-saturation window around green in HSV, cleaned by a
+5x5 median filter as paper 000 does after its pixel classifier. Paper 000's SVM
+and 3-class classifiers (below) are the canopy analysis's; the window is the
+default and the baseline they are compared against.
 """
 
 from __future__ import annotations
@@ -115,11 +115,12 @@ def median_mask(mask: np.ndarray, ksize: int) -> np.ndarray:
     return cv2.medianBlur(mask.astype(np.uint8) * 255, ksize) > 0 if ksize > 1 else mask
 
 
-# Leaf colours: what a classifier trained on rendered plots may call plant. A rendered scene has no white,
-# grey or blue object, so a model fitted to it may take them for leaf (clipped highlights, blue-grey shadow);
-# a photograph has them (labels, pots, cloth, sky). A leaf's colour has a hue between yellow and cyan and
-# some saturation. No minimum chroma in DN: a leaf in a dim exposure (8-bit values under 20) has no more
-# chroma than a grey's noise, so a dark olive grey stays the model's call.
+# Leaf colours: what a classifier trained on rendered plots may call plant. The models learn from renders
+# under drawn appearances with white, grey and blue objects and cloth pasted in (hil_sim/appearance.py) and
+# from such colours as explicit negatives, but an RBF model still extrapolates where it saw nothing; a
+# photograph has labels, pots, cloth and sky. A leaf's colour has a hue between yellow and cyan and some
+# saturation, so both models are limited to those colours. No minimum chroma in DN: a leaf in a dim exposure
+# (8-bit values under 20) has no more chroma than a grey's noise, so a dark olive grey stays the model's call.
 LEAF_HUE = (20, 95)  # OpenCV hue (degrees / 2): 40 (yellow) .. 190 (cyan) degrees
 LEAF_MIN_SATURATION = 40  # of 255
 
@@ -132,6 +133,21 @@ def leaf_coloured(rgb: np.ndarray) -> np.ndarray:
     return ok.reshape(np.shape(rgb)[:-1])
 
 
+def _rbf_decision(svm, X: np.ndarray, chunk: int = 32_768) -> np.ndarray:
+    """A fitted RBF SVC's decision function by matrix products (libsvm's own loop over support vectors is
+    several times slower on the 2 M colours of a table)."""
+    sv = svm.support_vectors_.astype(np.float64)
+    coef = svm.dual_coef_.ravel().astype(np.float64)
+    g = float(svm._gamma)
+    svn = (sv * sv).sum(axis=1)
+    out = np.empty(len(X), np.float64)
+    for s in range(0, len(X), chunk):
+        x = X[s:s + chunk].astype(np.float64)
+        d2 = (x * x).sum(axis=1)[:, None] + svn[None, :] - 2 * x @ sv.T
+        out[s:s + chunk] = np.exp(-g * np.maximum(d2, 0)) @ coef + float(svm.intercept_[0])
+    return out
+
+
 @dataclass
 class SvmSegmenter:
     """Soil / plant: the RBF SVM on RGB + HSV as a colour table, limited to leaf colours (leaf_coloured, of each
@@ -140,14 +156,26 @@ class SvmSegmenter:
     table: np.ndarray  # (L, L, L) bool: plant
     info: dict
     median_ksize: int = MEDIAN_KSIZE
+    decision: np.ndarray | None = None  # (L, L, L) float32 SVM decision of each cell, after training only
+
+    def with_threshold(self, threshold: float) -> SvmSegmenter:
+        """The same SVM with plant where its decision exceeds ``threshold`` (0: the SVM's own boundary)."""
+        if self.decision is None:
+            raise ValueError("only a freshly trained model keeps its decision values")
+        return SvmSegmenter(self.decision > threshold, {**self.info, "threshold": float(threshold)},
+                            self.median_ksize, self.decision)
 
     def plant_mask(self, rgb: np.ndarray, median_ksize: int | None = None) -> np.ndarray:
         """median_ksize: the median filter's size instead of the model's (1: none)."""
         k = self.median_ksize if median_ksize is None else int(median_ksize)
+        return median_mask(self.table_plant(rgb) & leaf_coloured(rgb), k)
+
+    def table_plant(self, rgb: np.ndarray) -> np.ndarray:
+        """The colour table's own call for each pixel: no leaf-colour limit, no median."""
         bits = int(np.log2(self.table.shape[0]))
         q = np.asarray(rgb, np.uint8) >> (8 - bits)
         idx = (q[..., 0].astype(np.int32) << (2 * bits)) | (q[..., 1].astype(np.int32) << bits) | q[..., 2]
-        return median_mask(self.table.ravel()[idx] & leaf_coloured(rgb), k)
+        return self.table.ravel()[idx]
 
     def plant_mask_rectified(self, raw_rgb: np.ndarray, maps, median_ksize: int | None = None) -> np.ndarray:
         """Classify the camera's own pixels, then warp the mask (nearest) into the rectified frame: bilinear
@@ -158,7 +186,7 @@ class SvmSegmenter:
     @classmethod
     def train(cls, rgb_pixels: np.ndarray, is_plant: np.ndarray, n_pixels: int = 10_000, seed: int = 0,
               C: float = 10.0, gamma: float | str = "scale", lut_bits: int = LUT_BITS,
-              info: dict | None = None) -> "SvmSegmenter":
+              info: dict | None = None) -> SvmSegmenter:
         """Fit on n_pixels drawn from the labelled pixels (70 % training, 30 % validation, as paper 000)."""
         from sklearn.svm import SVC
 
@@ -172,13 +200,12 @@ class SvmSegmenter:
         validation = float((svm.predict(X[n_train:]) == y[n_train:]).mean())
         levels = 1 << lut_bits
         colours = rgb_hsv_features(_lut_colours(lut_bits))
-        table = np.concatenate([svm.decision_function(colours[s:s + 262144]) > 0
-                                for s in range(0, len(colours), 262144)]).reshape(levels, levels, levels)
+        decision = _rbf_decision(svm, colours).astype(np.float32).reshape(levels, levels, levels)
         meta = {"kind": "svm_rgb_hsv_lut", "lut_bits": lut_bits, "kernel": "rbf", "C": C, "gamma": gamma,
                 "features": ["R", "G", "B", "H", "S", "V"], "train_pixels": n_train,
                 "validation_pixels": len(y) - n_train, "validation_accuracy": validation,
                 "support_vectors": int(svm.support_vectors_.shape[0]), **(info or {})}
-        return cls(table, meta)
+        return cls(decision > 0, meta, decision=decision)
 
     def save(self, path: str | Path = SVM_MODEL) -> None:
         packed = base64.b64encode(zlib.compress(np.packbits(self.table.ravel()).tobytes(), 9)).decode()
@@ -186,7 +213,7 @@ class SvmSegmenter:
         Path(path).write_text(json.dumps({**self.info, "table": packed}, indent=1) + "\n")
 
     @classmethod
-    def load(cls, path: str | Path = SVM_MODEL) -> "SvmSegmenter":
+    def load(cls, path: str | Path = SVM_MODEL) -> SvmSegmenter:
         from protocol.errors import UserError
 
         try:
@@ -237,7 +264,8 @@ def three_class_features(rgb: np.ndarray, height_map: np.ndarray, index: np.ndar
 
 @dataclass
 class ThreeClassSegmenter:
-    """Soil / leaf / spike: ECOC (one-vs-one) of three linear SVMs on a Nystroem RBF map of 9 features."""
+    """Soil / leaf / spike: ECOC (one-vs-one) of three linear SVMs on a Nystroem RBF map of 9 features, limited
+    to leaf colours (leaf_coloured) like the 2-class model."""
 
     mean: np.ndarray  # (9,) feature standardisation
     scale: np.ndarray
@@ -282,7 +310,8 @@ class ThreeClassSegmenter:
         """HxW uint8 class map (SOIL, LEAF, SPIKE_CLASS), median filtered.
 
         where: the plant mask (e.g. the 2-class SVM's): the rest is SOIL, these pixels are LEAF or SPIKE (the
-        median filter applied to the spike indicator) even where the 3 classes would say soil; stride: classify
+        median filter applied to the spike indicator) even where the 3 classes would say soil; without it,
+        pixels of no leaf colour (leaf_coloured) are SOIL and the model decides the others; stride: classify
         every stride-th pixel of each row and column, give the others their nearest result (the kernel sums
         cost ~1 us a pixel; spikes span thousands of pixels), then classify every pixel next to a change of
         the coarse classes."""
@@ -293,7 +322,7 @@ class ThreeClassSegmenter:
             return self.predict_features(three_class_features(rgb, height_map, flat[sel] if sel.shape == (h, w)
                                                               else sel))
 
-        grid = np.ones((h, w), bool) if where is None else np.asarray(where, bool)
+        grid = leaf_coloured(rgb) if where is None else np.asarray(where, bool)  # no leaf colour: soil
         small = np.full(grid[::stride, ::stride].shape, SOIL, np.uint8)
         pick = grid[::stride, ::stride]
         small[pick] = classify(flat[::stride, ::stride][pick])
@@ -316,7 +345,7 @@ class ThreeClassSegmenter:
 
     @classmethod
     def train(cls, X: np.ndarray, y: np.ndarray, n_pixels: int = 5000, n_components: int = 100, C: float = 10.0,
-              seed: int = 0, gamma: float | None = None, info: dict | None = None) -> "ThreeClassSegmenter":
+              seed: int = 0, gamma: float | None = None, info: dict | None = None) -> ThreeClassSegmenter:
         """Fit on n_pixels of features (three_class_features) and classes (70 % / 30 % as paper 000)."""
         from sklearn.kernel_approximation import Nystroem
         from sklearn.svm import LinearSVC
@@ -341,7 +370,7 @@ class ThreeClassSegmenter:
                     np.stack(weights, axis=1).astype(np.float32), np.array(bias, np.float32), pairs)
         validation = float((model.predict_features(X[n_train:].astype(np.float32)) == y[n_train:]).mean())
         model.info = {"kind": "ecoc_ovo_nystroem_linear_svm", "features": ["R", "G", "B", "H", "S", "V",
-                      "p95_minus_height_m", "mean7x7", "sqdiff7x7_x10"], "n_components": int(len(model.components)),
+                      "p95_minus_height_m", "mean7x7", "sqdiff7x7_x10"], "n_components": len(model.components),
                       "gamma": gamma, "C": C, "train_pixels": n_train, "validation_pixels": len(y) - n_train,
                       "validation_accuracy": validation, **(info or {})}
         return model
@@ -355,7 +384,7 @@ class ThreeClassSegmenter:
         Path(path).write_text(json.dumps(data) + "\n")
 
     @classmethod
-    def load(cls, path: str | Path = THREE_CLASS_MODEL) -> "ThreeClassSegmenter":
+    def load(cls, path: str | Path = THREE_CLASS_MODEL) -> ThreeClassSegmenter:
         from protocol.errors import UserError
 
         try:

@@ -62,6 +62,7 @@ import numpy as np
 from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
+from hil_sim import looks
 from hil_sim.canopy_textures import culm_texture, field_soil_texture, spike_texture, wheat_leaf_texture
 from hil_sim.optics import RIGHT_ROTVEC_DEG, SimStereoRig, camera_matrix
 from hil_sim.render import AMBIENT_DN_PER_S, Sun
@@ -125,12 +126,12 @@ def _outline(s: np.ndarray) -> np.ndarray:
     return np.where(s < 0.7, 0.6 + 0.4 * np.clip(s / 0.1, 0, 1), np.clip((1 - s) / 0.3, 0, 1) ** 0.8)
 
 
-def leaf_vertices(base, azimuth, length, width, elevation, bend, roll, cup) -> np.ndarray:
+def leaf_vertices(base, azimuth, length, width, elevation, bend, roll, cup, outline=_outline) -> np.ndarray:
     """(N, (nu+1)*(nv+1), 3) vertex grids of N leaves, row-major, rows along the midrib from the base.
 
     The midrib leaves ``base`` at ``elevation`` above horizontal and turns down uniformly by ``bend``
     over its length (rad; bend > elevation curls the tip below horizontal); the blade is rolled by
-    ``roll`` about the midrib and cupped by ``cup`` x half-width.
+    ``roll`` about the midrib and cupped by ``cup`` x half-width; ``outline(s)`` is the half-width profile.
     """
     nu, nv = LEAF_GRID
     s = np.linspace(0.0, 1.0, nu + 1)[None, :]
@@ -149,7 +150,7 @@ def leaf_vertices(base, azimuth, length, width, elevation, bend, roll, cup) -> n
     lateral = np.cos(r) * lat0 + np.sin(r) * n0
     normal = -np.sin(r) * lat0 + np.cos(r) * n0
     mid = base[:, None, :] + hor[..., None] * d + up[..., None] * zhat  # (N, nu+1, 3)
-    half = 0.5 * width[:, None] * _outline(s)  # (N, nu+1)
+    half = 0.5 * width[:, None] * outline(s)  # (N, nu+1)
     t = np.linspace(-1.0, 1.0, nv + 1)
     lat = half[..., None] * t  # (N, nu+1, nv+1)
     lift = cup[:, None, None] * lat**2 / (0.5 * width[:, None, None])
@@ -250,9 +251,11 @@ class CanopyScene(Scene):
     def generate(cls, seed: int, lai: float | None = None, spikes: bool = False, wind_m_s: float = 0.0,
                  canopy_top_m: float | None = None, camera_height_m: float | None = None,
                  sun_elevation_deg: float = 50.0, sun_azimuth_deg: float = 30.0, sun_lux: float = 85_000.0,
-                 sun_specular: float = 0.12) -> "CanopyScene":
+                 sun_specular: float = 0.12, look: str = "main") -> "CanopyScene":
         """Deterministic plot. lai None: drawn in LAI_RANGE; canopy_top_m None: drawn; camera_height_m None:
-        canopy top + CANOPY_CLEARANCE_M. sun_lux 0: overcast (no direct sun, no shadows)."""
+        canopy top + CANOPY_CLEARANCE_M. sun_lux 0: overcast (no direct sun, no shadows). look "second":
+        hil_sim/looks.py's blades, colours, soil, glossier leaves and camera (the sun stays as given)."""
+        second = looks.check(look) == "second"
         rng = np.random.default_rng([seed, 7000])
         lai = float(rng.uniform(*LAI_RANGE)) if lai is None else float(lai)
         top = float(rng.uniform(*CANOPY_TOP_RANGE_M)) if canopy_top_m is None else float(canopy_top_m)
@@ -263,14 +266,22 @@ class CanopyScene(Scene):
             raise ValueError(f"camera_height_m {cam_h} m: the camera must be at least 0.4 m above the canopy top")
         self = cls([], {})
         self.wind_m_s = float(wind_m_s)
+        self._outline = looks.canopy_outline if second else _outline
         self._draw(rng, lai, top, spikes)
         tex_rng = np.random.default_rng([seed, 7001])
         self._leaf_textures = [wheat_leaf_texture(tex_rng, yellow=k >= N_LEAF_TEXTURES - N_YELLOW_TEXTURES)
                                for k in range(N_LEAF_TEXTURES)]
         self._static = _soil(tex_rng) + self._culms_and_spikes(tex_rng)
+        self.camera_look = looks.CameraLook.second(seed) if second else None
+        if second:
+            restyle = looks.Restyler(seed)
+            self._leaf_textures = restyle.leaves(self._leaf_textures)
+            restyle.surfaces(self._static)
+            sun_specular = looks.CANOPY_SPECULAR
         self.surfaces = self._static + self._leaf_surfaces(0.0)
         self.sun = (Sun.from_angles(sun_elevation_deg, sun_azimuth_deg, AMBIENT_DN_PER_S * sun_lux / REFERENCE_LUX,
-                                    specular=sun_specular, shininess=30.0, transmission=0.15)
+                                    specular=sun_specular, shininess=looks.CANOPY_SHININESS if second else 30.0,
+                                    transmission=0.15)
                     if sun_lux > 0 else None)
         plot_area = 4 * PLANT_HALF_X_M * PLANT_HALF_Y_M
         self.params = {"seed": int(seed), "lai_target": lai, "canopy_top_m": top, "camera_height_m": cam_h,
@@ -278,7 +289,7 @@ class CanopyScene(Scene):
                        "n_leaves": int(len(self._leaf["length"])), "sun_elevation_deg": float(sun_elevation_deg),
                        "sun_azimuth_deg": float(sun_azimuth_deg), "sun_lux": float(sun_lux),
                        "plot_lai": float(self._leaf_areas(0.0).sum() / plot_area),
-                       "footprint_margin": FOOTPRINT_MARGIN}
+                       "footprint_margin": FOOTPRINT_MARGIN, **({"look": look} if second else {})}
         self.footprint_rig = None  # set by build(): the optics the truth footprint is for
         return self
 
@@ -339,14 +350,14 @@ class CanopyScene(Scene):
         lf = self._leaf
         worst = self._wind_rad() * lf["wind_gain"]
         v = leaf_vertices(lf["base"], lf["azimuth"], lf["length"], lf["width"], lf["elevation"] - worst,
-                          lf["bend"], lf["roll"], lf["cup"])
+                          lf["bend"], lf["roll"], lf["cup"], self._outline)
         return v[..., 2].min(axis=1)
 
     def _leaf_grids(self, t_s: float) -> np.ndarray:
         lf = self._leaf
         sway = self._wind_rad() * lf["wind_gain"] * np.sin(2 * np.pi * lf["wind_freq"] * t_s + lf["wind_phase"])
         return leaf_vertices(lf["base"], lf["azimuth"], lf["length"], lf["width"], lf["elevation"] + sway,
-                             lf["bend"], lf["roll"], lf["cup"])
+                             lf["bend"], lf["roll"], lf["cup"], self._outline)
 
     def _leaf_faces_uv(self):
         nu, nv = LEAF_GRID
@@ -543,10 +554,13 @@ def build(sim: dict):
     """hil_sim.scenes entry point: the plot of [sim] seed, and paper 000's head above it (static rig)."""
     from hil_sim.scenes import SimSetup
 
+    look = sim.get("look", "main")
+    light = (looks.canopy_light(sim["seed"]) if look == "second" else  # the second look brings its own sun
+             {"sun_elevation_deg": sim.get("sun_elevation_deg", 50.0),
+              "sun_azimuth_deg": sim.get("sun_azimuth_deg", 30.0), "sun_lux": sim.get("sun_lux", 85_000.0)})
     scene = CanopyScene.generate(
-        sim["seed"], lai=sim.get("canopy_lai") or None, spikes=bool(sim.get("canopy_spikes", False)),
-        sun_elevation_deg=sim.get("sun_elevation_deg", 50.0), sun_azimuth_deg=sim.get("sun_azimuth_deg", 30.0),
-        sun_lux=sim.get("sun_lux", 85_000.0))
+        sim["seed"], lai=sim.get("canopy_lai") or None, spikes=bool(sim.get("canopy_spikes", False)), look=look,
+        **light)
     rig = nadir_rig(sim["width"], sim["height"], scene.params["camera_height_m"])
     scene.footprint_rig = rig
     return SimSetup(scene, rig, travels=False)

@@ -48,6 +48,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from hil_sim import looks
 from hil_sim import textures as tex
 from hil_sim.scene import Scene, Surface, grid_faces, revolve
 from protocol import labels as L
@@ -289,7 +290,11 @@ class FieldScene(Scene):
     """Plants, soil and sky; ``surfaces`` is the scene at t = 0, ``at_time(t)`` at any instant."""
 
     def __init__(self, plants, row_offset_m: float = 0.55, wind_m_s: float = 0.0, seed: int = 0,
-                 params: dict | None = None):
+                 params: dict | None = None, look: str = "main"):
+        if looks.check(look) == "second":  # broader, deeper-V blades on the same midribs
+            shapes = np.random.default_rng([seed, 2000])
+            plants = [replace(p, leaves=tuple(_fit_leaf(p, looks.maize_blade(lf, shapes), wind_m_s)
+                                              for lf in p.leaves)) for p in plants]
         self.plants = list(plants)
         if not self.plants:
             raise ValueError("a field scene needs at least one plant")
@@ -309,6 +314,13 @@ class FieldScene(Scene):
         x0, x1 = min(xs) - PASS_MARGIN_M, max(xs) + PASS_MARGIN_M
         static = _ground(rng, x0, x1) + [_sky(rng, x0, x1)]
         static += [_stem(p, stem_textures[p.stem_texture_index % N_STEM_TEXTURES]) for p in self.plants]
+        self.camera_look = None
+        if look == "second":  # hil_sim/looks.py: leaf colours, soil and camera
+            restyle = looks.Restyler(seed)
+            self._leaf_textures = restyle.leaves(self._leaf_textures)
+            restyle.surfaces(static)
+            self.camera_look = looks.CameraLook.second(seed)
+            params = {**(params or {}), "look": look}
         self._static = static
         self._stems = {q.plant_id: q for q in static if isinstance(q, PlantSurface)}
         self._leaf_faces = grid_faces(MAIZE_LEAF_GRID[0] + 1, MAIZE_LEAF_GRID[1] + 1)
@@ -321,9 +333,11 @@ class FieldScene(Scene):
     @classmethod
     def generate(cls, seed: int, n_plants: int = 12, plant_spacing_m: float = 0.2, row_offset_m: float = 0.55,
                  background_row: bool = True, wind_m_s: float = 0.0, first_plant_x_m: float = 0.0,
-                 row_spacing_m: float = ROW_SPACING_M, position_jitter_m: float = 0.02) -> FieldScene:
+                 row_spacing_m: float = ROW_SPACING_M, position_jitter_m: float = 0.02,
+                 look: str = "main") -> FieldScene:
         """A row of n_plants along x from first_plant_x_m, row_offset_m from the camera path, and (by default) a
-        second row row_spacing_m behind it, shifted by half a spacing. Deterministic for the arguments."""
+        second row row_spacing_m behind it, shifted by half a spacing. Deterministic for the arguments; look
+        "second": hil_sim/looks.py's appearance."""
         if n_plants < 1 or 2 * n_plants > 255:
             raise ValueError("n_plants must be within 1..127 (plant ids are uint8)")
         if not 0.05 <= plant_spacing_m <= 2.0:
@@ -342,7 +356,7 @@ class FieldScene(Scene):
         params = {"n_plants": int(n_plants), "plant_spacing_m": float(plant_spacing_m),
                   "background_row": bool(background_row), "first_plant_x_m": float(first_plant_x_m),
                   "row_spacing_m": float(row_spacing_m), "position_jitter_m": float(position_jitter_m)}
-        return cls(plants, row_offset_m, wind_m_s, seed, params)
+        return cls(plants, row_offset_m, wind_m_s, seed, params, look)
 
     @property
     def front_row_x_m(self) -> tuple[float, float]:

@@ -45,6 +45,9 @@ highlight (Blinn-Phong) for waxy leaves that saturate in full sun::
     specular = specular * max(cos(normal, half vector), 0)^shininess (lit side only); both 0 in shadow
 
 Scenes without ``sun`` render exactly as before.
+
+A scene with a ``camera_look`` (hil_sim/looks.py, the second look) has its 8-bit images passed through it:
+white balance, gamma, blur, noise and the right camera's gain, after the sensor model above.
 """
 
 from __future__ import annotations
@@ -127,6 +130,7 @@ class StereoRenderer:
         self.scene = scene
         self.rig = rig
         self.sun = getattr(scene, "sun", None)  # a Sun, or None (no direct sunlight)
+        self.camera_look = getattr(scene, "camera_look", None)  # a hil_sim.looks.CameraLook, or None (neutral)
         surfaces = scene.surfaces
         if not surfaces:
             raise ValueError("the scene has no surfaces")
@@ -195,7 +199,8 @@ class StereoRenderer:
         hits = self._hits(float(turntable_angle_rad), offset, vertices)
         rng = np.random.default_rng(noise_seed)
         cams = []
-        for h in hits:
+        look_rng = None if self.camera_look is None else np.random.default_rng([noise_seed, 9204])
+        for cam, h in enumerate(hits):
             light = ambient * exposure_s + STROBE_DN_PER_S * overlap * h.shading
             signal = gain * h.albedo * light[..., None]
             if h.sun is not None:
@@ -204,6 +209,8 @@ class StereoRenderer:
             sigma = np.sqrt(signal * (gain / ELECTRONS_PER_DN) + READ_NOISE_DN**2)
             noisy = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
             image = np.rint(np.clip(noisy, 0, 255)).astype(np.uint8)
+            if look_rng is not None:
+                image = self.camera_look.apply(image, cam, look_rng)
             plants = None if h.plant_ids is None else h.plant_ids.copy()
             cams.append(CameraRender(image, h.depth.copy(), h.labels.copy(), plants))
         return StereoRender(cams[0], cams[1], float(turntable_angle_rad), float(exposure_s), float(gain),

@@ -152,6 +152,10 @@ def _outline(s: np.ndarray, shape: str) -> np.ndarray:
     """Half-width profile along the midrib, max 1: lanceolate (narrow base, widest at ~40 %, pointed tip)."""
     if shape == "rectangle":
         return np.ones_like(s)
+    if shape == "obovate_serrated":  # the second look's (hil_sim/looks.py)
+        from hil_sim.looks import obovate_serrated_outline
+
+        return obovate_serrated_outline(s)
     if shape != "lanceolate":
         raise ValueError(f"unknown leaf outline '{shape}'")
     base = 0.08  # the blade is ~5 mm wide where it meets the stem
@@ -327,11 +331,14 @@ class PlantScene(Scene):
     """A potted plant on the turntable in front of the backdrop, generated from a seed."""
 
     @classmethod
-    def generate(cls, seed: int, n_leaves: int = 8, **params) -> "PlantScene":
+    def generate(cls, seed: int, n_leaves: int = 8, look: str = "main", **params) -> "PlantScene":
         """Deterministic plant. Any of PLANT_PARAMS may be given (per-leaf ones as a scalar or one value
         per leaf); the rest are drawn from the seed. ``truth()['params']`` passed back as keyword
-        arguments rebuilds the same plant.
+        arguments rebuilds the same plant. look "second": hil_sim/looks.py's leaves, soil and camera.
         """
+        from hil_sim import looks
+
+        second = looks.check(look) == "second"
         unknown = set(params) - set(PLANT_PARAMS)
         if unknown:
             raise TypeError(f"unknown plant parameters: {sorted(unknown)}")
@@ -368,7 +375,7 @@ class PlantScene(Scene):
             texture = tex.leaf_texture(np.random.default_rng([seed, 1, k]))
             retry = np.random.default_rng([seed, 2, k])
             for attempt in range(60):
-                leaf = _make_leaf(k, p, texture)
+                leaf = _make_leaf(k, p, texture, "obovate_serrated" if second else "lanceolate")
                 problem = _leaf_conflict(leaf, leaves)
                 if problem is None:
                     break
@@ -381,7 +388,11 @@ class PlantScene(Scene):
         record = {"seed": int(seed), "n_leaves": n}
         for key in PLANT_PARAMS:
             record[key] = p[key].tolist() if isinstance(p[key], np.ndarray) else float(p[key])
-        return cls(surfaces + leaves, record)
+        if not second:
+            return cls(surfaces + leaves, record)
+        out = cls(looks.Restyler(seed).surfaces(surfaces + leaves), {**record, "look": look})
+        out.camera_look = looks.CameraLook.second(seed)
+        return out
 
 
 def _draw_params(rng: np.random.Generator, n: int) -> dict:
@@ -428,14 +439,14 @@ def _redraw_leaf(rng, p, k, n, keys):
         p["leaf_length"][k] = max(LEAF_LENGTH_RANGE[0], p["leaf_length"][k] * 0.97)
 
 
-def _make_leaf(k: int, p: dict, texture) -> Surface:
+def _make_leaf(k: int, p: dict, texture, outline: str = "lanceolate") -> Surface:
     az = np.radians(p["azimuth0_deg"] + k * p["phyllotaxis_deg"])
     z = SOIL_Z + p["attach_heights"][k]
     base = np.array([STEM_RADIUS * np.cos(az), STEM_RADIUS * np.sin(az), z])  # on the stem surface
     return leaf_surface(
         f"leaf_{k:02d}", base, az, p["leaf_length"][k], p["leaf_width"][k],
         np.radians(p["leaf_inclination_deg"][k]), np.radians(p["leaf_bend_deg"][k]), p["leaf_cup"][k],
-        label=L.leaf(k), texture=texture,
+        label=L.leaf(k), texture=texture, outline=outline,
     )
 
 

@@ -33,12 +33,13 @@ def build(sim: dict) -> SimSetup:
         from hil_sim.optics import SimStereoRig
         from hil_sim.scene import PlantScene
 
-        return SimSetup(PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"]),
+        return SimSetup(PlantScene.generate(sim["seed"], n_leaves=sim["n_leaves"], look=sim.get("look", "main")),
                         SimStereoRig.default(width=sim["width"], height=sim["height"]))
     if name == "field":  # a side-view pass along a row: the rig rides the vehicle, the wind sways the leaves
         from hil_sim.field import FieldScene
         from hil_sim.optics import SimStereoRig
 
-        return SimSetup(FieldScene.generate(sim["seed"], n_plants=sim["n_plants"], wind_m_s=sim["wind_m_s"]),
+        return SimSetup(FieldScene.generate(sim["seed"], n_plants=sim["n_plants"], wind_m_s=sim["wind_m_s"],
+                                            look=sim.get("look", "main")),
                         SimStereoRig.field_side_view(width=sim["width"], height=sim["height"]), travels=True)
     return importlib.import_module(SCENES[name]).build(sim)

@@ -105,13 +105,14 @@ def seedling_rig(width: int = SENSOR_SIZE[0], height: int = SENSOR_SIZE[1]) -> S
 
 # ---------------------------------------------------------------- blade outlines
 
-def blade_outline(rng: np.random.Generator, shape_class: str, length: float, holes: bool = True) -> dict:
+def blade_outline(rng: np.random.Generator, shape_class: str, length: float, holes: bool = True,
+                  look: str = "main") -> dict:
     """A flat blade of the class: x along the midrib from the base (0) to the tip (length), y across.
 
     Returns ``outer`` (N, 2), ``holes`` (list of (M, 2)), ``width`` and the drawn parameters.
     The half-width is a rounded profile sin(pi s^a)^q (widest beyond the middle for a > 1,
     obovate as rape leaves are), cut by Gaussian sinuses on each side (lyrate lobing) and
-    ruffled by small teeth.
+    ruffled by small teeth (look "second": coarse teeth, hil_sim/looks.py, from the same draws).
     """
     if shape_class not in CLASS_PARAMS:
         raise ValueError(f"unknown leaf shape class '{shape_class}' (known: {', '.join(SHAPE_CLASSES)})")
@@ -131,6 +132,10 @@ def blade_outline(rng: np.random.Generator, shape_class: str, length: float, hol
     widths_s = rng.uniform(0.025, 0.06, n_sin)
     n_teeth = int(rng.integers(14, 30))
     tooth_amp = rng.uniform(0.006, 0.02)
+    if look == "second":
+        from hil_sim.looks import seedling_teeth
+
+        n_teeth, tooth_amp = seedling_teeth(n_teeth, tooth_amp)
     sides = []
     for side in (1, -1):
         cut = np.ones_like(s)
@@ -252,8 +257,13 @@ class SeedlingScene(Scene):
         self.plant = plant
 
     @classmethod
-    def generate(cls, seed: int, n_leaves: int | None = None, shape_class: str | None = None) -> SeedlingScene:
-        """Deterministic for (seed, n_leaves, shape_class); None draws them from the seed."""
+    def generate(cls, seed: int, n_leaves: int | None = None, shape_class: str | None = None,
+                 look: str = "main") -> SeedlingScene:
+        """Deterministic for (seed, n_leaves, shape_class, look); None draws them from the seed. look "second":
+        hil_sim/looks.py's blade margins, leaf colours, soil and camera."""
+        from hil_sim import looks
+
+        second = looks.check(look) == "second"
         rng = np.random.default_rng([seed, 3003])
         n = int(rng.integers(3, 7)) if n_leaves is None else int(n_leaves)
         if not 1 <= n <= 12:
@@ -275,7 +285,7 @@ class SeedlingScene(Scene):
         azimuths = az0 + np.radians(137.5) * np.arange(n) + np.radians(rng.uniform(-10, 10, n))
         leaves = []
         for k in range(n):
-            blade = blade_outline(rng, cls_name, float(lengths[k]))
+            blade = blade_outline(rng, cls_name, float(lengths[k]), look=look)
             flat, faces = flat_blade_mesh(blade["outer"], blade["holes"])
             leaf = {"index": k, "class": cls_name, "blade": blade, "flat": flat, "faces": faces,
                     "petiole": float(petioles[k]), "petiole_width": float(rng.uniform(*PETIOLE_WIDTH_RANGE)),
@@ -296,7 +306,11 @@ class SeedlingScene(Scene):
         surfaces += _pot_and_belt(tex_rng)
         params = {"seed": int(seed), "n_leaves": n, "shape_class": cls_name, "hypocotyl": float(hypocotyl),
                   "camera_z": CAMERA_Z, "rim_z": RIM_Z, "soil_z": SOIL_Z, "baseline": BASELINE_M}
-        return cls(surfaces, params, leaves, {"top_z": top_z})
+        if not second:
+            return cls(surfaces, params, leaves, {"top_z": top_z})
+        out = cls(looks.Restyler(seed).surfaces(surfaces), {**params, "look": look}, leaves, {"top_z": top_z})
+        out.camera_look = looks.CameraLook.second(seed)
+        return out
 
     def truth(self) -> dict:
         """Plant and per-leaf truth (module docstring), JSON-serialisable."""
@@ -423,5 +437,5 @@ def build(sim: dict):
     from hil_sim.scenes import SimSetup
 
     scene = SeedlingScene.generate(sim["seed"], n_leaves=min(int(sim["n_leaves"]), 12),
-                                   shape_class=sim.get("leaf_shape", "any"))
+                                   shape_class=sim.get("leaf_shape", "any"), look=sim.get("look", "main"))
     return SimSetup(scene, seedling_rig(sim["width"], sim["height"]))

@@ -89,7 +89,7 @@ def test_a_missing_results_file_is_one_line(tmp_path, capsys):
 
 def test_readme_headline_block_is_rewritten_in_place(tmp_path):
     results, readme = tmp_path / "results.json", tmp_path / "README.md"
-    results.write_text(json.dumps([fig("capture_sustained_pairs_per_s", 41.5, "bench_engine", unit="pairs/s")]))
+    results.write_text(json.dumps([fig("capture_max_sustained_pairs_per_s", 41.5, "bench_engine", unit="pairs/s")]))
     readme.write_text(f"# x\n\nbefore\n{report.README_START}\nold\n{report.README_END}\nafter\n")
     assert report.main([str(results), "--readme", str(readme), "--out", str(tmp_path / "page.md")]) == 0
     text = readme.read_text()

@@ -88,6 +88,9 @@ def test_training_from_simulator_pixels_and_model_files(renders, tmp_path):
     svm = segment.SvmSegmenter.train(r0["rgb"].reshape(-1, 3), L.is_plant(r0["labels"]), n_pixels=2000)
     assert svm.info["validation_accuracy"] > 0.9
     assert segment.accuracy(svm.plant_mask(r1["rgb"]), L.is_plant(r1["labels"])) > 0.85  # another plot
+    looser = svm.with_threshold(-0.5)  # a lower decision threshold only adds plant colours
+    assert looser.table.sum() > svm.table.sum() and not (svm.table & ~looser.table).any()
+    assert looser.info["threshold"] == -0.5
     svm.save(tmp_path / "m.json")
     again = segment.SvmSegmenter.load(tmp_path / "m.json")
     assert np.array_equal(again.table, svm.table) and again.info["train_pixels"] == 1400

@@ -59,8 +59,32 @@ def test_the_canopy_svm_calls_no_white_grey_or_blue_patch_plant(name):
     assert not m[:, :38].any() and m[:, 42:].all()
 
 
+def test_the_svm_colour_table_itself_calls_no_white_grey_or_blue_plant():
+    """The model learnt these colours as background (pasted objects, cloth, explicit negatives): the leaf-colour
+    limit is a guard, not what keeps them out."""
+    model = segment.SvmSegmenter.load()
+    assert not model.table_plant(np.array([list(c) for c in NOT_LEAF.values()], np.uint8)[None]).any()
+    assert model.table_plant(np.array([list(c) for c in LEAVES.values()], np.uint8)[None]).all()
+
+
 def test_leaf_colours_stay_plant():
     px = np.array([list(c) for c in LEAVES.values()], np.uint8)[None]
     assert segment.SvmSegmenter.load().plant_mask(px, median_ksize=1).all()
     assert segment.leaf_coloured(px).all()
     assert not segment.leaf_coloured(np.array([list(c) for c in NOT_LEAF.values()], np.uint8)[None]).any()
+
+
+@pytest.mark.parametrize("height", ["canopy top", "ground"])
+def test_the_three_class_model_calls_no_white_grey_or_blue_patch_leaf(height):
+    """Without a plant mask to work inside, the 3-class model too keeps white, grey and blue patches soil,
+    whether they stand as high as the leaves or lie on the ground."""
+    three = segment.ThreeClassSegmenter.load()
+    for name, colour in NOT_LEAF.items():
+        img = np.zeros((40, 80, 3), np.uint8)
+        img[:, :40] = colour
+        img[:, 40:] = LEAVES["leaf"]
+        heights = np.full((40, 80), 0.4)
+        heights[:, :40] = 0.4 if height == "canopy top" else 0.0
+        lab = three.labels(img, heights, stride=1)
+        assert (lab[:, :38] == segment.SOIL).all(), name
+        assert (lab[:, 42:] == segment.LEAF).all(), name

@@ -29,6 +29,8 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
                   "scene seeds 300-309 (methods and the keypoint network chosen on 100-122 and 200-219); "
                   "each figure's note names its seeds"),
     "bench_canopy": ("Wheat canopy, nadir (paper 000)", "000", "plot seeds 0-9; wind repeatability on plot 3"),
+    "bench_canopy_look": ("Wheat canopy under a mild change of camera look", "000",
+                          "plot seeds 500-504, as rendered and through hil_sim.appearance.MILD"),
     "bench_seedling": ("Rape seedlings, top view (paper 003)", "003",
                        "scene seeds 0-9; the shape classifiers on 200 simulated leaves per class"),
     "bench_shipped": ("The shipped simulated configurations, as a user runs them", "",
@@ -99,16 +101,25 @@ HEADLINE: list[tuple[str, str, str]] = [
     ("maize row: plant height MAPE", "bench_row", "row_plant_height_mape"),
     ("wheat canopy: mean tilt angle MAE", "bench_canopy", "canopy_mean_tilt_angle_mae_deg"),
     ("wheat canopy: leaf area MAPE", "bench_canopy", "canopy_leaf_area_mape"),
+    ("wheat canopy: leaf area MAPE under a mild change of look", "bench_canopy_look",
+     "canopy_mild_look_look_leaf_area_mape"),
     ("seedlings: leaf area MAPE", "bench_seedling", "seedling_leaf_area_mape"),
     ("seedlings: shape class of the measured leaves (SVM)", "bench_seedling", "seedling_shape_class_accuracy"),
     ("real photographs (ROMI): plant pixel precision, default segmenter", "bench_segment_real",
      "segment_real_precision_hsv"),
     ("real photographs (ROMI): plant pixel recall, default segmenter", "bench_segment_real", "segment_real_recall_hsv"),
+    ("real photographs (ROMI): plant pixel precision, canopy segmenter (SVM)", "bench_segment_real",
+     "segment_real_precision_svm"),
+    ("real photographs (ROMI): plant pixel recall, canopy segmenter (SVM)", "bench_segment_real",
+     "segment_real_recall_svm"),
     ("real plant (ROMI scan): divergence angle MAE", "bench_romi", "romi_angle_mae_deg"),
     ("real plant (ROMI scan): internode MAE", "bench_romi", "romi_internode_mae_mm"),
     ("stereo, Middlebury cones: bad pixels > 1 px", "bench_stereo", "middlebury_cones_bad1_dense"),
     ("stereo, 1280x1024: time over the bare SGBM call", "bench_stereo", "stereo_1280x1024_overhead_over_bare_sgbm"),
-    ("capture: sustained pairs/s, two 1280x1024 cameras", "bench_engine", "capture_sustained_pairs_per_s"),
+    ("capture: highest rate recorded 60 s with no drop, two 1280x1024 Bayer cameras", "bench_engine",
+     "capture_max_sustained_pairs_per_s"),
+    ("capture: RGB frames recorded at 42 pairs/s offered", "bench_recorder", "capture_rgb8_sustained_pairs_per_s"),
+    ("capture: RGB images dropped at 42 pairs/s offered", "bench_recorder", "capture_rgb8_drops"),
     ("logger killed: pairs older than 1 s lost", "bench_logger", "logger_kill9_pairs_lost_older_than_1s"),
 ]
 
@@ -259,16 +270,22 @@ def page(figures: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+SECOND_LOOK = "_second_look"  # the same figure on the simulator's second look (hil_sim/looks.py)
+
+
 def headline(figures: list[dict]) -> str:
-    """The README's table: each headline figure the file holds, linked to its benchmark."""
+    """The README's table: each headline figure the file holds, beside its second-look figure where the benchmark
+    scores one, linked to its benchmark."""
     by = {(module_of(f), f["name"]): f for f in figures}
-    rows = ["| figure | ours | paper | benchmark |", "|---|---|---|---|"]
+    rows = ["| figure | ours | second look | paper | benchmark |", "|---|---|---|---|---|"]
     for what, module, name in HEADLINE:
         f = by.get((module, name))
         if f is None:
             continue
+        second = by.get((module, name + SECOND_LOOK))
+        second_cell = with_unit(float(second["value"]), second["unit"]) if second else "-"
         section_paper = SECTIONS.get(module, ("", "", ""))[1]
-        rows.append(f"| {what} | **{with_unit(float(f['value']), f['unit'])}** | "
+        rows.append(f"| {what} | **{with_unit(float(f['value']), f['unit'])}** | {second_cell} | "
                     f"{_cell(paper_of(f, section_paper)) or '-'} | [{module}]({PAGE}#{module}) |")
     return "\n".join([README_START, *rows, README_END])
 
