@@ -7,6 +7,11 @@ node on a stalk thinner than a pixel and a half, then runs straight, rising at i
 the stalk is lost from the masks the way a median filter loses it (a 3 x 3 opening), so the carved fruits
 stand apart from the stem as on the real scan. Masks are drawn at 4x and averaged down, so their edges are
 right to a quarter pixel; ``pose_noise`` and ``edge_noise_px`` perturb poses and mask edges.
+
+``hard=True`` adds what the real scan's lower stem shows and the plain scene lacks: the lowest organs crowded
+within a few millimetres of each other, fruits hanging down or lying close along the stem, fruits bowed
+along their length, pedicels long and thin enough that part of them stays in the masks, and a flat cauline
+leaf beside the branch at each of the lowest nodes (one organ for a hand count: the leaf subtends it).
 """
 
 from __future__ import annotations
@@ -50,10 +55,11 @@ def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def _render(segments, K, pose, size, supersample: int = 4, stalk_open_px: int = 3) -> np.ndarray:
+    """The plant mask of one view, drawn at ``supersample`` x over the plant's bounding box only."""
     w, h = size
     s = supersample
     cam = np.linalg.inv(pose)
-    canvases = {True: np.zeros((h * s, w * s), np.uint8), False: np.zeros((h * s, w * s), np.uint8)}
+    lines = []
     for a, b, r, visible in segments:
         n = max(2, int(np.linalg.norm(b - a) / 0.002) + 1)
         pts = a + np.linspace(0, 1, n)[:, None] * (b - a)
@@ -62,27 +68,79 @@ def _render(segments, K, pose, size, supersample: int = 4, stalk_open_px: int = 
         for i in range(n - 1):
             z = 0.5 * (pc[i, 2] + pc[i + 1, 2])
             thick = max(1, int(round(2 * r * K[0, 0] / z * s)))
-            p0 = tuple(int(round(v * s)) for v in uv[i])
-            p1 = tuple(int(round(v * s)) for v in uv[i + 1])
-            cv2.line(canvases[visible], p0, p1, 255, thick)
+            lines.append((visible, np.round(uv[i] * s), np.round(uv[i + 1] * s), thick))
+    # the canvas: the lines' bounding box (whole output pixels, a margin for thickness and the opening)
+    ends = np.array([p for _, p0, p1, _ in lines for p in (p0, p1)])
+    pad = max(t for *_, t in lines) + 4 * s
+    x0, y0 = (np.clip(np.floor((ends.min(axis=0) - pad) / s), 0, [w, h])).astype(int)
+    x1, y1 = (np.clip(np.ceil((ends.max(axis=0) + pad) / s), 0, [w, h])).astype(int)
+    mask = np.zeros((h, w), bool)
+    if x1 <= x0 or y1 <= y0:
+        return mask
+    off = np.array([x0 * s, y0 * s])
+    canvases = {True: np.zeros(((y1 - y0) * s, (x1 - x0) * s), np.uint8),
+                False: np.zeros(((y1 - y0) * s, (x1 - x0) * s), np.uint8)}
+    for visible, p0, p1, thick in lines:
+        cv2.line(canvases[visible], tuple(int(v) for v in p0 - off), tuple(int(v) for v in p1 - off), 255, thick)
     masks = {}
     for visible, c in canvases.items():
-        masks[visible] = cv2.resize(c, (w, h), interpolation=cv2.INTER_AREA) >= 128
+        masks[visible] = cv2.resize(c, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA) >= 128
     thin = masks[False].astype(np.uint8)
     kernel = np.ones((stalk_open_px, stalk_open_px), np.uint8)
     thin = cv2.morphologyEx(thin, cv2.MORPH_OPEN, kernel) > 0  # what a median keeps of a stalk: nothing
-    return masks[True] | thin
+    mask[y0:y1, x0:x1] = masks[True] | thin
+    return mask
+
+
+def _hard_organ(xr, node, t, out, tip_len: float, leaf: bool) -> list:
+    """The segments of one organ of a hard scene: a fruit rising, standing out, hanging or lying along the stem,
+    bowed, on a long thin pedicel partly seen; with ``leaf``, a flat cauline leaf beside it."""
+    kind = xr.random()
+    if kind < 0.1:
+        rise = xr.uniform(100, 150)  # hanging down
+    elif kind < 0.2:
+        rise = xr.uniform(8, 18)  # lying close along the stem
+    else:
+        rise = xr.uniform(25, 80)
+    bend = xr.normal(0, 25)  # the fruit's bow over its length, in its plane with the stem (deg)
+    pedicel = xr.uniform(0.003, 0.01)
+    pedicel_r = xr.uniform(0.0002, 0.00035)  # 1.5-2.7 px wide at 0.3 m: the masks keep some of it
+    segs = []
+
+    def heading(deg: float) -> np.ndarray:
+        a = math.radians(deg)
+        return math.cos(a) * t + math.sin(a) * out
+
+    a = node + heading(rise) * pedicel
+    segs.append((node, a, pedicel_r, False))
+    for j in range(4):
+        b = a + heading(rise + bend * (j + 0.5) / 4) * tip_len / 4
+        segs.append((a, b, 0.0005, True))
+        a = b
+    if leaf:  # a blade 4-8 mm wide, 12-25 mm long, at about the fruit's azimuth, drawn as strips across it
+        spin = _rot(t, math.radians(xr.normal(0, 15)))
+        along = spin @ heading(xr.uniform(40, 80))
+        across = np.cross(along, t)
+        across /= np.linalg.norm(across)
+        length, width = xr.uniform(0.012, 0.025), xr.uniform(0.004, 0.008)
+        for f in np.linspace(-1, 1, 9):
+            half = math.sqrt(max(0.0, 1 - f * f)) * 0.5 * length
+            c = node + along * (0.5 * length + 0.001) + across * f * width / 2
+            segs.append((c - along * half, c + along * half, width / 16, True))
+    return segs
 
 
 def make_scene(seed: int = 0, fruits: int = 20, n_views: int = 60, image_size=(1440, 1080), focal_px: float = 1158.755,
                radius_m: float = 0.3, camera_z_m: float = 0.08, pose_noise: tuple = (0.0, 0.0),
                edge_noise_px: float = 0.0, permutations: int = 2, stalk_m: tuple = (0.002, 0.006),
-               internodes_mm: tuple | None = None) -> Scene:
+               internodes_mm: tuple | None = None, hard: bool = False) -> Scene:
     """A scene. ``pose_noise``: (rotation deg, translation m) standard deviations of each view's pose error.
     ``permutations``: pairs of successive fruits swapped along the stem (the 2-alpha, -alpha, 2-alpha pattern
     of real Arabidopsis). ``internodes_mm``: (low, high) of uniform internodes; None: a gamma spread from 2 to
-    40 mm (mean 10) like a real inflorescence's."""
+    40 mm (mean 10) like a real inflorescence's. ``hard``: the real lower stem's harder organs (see the module's
+    docstring), drawn from a generator of their own, so the plain scene of a seed stays the same."""
     rng = np.random.default_rng(seed)
+    xr = np.random.default_rng([seed, 1])
     base = np.array([rng.normal(0, 0.005), rng.normal(0, 0.005), -0.19])
     height = 0.28
     lean = np.array([rng.normal(0, 0.05), rng.normal(0, 0.05), 1.0])
@@ -99,6 +157,9 @@ def make_scene(seed: int = 0, fruits: int = 20, n_views: int = 60, image_size=(1
     segments = [(stem_pts[i], stem_pts[i + 1], 0.001 - 0.0004 * i / 280, True) for i in range(280)]
     if internodes_mm is None:
         internodes = np.clip(rng.gamma(2.0, 5.0, fruits - 1), 2.0, 40.0) / 1000.0
+        if hard:  # nodes down to a millimetre apart, the lowest four crowded within a few
+            internodes = np.clip(rng.gamma(2.0, 5.0, fruits - 1), 1.0, 40.0) / 1000.0
+            internodes[:4] = xr.uniform(1.0, 5.0, 4) / 1000.0
     else:
         internodes = rng.uniform(*internodes_mm, fruits - 1) / 1000.0
     pos = 0.02 + np.concatenate([[0.0], np.cumsum(internodes)])
@@ -121,6 +182,9 @@ def make_scene(seed: int = 0, fruits: int = 20, n_views: int = 60, image_size=(1
         d = math.cos(rise) * t + math.sin(rise) * out
         stalk = rng.uniform(*stalk_m)
         tip_len = rng.uniform(0.01, 0.03) if s < height - 0.05 else rng.uniform(0.006, 0.012)
+        if hard:
+            segments += _hard_organ(xr, node, t, out, tip_len, leaf=k < 3)
+            continue
         a = node + d * stalk
         b = a + d * tip_len
         segments.append((node, a, 0.0002, False))

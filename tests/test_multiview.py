@@ -18,9 +18,9 @@ from analysis.multiview.settings import MultiviewSettings
 from analysis.pairs_csv import PairRow
 from protocol.calibration import CameraIntrinsics, StereoCalibration
 from tests.multiview_scene import make_scene
-from tests.test_cli import assert_one_line_error, phenorig
+from tests.test_cli import phenorig
 
-SMALL = {"fruits": 8, "n_views": 36, "image_size": (720, 540), "focal_px": 579.4, "permutations": 1,
+SMALL = {"fruits": 8, "n_views": 24, "image_size": (720, 540), "focal_px": 579.4, "permutations": 1,
          "internodes_mm": (8, 20)}
 SETTINGS = MultiviewSettings(voxel_m=0.001)
 
@@ -80,12 +80,12 @@ def test_measures_in_radians_are_read_as_degrees(tmp_path):
 def _write_log(scene, tmp_path, poses: bool = True):
     """The scene as a multiview log: each mask drawn green on dark cloth, consecutive views paired."""
     paths = []
-    rng = np.random.default_rng(0)
+    cloth = np.random.default_rng(0).normal(35, 4, (*scene.views[0].mask.shape, 3)).clip(0, 255).astype(np.uint8)
     for k, v in enumerate(scene.views):
-        img = rng.normal(35, 4, (*v.mask.shape, 3)).clip(0, 255).astype(np.uint8)
+        img = cloth.copy()
         img[v.mask] = (40, 140, 50)  # RGB
         paths.append(tmp_path / f"{k:05d}.png")
-        cv2.imwrite(str(paths[-1]), img[..., ::-1])
+        cv2.imwrite(str(paths[-1]), img[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
     views = scene.views
     rows = [PairRow(left=paths[k], right=paths[k + 1], view=k,
                     world_from_left=views[k].world_from_camera if poses else None,
@@ -97,12 +97,35 @@ def _write_log(scene, tmp_path, poses: bool = True):
     return import_rows(rows, calib, tmp_path / "scan.mcap", "multiview")
 
 
-def test_analyze_of_a_multiview_log_writes_the_organs_cloud_and_recording(scene, tmp_path):
-    log = _write_log(scene, tmp_path)
+def cli_error(capsys, *args) -> str:
+    """The one-line error of ``phenorig ARGS`` run in this process."""
+    from host.cli import main
+
+    assert main(list(args)) != 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in lines[0], lines
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def log(scene, tmp_path_factory):
+    return _write_log(scene, tmp_path_factory.mktemp("log"))
+
+
+@pytest.fixture(scope="module")
+def few_log(scene, tmp_path_factory):
+    """Three views of the scene: the settings are checked before any view is read."""
+    from tests.multiview_scene import Scene
+
+    few = Scene(scene.views[:3], scene.box, scene.node_positions_m, scene.angles_deg, scene.internodes_m, scene.sense)
+    return _write_log(few, tmp_path_factory.mktemp("few"))
+
+
+def test_analyze_of_a_multiview_log_writes_the_organs_cloud_and_recording(scene, log, tmp_path):
     out = tmp_path / "out"
     box = "[" + ", ".join(repr(float(v)) for v in scene.box) + "]"
     args = ["analyze", str(log), "--out", str(out), "--set", "multiview.voxel_m=0.001", "--set", f"multiview.box_m={box}"]
-    proc = phenorig(*args)
+    proc = phenorig(*args)  # the one end-to-end run in a process of its own: the installed command
     assert proc.returncode == 0, proc.stderr
     for name in ("traits.csv", "cloud.ply", "analysis.rrd", "settings.toml"):
         assert (out / name).is_file(), name
@@ -113,20 +136,33 @@ def test_analyze_of_a_multiview_log_writes_the_organs_cloud_and_recording(scene,
     angles = [float(r["value"]) for r in rows if r["trait"] == "divergence_angle"]
     assert np.mean(score.circular_difference(angles, scene.angles_deg)) < 8.0
     assert {r["unit"] for r in rows if r["trait"] == "internode_distance"} == {"m"}
-    assert_one_line_error(phenorig(*args), "exists")  # an earlier analysis stays unless --force
-    for k, (bad, needle) in enumerate((("angle_sense=up", "angle_sense"), ("voxel_m=-1", "voxel_m"),
-                                       ("box_m=[0, 1, 0, 1, 0, 1]", "smaller box"),
-                                       ("box_m=[1, 0, 0, 1, 0, 1]", "low < high"))):
-        assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / f"bad{k}"), "--set",
-                                       f"multiview.{bad}"), needle)
+    # the turntable's plant traits, marked as measured on the carving, and one row per sample and trait
+    carved = {r["trait"]: r for r in rows if r["sample"] == "plant" and r["method"].startswith("multiview_carve:")}
+    assert {"plant_width", "convex_hull_volume"} <= set(carved)
+    assert len({(r["sample"], r["trait"]) for r in rows}) == len(rows)
 
 
-def test_a_multiview_log_without_poses_is_one_line(scene, tmp_path):
+@pytest.mark.parametrize("bad, needle", [("angle_sense=up", "angle_sense"), ("voxel_m=-1", "voxel_m"),
+                                         ("box_m=[0, 1, 0, 1, 0, 1]", "smaller box"),
+                                         ("box_m=[1, 0, 0, 1, 0, 1]", "low < high")])
+def test_a_setting_that_cannot_work_is_one_line(few_log, tmp_path, capsys, bad, needle):
+    assert needle in cli_error(capsys, "analyze", str(few_log), "--out", str(tmp_path / "out"), "--set",
+                               f"multiview.{bad}", "--no-rrd")
+
+
+def test_an_earlier_analysis_stays_unless_forced(few_log, tmp_path, capsys):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "traits.csv").write_text("sample,trait,value,unit,method\n")
+    assert "exists" in cli_error(capsys, "analyze", str(few_log), "--out", str(tmp_path / "out"))
+    assert (tmp_path / "out" / "traits.csv").read_text() == "sample,trait,value,unit,method\n"
+
+
+def test_a_multiview_log_without_poses_is_one_line(scene, tmp_path, capsys):
     from tests.multiview_scene import Scene
 
     few = Scene(scene.views[:3], scene.box, scene.node_positions_m, scene.angles_deg, scene.internodes_m, scene.sense)
     log = _write_log(few, tmp_path, poses=False)
-    assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / "out")), "world_from_left")
+    assert "world_from_left" in cli_error(capsys, "analyze", str(log), "--out", str(tmp_path / "out"))
 
 
 def test_every_setting_is_documented():
@@ -138,18 +174,25 @@ def test_every_setting_is_documented():
 
 
 @pytest.mark.slow
-def test_the_romi_scan_imports_and_analyses_end_to_end(tmp_path):
+def test_the_romi_scan_imports_and_analyses_end_to_end(tmp_path, capsys):
+    from host.cli import main
     from tests.conftest import SHARED_DATA
 
     scan = SHARED_DATA / "romi" / "real_plant"
     if not (scan / "images").is_dir():
         pytest.skip(f"the ROMI scan is not at {scan}")
+    part = tmp_path / "scan"  # every other view: 30 views 12 deg apart still surround the plant
+    (part / "images").mkdir(parents=True)
+    (part / "metadata" / "images").mkdir(parents=True)
+    for k in range(0, 60, 2):
+        (part / "images" / f"{k:05d}_rgb.jpg").symlink_to(scan / "images" / f"{k:05d}_rgb.jpg")
+        (part / "metadata" / "images" / f"{k:05d}_rgb.json").symlink_to(scan / "metadata" / "images" / f"{k:05d}_rgb.json")
+    (part / "metadata" / "images.json").symlink_to(scan / "metadata" / "images.json")
     log = tmp_path / "romi.mcap"
-    proc = phenorig("import", "--romi", str(scan), "--colmap-metadata",
-                    str(SHARED_DATA / "romi" / "real_plant_colmap_camera_metadata"), "--out", str(log))
-    assert proc.returncode == 0, proc.stderr
-    proc = phenorig("analyze", str(log), "--out", str(tmp_path / "out"), "--no-rrd")
-    assert proc.returncode == 0, proc.stderr
+    assert main(["import", "--romi", str(part), "--colmap-metadata",
+                 str(SHARED_DATA / "romi" / "real_plant_colmap_camera_metadata"), "--out", str(log)]) == 0
+    assert main(["analyze", str(log), "--out", str(tmp_path / "out"), "--no-rrd", "--set",
+                 "multiview.voxel_m=0.001"]) == 0, capsys.readouterr().err
     with open(tmp_path / "out" / "traits.csv") as f:
         rows = list(csv.DictReader(f))
     organs = sorted({r["sample"] for r in rows if r["sample"].startswith("plant/organ_")})
@@ -161,3 +204,45 @@ def test_the_romi_scan_imports_and_analyses_end_to_end(tmp_path):
     height = next(float(r["value"]) for r in rows if r["trait"] == "plant_height")
     assert 0.15 < height < 0.3  # the workspace box is 285 mm tall
     assert (tmp_path / "out" / "cloud.ply").stat().st_size > 0
+
+
+def _voxels(segments, size=0.001):
+    """Integer voxel indices (origin at 0) of the union of (a, b, radius) cylinders (m)."""
+    out = []
+    for a, b, r in segments:
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        lo, hi = np.floor((np.minimum(a, b) - r) / size), np.ceil((np.maximum(a, b) + r) / size)
+        g = np.stack(np.meshgrid(*[np.arange(l, h + 1) for l, h in zip(lo, hi)], indexing="ij"), -1).reshape(-1, 3)
+        c = (g + 0.5) * size
+        t = np.clip((c - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+        out.append(g[np.linalg.norm(c - (a + t[:, None] * (b - a)), axis=1) <= r])
+    idx = np.unique(np.concatenate(out).astype(np.int64), axis=0)
+    shift = idx.min(axis=0)
+    return idx - shift, shift * size, size
+
+
+def test_a_leaf_blade_beside_a_fruit_is_not_counted_as_an_organ():
+    from analysis.multiview import organs, skeleton
+
+    segs = [((0, 0, 0.0), (0, 0, 0.18), 0.0015)]
+    heights = [0.03, 0.06, 0.09, 0.12, 0.15]
+    for k, z in enumerate(heights):
+        az = math.radians(137.5 * k)
+        d = np.array([math.cos(az) * 0.8, math.sin(az) * 0.8, 0.6])
+        segs.append(((0, 0, z), tuple(np.array([0, 0, z]) + 0.025 * d), 0.001))
+    # a blade 8 mm wide at the second node, standing out 90 deg round from its fruit
+    az = math.radians(137.5 + 90)
+    out, across = np.array([math.cos(az), math.sin(az), 0.3]), np.array([-math.sin(az), math.cos(az), 0.0])
+    for f in np.linspace(-1, 1, 9):
+        a = np.array([0, 0, 0.06]) + 0.004 * f * across
+        segs.append((tuple(a), tuple(a + 0.02 * out), 0.0006))
+    idx, lo, size = _voxels(segs)
+    tree = skeleton.build(idx, lo, size, 0.002, 20, 0.0)
+    counted = {}
+    for leaf_section in (2.0, 0.0):
+        s = MultiviewSettings(voxel_m=size, leaf_section=leaf_section)
+        stem = organs.main_stem(tree, s)
+        counted[leaf_section] = organs.find_organs(tree, stem, s)
+    assert len(counted[2.0]) == len(heights)
+    assert np.allclose([o.position_m for o in counted[2.0]], heights, atol=0.004)
+    assert len(counted[0.0]) == len(heights) + 1  # the blade, kept when the rule is off

@@ -11,7 +11,6 @@ from analysis import romi
 from analysis.logread import LogReader
 from protocol import topics
 from tests.conftest import SHARED_DATA
-from tests.test_cli import assert_one_line_error, phenorig
 
 SCAN = SHARED_DATA / "romi" / "real_plant"
 COLMAP = SHARED_DATA / "romi" / "real_plant_colmap_camera_metadata"
@@ -42,21 +41,26 @@ def test_the_commanded_pose_agrees_with_colmap_where_both_are_known():
         assert commanded[:3, 2] @ colmap[:3, 2] > 0.9  # the camera is tilted about 20 deg down, commanded level
 
 
-def test_a_scan_without_a_camera_model_is_one_line(tmp_path):
+def test_a_scan_without_a_camera_model_is_one_line(tmp_path, capsys):
     (tmp_path / "images").mkdir()
     (tmp_path / "metadata" / "images").mkdir(parents=True)
     for k in range(2):
         (tmp_path / "images" / f"{k:05d}_rgb.jpg").write_bytes(b"")
         (tmp_path / "metadata" / "images" / f"{k:05d}_rgb.json").write_text(
             json.dumps({"approximate_pose": [75.0, 375.0, 80, 270.0, 0]}))
-    assert_one_line_error(phenorig("import", "--romi", str(tmp_path), "--out", str(tmp_path / "x.mcap")),
-                          "colmap_camera", "--colmap-metadata")
+    from host.cli import main
+
+    assert main(["import", "--romi", str(tmp_path), "--out", str(tmp_path / "x.mcap")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "colmap_camera" in err[0] and "--colmap-metadata" in err[0], err
     assert not (tmp_path / "x.mcap").exists()
 
 
 @needs_scan
 @pytest.mark.slow
-def test_three_views_import_as_a_multiview_log_with_their_poses_and_workspace(tmp_path):
+def test_three_views_import_as_a_multiview_log_with_their_poses_and_workspace(tmp_path, capsys):
+    from host.cli import main
+
     scan = tmp_path / "scan"
     (scan / "images").mkdir(parents=True)
     (scan / "metadata" / "images").mkdir(parents=True)
@@ -65,8 +69,7 @@ def test_three_views_import_as_a_multiview_log_with_their_poses_and_workspace(tm
         (scan / "metadata" / "images" / f"{k:05d}_rgb.json").symlink_to(SCAN / "metadata" / "images" / f"{k:05d}_rgb.json")
     (scan / "metadata" / "images.json").symlink_to(SCAN / "metadata" / "images.json")
     log = tmp_path / "romi.mcap"
-    proc = phenorig("import", "--romi", str(scan), "--colmap-metadata", str(COLMAP), "--out", str(log))
-    assert proc.returncode == 0, proc.stderr
+    assert main(["import", "--romi", str(scan), "--colmap-metadata", str(COLMAP), "--out", str(log)]) == 0
     reader = LogReader(log)
     assert reader.info().session["kind"] == romi.MULTIVIEW
     # the workspace box of metadata/images.json, mm -> m
@@ -78,4 +81,6 @@ def test_three_views_import_as_a_multiview_log_with_their_poses_and_workspace(tm
         assert np.allclose(np.reshape(rec["world_from_left"], (4, 4)), rows[seq - 1].world_from_left)
         assert np.allclose(np.reshape(rec["world_from_right"], (4, 4)), rows[seq].world_from_left)
     # three views do not surround the plant: a one-line refusal, not a guess
-    assert_one_line_error(phenorig("analyze", str(log), "--out", str(tmp_path / "out")), "3 distinct views")
+    assert main(["analyze", str(log), "--out", str(tmp_path / "out")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "3 distinct views" in err[0], err

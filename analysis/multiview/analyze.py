@@ -3,7 +3,8 @@
 Per log: every view once with its own pose and plant mask (views), the visual hull of the masks in the
 workspace box (carve), the hull's geodesic skeleton tree (skeleton), the main stem and its organs (organs),
 then, in stem order from the base, each organ's divergence angle and internode distance from the one
-below, and the plant's height. Why carving and not stereo: the plant's stems and fruits are 1-2 mm thin
+below, and the plant's height, beside the turntable's plant and leaf traits of the carved plant
+(plant_traits). Why carving and not stereo: the plant's stems and fruits are 1-2 mm thin
 against dark cloth, where block matching between views 6 deg apart finds little texture, while each
 silhouette holds them sharply; the views all round constrain a thin part from every side.
 """
@@ -21,8 +22,8 @@ from .. import cloud, traits
 from ..logread import LogError, LogReader
 from ..results import Result, tick
 from . import organs as organs_mod
-from . import skeleton
-from .carve import carve
+from . import plant_traits, skeleton
+from .carve import carve, coarse_grid
 from .settings import MultiviewSettings
 from .views import read_views
 
@@ -40,18 +41,28 @@ def check_settings(settings: MultiviewSettings) -> None:
         raise LogError(f"multiview.coarse_voxel_m ({settings.coarse_voxel_m}) must be at least voxel_m "
                        f"({settings.voxel_m})")
     for name in ("tolerance_px", "max_misses", "min_views", "min_component_voxels", "bridge_m", "min_organ_length_m",
-                 "stem_max_radius_m", "organ_split_m", "organ_direction_m", "stem_tangent_m"):
+                 "stem_max_radius_m", "organ_split_m", "organ_direction_m", "stem_tangent_m", "leaf_section"):
         if not getattr(settings, name) >= 0:
             raise LogError(f"multiview.{name} must be at least 0, got {getattr(settings, name)}")
+    if settings.box_m is not None:
+        _set_box(settings)  # before the views are read and segmented
+
+
+def _set_box(settings: MultiviewSettings) -> tuple:
+    box = tuple(float(v) for v in settings.box_m)
+    if len(box) != 6 or not all(box[i] < box[i + 1] for i in (0, 2, 4)):
+        raise LogError(f"multiview.box_m: {list(box)} is not x0, x1, y0, y1, z0, z1 with each low < high")
+    try:
+        coarse_grid(box, settings.voxel_m, settings.coarse_voxel_m)
+    except ValueError as e:
+        raise LogError(f"multiview.box_m / coarse_voxel_m: {e}") from None
+    return box
 
 
 def workspace_box(info, views, settings: MultiviewSettings) -> tuple:
     """The box to carve: the setting, else the log's recorded workspace, else one about the cameras' centre."""
     if settings.box_m is not None:
-        box = tuple(float(v) for v in settings.box_m)
-        if len(box) != 6 or not all(box[i] < box[i + 1] for i in (0, 2, 4)):
-            raise LogError(f"multiview.box_m: {list(box)} is not x0, x1, y0, y1, z0, z1 with each low < high")
-        return box
+        return _set_box(settings)
     recorded = info.session.get("workspace_m")
     if recorded:
         try:
@@ -103,6 +114,8 @@ def measure(views, box, settings: MultiviewSettings, timings: dict | None = None
                          f"from the previous organ about the upward stem, {sense} seen from above ({METHOD})"))
             out.append(T(name, "internode_distance", o.position_m - found[k - 1].position_m, "m",
                          f"along the main stem from the previous organ's node ({METHOD})"))
+    if settings.turntable_traits:
+        out += plant_traits.turntable_traits(tree.points, out, diag)
     return out, {"tree": tree, "stem": stem, "organs": found, "voxel_m": size}
 
 

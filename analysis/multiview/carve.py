@@ -70,10 +70,9 @@ def _test(views: list[View], centres: np.ndarray, size: float, tolerance_px: flo
     return (misses <= max_misses) & (seen >= min_views)
 
 
-def carve(views: list[View], box: tuple, voxel: float, coarse_voxel: float, tolerance_px: float = 2.5,
-          max_misses: int = 2, min_views: int = 10, chunk: int = 400_000) -> tuple[np.ndarray, np.ndarray, float]:
-    """The kept voxels of ``box`` (x0, x1, y0, y1, z0, z1; m) at the finest size: (integer indices (N, 3) on a
-    grid with its origin at the box's low corner, the origin, the voxel size reached)."""
+def coarse_grid(box: tuple, voxel: float, coarse_voxel: float) -> tuple:
+    """(the box's low corner, voxels per axis at the coarse size, halvings to the finest, the coarse size); a
+    ValueError for a box too large to start from."""
     lo = np.array([box[0], box[2], box[4]], float)
     hi = np.array([box[1], box[3], box[5]], float)
     levels = max(0, int(np.ceil(np.log2(coarse_voxel / voxel) - 1e-9)))
@@ -82,6 +81,14 @@ def carve(views: list[View], box: tuple, voxel: float, coarse_voxel: float, tole
     if np.prod(n.astype(float)) > MAX_COARSE_VOXELS:
         raise ValueError(f"the box holds {np.prod(n.astype(float)):.3g} voxels of {size * 1000:g} mm to start "
                          f"from (at most {MAX_COARSE_VOXELS:.0e}): a smaller box or a larger coarse voxel")
+    return lo, n, levels, size
+
+
+def carve(views: list[View], box: tuple, voxel: float, coarse_voxel: float, tolerance_px: float = 2.5,
+          max_misses: int = 2, min_views: int = 10, chunk: int = 400_000) -> tuple[np.ndarray, np.ndarray, float]:
+    """The kept voxels of ``box`` (x0, x1, y0, y1, z0, z1; m) at the finest size: (integer indices (N, 3) on a
+    grid with its origin at the box's low corner, the origin, the voxel size reached)."""
+    lo, n, levels, size = coarse_grid(box, voxel, coarse_voxel)
     idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), -1).reshape(-1, 3)
     children = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
     for level in range(levels + 1):

@@ -4,8 +4,10 @@ The main stem is the tree's longest path from the base. Every side subtree of it
 ``min_organ_length_m`` is one organ (a fruit or a branch). An organ's node is where its own axis, extended
 back, comes nearest the stem, not where its slices part from the stem's (a fruit rising steeply parts from
 the stem higher above its node than one standing out flat). Its direction is its first
-``organ_direction_m``, seen along the stem; the divergence angle turns from one organ's direction to the
-next about the upward stem.
+``organ_direction_m``, seen along the stem: the part next to the insertion, before a fruit bows, curls or
+hangs; the divergence angle turns from one organ's direction to the next about the upward stem. An organ
+carved much wider than the median organ is a leaf blade (a cauline leaf beside the branch it subtends, one
+node for a hand count) and is not counted.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class Organ:
     base: np.ndarray  # the organ's node on the stem (m)
     direction: np.ndarray  # unit vector from the stem, perpendicular to it
     length_m: float
+    section_m2: float = 0.0  # mean carved cross-section: voxel volume per length
 
 
 @dataclass
@@ -101,6 +104,11 @@ def _organ_roots(tree: Tree, children: list[list[int]], root: int, d0: float, se
     return [root]
 
 
+def _cross_section(tree: Tree, nodes, length: float) -> float:
+    """Mean carved cross-section (m2) of the nodes over ``length``: the voxel volume per length."""
+    return float(tree.volume[nodes].sum() / max(length, 1e-9))
+
+
 def find_organs(tree: Tree, stem: Stem, settings: MultiviewSettings) -> list[Organ]:
     """The organs along the stem, from its base up."""
     children = tree.children()
@@ -114,7 +122,7 @@ def find_organs(tree: Tree, stem: Stem, settings: MultiviewSettings) -> list[Org
         for c in [r for c in sides for r in _organ_roots(tree, children, c, tree.distance[n], settings)]:
             nodes = _subtree(children, c)
             length = float(tree.far[nodes].max() - tree.distance[n])
-            near = [m for m in nodes if tree.distance[m] - tree.distance[n] <= settings.organ_direction_m]
+            near = [m for m in nodes if tree.distance[m] - tree.distance[n] <= settings.organ_direction_m] or [c]
             pts = tree.centroid[near]
             s = _node_on_stem(stem, i, pts, settings.organ_direction_m, settings.slice_m)
             base = stem.at(s)
@@ -123,7 +131,12 @@ def find_organs(tree: Tree, stem: Stem, settings: MultiviewSettings) -> list[Org
             v = v - (v @ t) * t
             if np.linalg.norm(v) == 0:
                 continue
-            organs.append(Organ(c, nodes, s, base, v / np.linalg.norm(v), length))
+            organs.append(Organ(c, nodes, s, base, v / np.linalg.norm(v), length,
+                                _cross_section(tree, nodes, length)))
+    if settings.leaf_section > 0 and organs:
+        # a leaf blade is carved wider than the fruits and branches, which most organs are
+        typical = float(np.median([o.section_m2 for o in organs]))
+        organs = [o for o in organs if o.section_m2 <= settings.leaf_section * typical]
     organs.sort(key=lambda o: o.position_m)
     return organs
 

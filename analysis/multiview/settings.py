@@ -38,9 +38,15 @@ class MultiviewSettings:
     # A side branch forking within this distance of the stem (m) into two that each reach min_organ_length_m
     # is two organs whose nodes lie too close for the slices to part them; 0: never split.
     organ_split_m: float = 0.006
+    # An organ whose carved cross-section (voxel volume per length) is above this many times the median organ's
+    # is a leaf blade (a cauline leaf beside the branch it subtends), not an organ of the count; 0: keep all.
+    leaf_section: float = 2.0
     # An organ's direction: its skeleton from the stem out to this length (m).
-    organ_direction_m: float = 0.015
-    stem_tangent_m: float = 0.01  # the stem's local direction over this length about each organ (m)
+    organ_direction_m: float = 0.01
+    stem_tangent_m: float = 0.02  # the stem's local direction over this length about each organ (m)
     # The turning sense of the divergence angle about the upward stem: "ccw" (seen from above), "cw", or
     # "auto": the sense in which the median angle is below 180 deg (the phyllotactic spiral's own sense).
     angle_sense: str = "auto"
+    # Also the turntable analysis's plant and leaf traits (height, width, hull volume, leaf area and tilt, each
+    # leaf's size, leaf-base internodes) of the carved plant, their methods marked multiview_carve.
+    turntable_traits: bool = True

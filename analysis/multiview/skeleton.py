@@ -29,6 +29,7 @@ class Tree:
     parent: np.ndarray  # (M,) parent node, -1 at the base
     node: np.ndarray  # (N,) the node of each kept voxel
     points: np.ndarray  # (N, 3) the kept voxels' centres (m)
+    volume: np.ndarray | None = None  # (M,) the node's voxel volume (m3)
 
     def children(self) -> list[list[int]]:
         out: list[list[int]] = [[] for _ in range(len(self.parent))]
@@ -125,4 +126,4 @@ def build(idx: np.ndarray, origin: np.ndarray, size: float, slice_m: float, min_
     first[node[is_first]] = np.nonzero(is_first)[0]
     parent = np.where(pred[first] >= 0, node[np.maximum(pred[first], 0)], -1)
     parent[parent == np.arange(m)] = -1
-    return Tree(centroid, mean_d, far, radius, parent, node, points)
+    return Tree(centroid, mean_d, far, radius, parent, node, points, cnt * size ** 3)

@@ -7,7 +7,8 @@ between 30 successive organs along the main stem, measured by hand). The benchma
 scores the organ sequence (analysis/multiview/score.py): the measured sequence aligned to the hand one by
 the best shift of at most 3 organs, the angle MAE by circular difference, the internode MAE in mm, and the
 number of angles found (the hand has 29). Beside it, the same figures on synthetic scenes of the ROMI
-geometry (tests/multiview_scene.py, with pose and mask-edge noise), the scenes the method was chosen on.
+geometry (tests/multiview_scene.py, with pose and mask-edge noise), plain and with the real lower stem's
+harder organs (hard=True), the kinds of scene the method was chosen on (on seeds 100 and up; these are 0-2).
 Without the data folder the ROMI figures are not reported, and the benchmark says why.
 """
 
@@ -69,7 +70,7 @@ def romi() -> list[dict]:
              "note": note}]
 
 
-def simulated() -> list[dict]:
+def simulated(hard: bool = False) -> list[dict]:
     from analysis.multiview import score
     from analysis.multiview.analyze import measure
     from analysis.multiview.settings import MultiviewSettings
@@ -77,23 +78,27 @@ def simulated() -> list[dict]:
 
     a, d, found = [], [], []
     for seed in SIM_SEEDS:
-        scene = make_scene(seed, fruits=30, **SIM_NOISE)
-        rows, _ = measure(scene.views, scene.box, MultiviewSettings())
+        scene = make_scene(seed, fruits=30, hard=hard, **SIM_NOISE)
+        rows, _ = measure(scene.views, scene.box, MultiviewSettings(turntable_traits=False))
         angles = [r.value for r in rows if r.trait == "divergence_angle"]
         internodes = [1000 * r.value for r in rows if r.trait == "internode_distance"]
         s = score.score(angles, internodes, scene.angles_deg, 1000 * scene.internodes_m)
         a.append(s["angle_mae_deg"])
         d.append(s["internode_mae_mm"])
         found.append(len(angles))
-    note = (f"synthetic ROMI-geometry scenes (tests/multiview_scene.py), seeds {list(SIM_SEEDS)}, 30 fruits on "
-            f"stalks the masks lose, internodes 2-40 mm, pose noise {SIM_NOISE['pose_noise'][0]} deg / "
-            f"{1000 * SIM_NOISE['pose_noise'][1]:g} mm, edge noise {SIM_NOISE['edge_noise_px']} px; angles found "
-            f"{found} of 29; scored as the ROMI scan")
-    return [{"name": "multiview_sim_angle_mae_deg", "value": float(np.mean(a)), "unit": "deg", "command": CMD,
+    what = ("the real lower stem's harder organs: the lowest four within 1-5 mm, a fifth of the fruits hanging or "
+            "lying along the stem, bowed fruits, long pedicels partly in the masks, a cauline leaf at each of the "
+            "lowest three nodes; " if hard else "")
+    note = (f"synthetic ROMI-geometry scenes (tests/multiview_scene.py{', hard=True' if hard else ''}), seeds "
+            f"{list(SIM_SEEDS)}, 30 fruits on stalks the masks lose, internodes 2-40 mm, {what}pose noise "
+            f"{SIM_NOISE['pose_noise'][0]} deg / {1000 * SIM_NOISE['pose_noise'][1]:g} mm, edge noise "
+            f"{SIM_NOISE['edge_noise_px']} px; angles found {found} of 29; scored as the ROMI scan")
+    prefix = "multiview_sim_hard" if hard else "multiview_sim"
+    return [{"name": f"{prefix}_angle_mae_deg", "value": float(np.mean(a)), "unit": "deg", "command": CMD,
              "note": note},
-            {"name": "multiview_sim_internode_mae_mm", "value": float(np.mean(d)), "unit": "mm", "command": CMD,
+            {"name": f"{prefix}_internode_mae_mm", "value": float(np.mean(d)), "unit": "mm", "command": CMD,
              "note": note}]
 
 
 def run() -> list[dict]:
-    return romi() + simulated()
+    return romi() + simulated() + simulated(hard=True)
