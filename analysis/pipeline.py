@@ -29,7 +29,7 @@ KINDS = {
 }
 # Kinds a log can record that no analysis handles yet, and what to do with such a log instead
 NOT_ANALYSED: dict[str, str] = {}
-PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling")  # their analyze_log takes workers=
+PAIR_PARALLEL_KINDS = ("canopy", "row", "seedling", "turntable")  # their analyze_log takes workers=
 _SIM_SCENE_KIND = {"turntable": "turntable", "field": "row", "canopy": "canopy", "seedling": "seedling"}
 
 
@@ -58,7 +58,7 @@ def analyze(log: str | Path, out: str | Path, settings=None, rrd: bool = True, k
 
     ``settings``: the kind's settings dataclass; else built from ``settings_values`` ({kind: {name:
     value}}, analysis.settings) over the kind's defaults. ``workers``: processes for the kinds whose
-    pairs are analysed one by one (canopy, row, seedling; analysis.pairpool), default every core; 1
+    pairs are analysed one by one (canopy, row, seedling, turntable; analysis.pairpool), default every core; 1
     keeps everything in this process (batch's workers). A log with damaged chunks is a LogDamaged error
     naming the lost pairs, unless ``allow_damaged``: then its intact pairs are analysed and the lost ones
     listed in OUT/damaged.csv."""

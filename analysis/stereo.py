@@ -1,7 +1,8 @@
 """Rectification and disparity (OpenCV StereoSGBM) for calibrated stereo pairs.
 
 ``sgbm_disparity`` is the bare SGBM call; analysis/disparity/ builds the
-refined matcher (left-right check, hole filling, edge-aware clean-up) on top.
+project's one matcher on top (left-right check, hole filling, edge-aware
+clean-up; its ``method="bare"`` is this call alone).
 """
 
 from __future__ import annotations
@@ -91,6 +92,8 @@ class SgbmParams:
     speckle_range: int = 2
     disp12_max_diff: int = 1  # OpenCV's built-in left-right check (px), always on: values below 1 act as 1
     mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY
+    p1: int = 8  # smoothness penalties, multiplied by channels * block_size**2
+    p2: int = 32
 
 
 def sgbm_disparity(left: np.ndarray, right: np.ndarray, p: SgbmParams) -> np.ndarray:
@@ -101,7 +104,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, p: SgbmParams) -> np.nda
     bs = p.block_size
     matcher = cv2.StereoSGBM_create(
         minDisparity=p.min_disparity, numDisparities=p.num_disparities, blockSize=bs,
-        P1=8 * channels * bs * bs, P2=32 * channels * bs * bs, disp12MaxDiff=p.disp12_max_diff,
+        P1=p.p1 * channels * bs * bs, P2=p.p2 * channels * bs * bs, disp12MaxDiff=p.disp12_max_diff,
         uniquenessRatio=p.uniqueness_ratio, speckleWindowSize=p.speckle_window, speckleRange=p.speckle_range,
         mode=p.mode)
     raw = matcher.compute(left, right)

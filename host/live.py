@@ -107,7 +107,7 @@ class LiveStereo:
     def compute(self, left: np.ndarray, right: np.ndarray) -> PairResult | None:
         if self.calibration is None or left.shape != right.shape:
             return None
-        from analysis.stereo import SgbmParams, sgbm_disparity
+        from analysis.disparity import bare_settings, compute_disparity
 
         h, w = left.shape[:2]
         rect = self._rectifier(w, h)
@@ -115,9 +115,10 @@ class LiveStereo:
         lo, num = rect.disparity_range(*DEPTH_RANGE_M)
         num = min(num, max(16, (w // 3) // 16 * 16))
         gl, gr = cv2.cvtColor(rl, cv2.COLOR_RGB2GRAY), cv2.cvtColor(rr_, cv2.COLOR_RGB2GRAY)
-        # SGBM leaves its first min+num columns empty (a margin would fill them, but with matches into
-        # the margin that put more wrong points in the cloud than right ones: measured on the sim)
-        disp = sgbm_disparity(gl, gr, SgbmParams(min_disparity=lo, num_disparities=num, block_size=5))
+        # the matcher's bare mode, a frame's worth of time: it leaves its first min+num columns empty (a
+        # margin would fill them, but with matches into the margin that put more wrong points in the cloud
+        # than right ones: measured on the sim)
+        disp = compute_disparity(gl, gr, bare_settings(lo, num))
         valid = np.isfinite(disp) & (disp > 0)
         pts = cv2.reprojectImageTo3D(np.where(valid, disp, 0).astype(np.float32), rect.Q)
         z = pts[..., 2]

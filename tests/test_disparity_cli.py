@@ -314,3 +314,34 @@ def test_each_hole_finds_its_nearest_valid_pixel_in_four_directions():
             assert src[k, i] == (yy * w + xx if inside else -1)
             if inside:
                 assert dist[k, i] == n
+
+
+def test_edge_median_puts_a_fattened_edge_back_and_keeps_a_thin_stem():
+    """A box whose disparity spills a pixel over the background to its left goes back to its colour edge; a 2 px stem
+    of its own colour stays; pixels away from any disparity edge are not touched."""
+    from analysis.disparity.fill import edge_median
+
+    guide = np.full((60, 80), 60, np.uint8)
+    guide[10:50, 40:70] = 200  # the box
+    guide[10:50, 20:22] = 200  # the stem
+    disp = np.full((60, 80), 8.0, np.float32)
+    disp[10:50, 39:70] = 20.0  # the box's disparity, 1 px too far left
+    disp[10:50, 20:22] = 20.0
+    out = edge_median(disp, guide, edge_px=1.5)
+    np.testing.assert_array_equal(out[15:45, 39], 8.0)  # the spill is background again
+    np.testing.assert_array_equal(out[15:45, 40:70], 20.0)  # the box keeps its own disparity
+    np.testing.assert_array_equal(out[15:45, 20:22], 20.0)  # the stem survives
+    np.testing.assert_array_equal(out[:, :15], disp[:, :15])  # far from any edge: untouched
+    flat = np.full((60, 80), 5.0, np.float32)
+    assert edge_median(flat, guide) is flat  # no edge: nothing to do
+
+
+def test_bare_mode_is_the_single_sgbm_call():
+    from analysis.disparity import bare_settings
+    from analysis.stereo import SgbmParams, sgbm_disparity
+
+    left, right, _ = layered_pair()
+    bare = compute_disparity(left, right, bare_settings(0, 32))
+    np.testing.assert_array_equal(bare, sgbm_disparity(left, right, SgbmParams(min_disparity=0, num_disparities=32)))
+    with pytest.raises(UserError, match="method"):
+        DisparitySettings(method="fast")

@@ -44,13 +44,21 @@ def test_small_scan_traits_against_truth(small_scan):
     assert result.diagnostics["segmentation_accuracy"] and min(result.diagnostics["segmentation_accuracy"]) > 0.99
 
 
-def test_full_turn_meets_the_quality_bar(tmp_path):
+@pytest.fixture(scope="module")
+def full_turn(tmp_path_factory):
+    """8 views of seed 4 at half resolution, RGB frames: scanned and analysed once for the tests below."""
+    out = tmp_path_factory.mktemp("turn")
+    _, result = run_demo(out, seed=4, views=8, size=(640, 512), rrd=False, echo=lambda *a: None)
+    return out, result
+
+
+def test_full_turn_meets_the_quality_bar(full_turn):
     """8 views at half resolution: height 2 %, leaf area 10 %, tilt 3 deg, every leaf found and matched.
 
     (Measured on seed 4: height -0.8 %, leaf area -8.6 %, tilt +1.5 deg; at half resolution the
     half-density outline is off, see analysis.turntable.views.dense_or_sparse. The demo's full resolution is
     benchmarked over 10 seeds by tests/bench/bench_turntable.py.)"""
-    _, result = run_demo(tmp_path, seed=4, views=8, size=(640, 512), rrd=False, echo=lambda *a: None)
+    _, result = full_turn
     truth = {r["trait"]: r for r in result.truth_rows if r["sample"] == "plant"}
     assert truth["plant_height"]["rel_error"] < 0.02
     assert truth["leaf_area"]["rel_error"] < 0.10
@@ -113,7 +121,15 @@ def test_scan_resumes_after_a_device_drops_off(tmp_path, twin_name, device, reco
     assert any(f["recovered"] and recovered_text in f["reason"] for f in faults)
 
 
-def test_a_raw_bayer_scan_records_a_third_of_the_bytes_and_analyses_the_same(tmp_path):
+def image_bytes(log) -> int:
+    """The bytes of the camera images in a log (its pixel truth and other topics aside)."""
+    from mcap.reader import make_reader
+
+    with open(log, "rb") as f:
+        return sum(len(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic.endswith("/image"))
+
+
+def test_a_raw_bayer_scan_records_a_third_of_the_bytes_and_analyses_the_same(full_turn, tmp_path):
     """[cameras] pixel_format = "BayerRG8": the cameras' raw mosaic goes to the log; readers demosaic it."""
     from analysis.logread import LogReader
     from analysis.pipeline import analyze
@@ -121,22 +137,18 @@ def test_a_raw_bayer_scan_records_a_third_of_the_bytes_and_analyses_the_same(tmp
     from device.rig import Rig
     from device.acquisition.scan import run_scan
 
-    sizes = {}
-    for fmt in ("RGB8", "BayerRG8"):
-        cfg = config.load(config.builtin("sim")).with_values(
-            sim={"width": 640, "height": 512, "seed": 4, "record_pixel_truth": False},
-            cameras={"pixel_format": fmt}, plan={"views": 8})
-        with Rig(cfg) as rig:
-            run_scan(rig, tmp_path / f"{fmt}.mcap")
-        sizes[fmt] = (tmp_path / f"{fmt}.mcap").stat().st_size
-        pair = next(LogReader(tmp_path / f"{fmt}.mcap").pairs())
-        assert pair.left.shape == (512, 640, 3)  # RGB either way
-    assert sizes["BayerRG8"] < 0.45 * sizes["RGB8"]
-    errors = {}
-    for fmt in sizes:
-        result = analyze(tmp_path / f"{fmt}.mcap", tmp_path / f"out-{fmt}", rrd=False)
-        errors[fmt] = {r["trait"]: r for r in result.truth_rows if r["sample"] == "plant"}
-    bayer, rgb = errors["BayerRG8"], errors["RGB8"]
+    rgb_dir, rgb_result = full_turn
+    cfg = config.load(config.builtin("sim")).with_values(
+        sim={"width": 640, "height": 512, "seed": 4, "record_pixel_truth": False},
+        cameras={"pixel_format": "BayerRG8"}, plan={"views": 8, "step_deg": 45.0})
+    with Rig(cfg) as rig:
+        run_scan(rig, tmp_path / "bayer.mcap")
+    pair = next(LogReader(tmp_path / "bayer.mcap").pairs())
+    assert pair.left.shape == (512, 640, 3)  # RGB either way
+    assert image_bytes(tmp_path / "bayer.mcap") < 0.45 * image_bytes(rgb_dir / "scan.mcap")
+    result = analyze(tmp_path / "bayer.mcap", tmp_path / "out", rrd=False)
+    bayer = {r["trait"]: r for r in result.truth_rows if r["sample"] == "plant"}
+    rgb = {r["trait"]: r for r in rgb_result.truth_rows if r["sample"] == "plant"}
     assert bayer["plant_height"]["rel_error"] < 0.03
     assert bayer["mean_tilt_angle"]["abs_error"] < 5.0
     # Demosaicing costs some texture at this half size (seed 4: leaf area -10.9 % vs -8.6 % from RGB;

@@ -66,7 +66,7 @@ def round_trip(log, kind, tmp_path, *export_flags):
 
 def assert_same_traits(log, again, kind, tmp_path):
     a = analyze(log, tmp_path / "a", rrd=False, kind=kind, workers=1)
-    b = analyze(again, tmp_path / "b", rrd=False, kind=kind, workers=1)
+    analyze(again, tmp_path / "b", rrd=False, kind=kind, workers=1)
     assert a.traits, "the original log gave no traits"
     assert traits_rows(tmp_path / "a") == traits_rows(tmp_path / "b")
 

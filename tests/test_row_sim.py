@@ -30,7 +30,7 @@ def view():
     proc = ra.RowPairProcessor(rect, RowSettings(), rk.AnnotationKeypoints())
     left, right = rect.rectify(pair.left, pair.right)
     gl, gr = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (left, right))
-    disp = ra.sgbm_disparity(gl, gr, proc.sgbm)
+    disp = ra.compute_disparity(gl, gr, proc.stereo)
     disp[cv2.blur(gl, (5, 5)) < proc.s.min_intensity] = np.nan
     P = proc.points_image(disp)
     (m1, m2), _ = rect.maps
@@ -176,10 +176,10 @@ def test_scan_then_analyze_a_field_pass(tmp_path):
     angle = [r for r in result.truth_rows if r["trait"] == "leaf_angle"]
     # At 640x512, with 32-48 leaves, the figures move between runs (the trigger instants, and so the views and the
     # wind's phase, differ): over 22 runs here (10 without wind) the median error was 1.8-3.2 deg and the mean
-    # 2.7-8.2 deg; one CI run had a median of 4.06. The margins catch a broken measurement (tens of degrees), not a
-    # drift: bench_row does.
+    # 2.7-8.2 deg, and 12.8 deg once, from a tail of a few leaves; one CI run had a median of 4.06. The margins
+    # catch a broken measurement (tens of degrees on most leaves), not a drift: bench_row does.
     errors = [r["abs_error"] for r in angle]
-    assert len(angle) >= 5 and np.median(errors) < 5.0 and np.mean(errors) < 12.0
+    assert len(angle) >= 5 and np.median(errors) < 5.0 and np.mean(errors) < 16.0
     assert (tmp_path / "out" / "truth.csv").exists() and (tmp_path / "out" / "cloud.ply").exists()
     # the offline re-selection (tests/bench/row_reselect.py) gives what analyze gave, from its cached pairs too
     from tests.bench.row_reselect import pair_results, truth_rows

@@ -42,7 +42,7 @@ def test_a_row_pass_without_its_simulator_topics_gives_the_same_leaf_traits(pass
     assert any(t.startswith("/sim/") for t in topics_of(log))
     assert not any(t.startswith("/sim/") for t in topics_of(bare))
     a = analyze(log, tmp_path / "a", rrd=False, kind="row", workers=1)
-    b = analyze(bare, tmp_path / "b", rrd=False, kind="row", workers=1)
+    analyze(bare, tmp_path / "b", rrd=False, kind="row", workers=1)
     assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
     traits = {t.trait for t in a.traits}
     assert {"leaf_angle", "node_height", "plant_height", "position_along_row", "position_across_row"} <= traits

@@ -23,19 +23,15 @@ pixels in the soil gaps it fills).
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
 
 from .. import evaluation, traits
-from ..logread import LogError
-from ..pairpool import analysed_pairs
+from ..perlog import PerLog
 from ..results import Result
 from ..stereo import Rectifier
-
-
 from .pair import CanopyPairAnalyzer
 from .settings import CanopySettings
 
@@ -67,42 +63,22 @@ def analyze_log(reader, info, out: Path, rrd: bool = True, settings: CanopySetti
                 workers: int | None = None) -> Result:
     """Traits per pair of a canopy log into out/traits.csv (and truth.csv for simulated logs); the pairs are
     analysed on ``workers`` processes (default: every core; analysis.pairpool)."""
-    rect = Rectifier.from_calibration(info.calibration)
-    timings: dict = {}
-    measured, diags = [], []
-    rec = None
-    if rrd:
-        from ..rrd import AnalysisRecording
+    measured, diags, evidence = [], [], []
+    with PerLog(reader, info, out, rrd) as run:
+        for n, pair, res in run.analysed(PairJob, (info.calibration, settings, rrd), workers):
+            sample = f"pair_{n:04d}"
+            for name, (value, unit, method) in res["traits"].items():
+                if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
+                    measured.append(traits.Trait(sample, name, float(value), unit, method))
+            diag = dict(res["diagnostics"], sample=sample, sequence=pair.sequence)
+            if "skipped" in diag:
+                run.skip(sample, diag["skipped"])
+            diags.append(diag)
+            if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
+                evidence.append({"sample": sample, "sequence": pair.sequence, "mask": res["mask"]})
+            run.log_view(n, pair, res["view"])
 
-        rec = AnalysisRecording(Path(out) / "analysis.rrd", rect)
-    n, skipped, evidence = 0, [], []
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
-                                    timings):
-        sample = f"pair_{n:04d}"
-        for name, (value, unit, method) in res["traits"].items():
-            if np.isfinite(value):  # a trait that cannot be measured on this pair (no ROI, no spike) is left out
-                measured.append(traits.Trait(sample, name, float(value), unit, method))
-        diag = dict(res["diagnostics"], sample=sample, sequence=pair.sequence)
-        if "skipped" in diag:
-            skipped.append((sample, diag["skipped"]))
-        diags.append(diag)
-        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
-            evidence.append({"sample": sample, "sequence": pair.sequence, "mask": res["mask"]})
-        if rec:
-            rec.log_view(n, pair, res["view"])
-        n += 1
-    if n == 0:
-        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
-    if len(skipped) == n:
-        raise LogError(f"{reader.path}: none of its {n} pairs could be measured: {skipped[0][1]}")
-    if skipped:
-        names = ", ".join(name for name, _ in skipped[:5]) + (", ..." if len(skipped) > 5 else "")
-        print(f"phenorig analyze: warning: {len(skipped)} of {n} pairs skipped ({names}): {skipped[0][1]}",
-              file=sys.stderr)
-    traits.write_traits_csv(Path(out) / "traits.csv", measured)
-    result = Result(measured, timings=timings, pairs=n, diagnostics={"pairs": diags})
-    if info.sim_truth is not None:
-        result.truth_rows = evaluation.score_canopy(reader, info, rect, measured, evidence, Path(out), diags)
-    if rec:
-        rec.close()
-    return result
+        def score():
+            return evaluation.score_canopy(reader, info, run.rect, measured, evidence, Path(out), diags)
+
+        return run.finish(measured, {"pairs": diags}, score if info.sim_truth is not None else None)

@@ -11,14 +11,9 @@ from protocol import labels as L
 
 from .. import cloud, segment
 from . import geometry as canopy
-from ..disparity import (
-    LOW_MATCH_FRACTION,
-    DisparitySettings,
-    compute_disparity_details,
-    scene_range,
-)
+from ..disparity import LOW_MATCH_FRACTION, DisparitySettings, bare_settings, compute_disparity_details
 from ..results import tick
-from ..stereo import Rectifier, SgbmParams, sgbm_disparity
+from ..stereo import Rectifier
 
 
 from .settings import CanopySettings
@@ -47,15 +42,13 @@ class CanopyPairAnalyzer:
         pixels for heights and the ground (filling is "accessory" for height, paper 000). Both matchers
         search only the plot's disparities (analysis.disparity.scene_range) inside the depth interval's."""
         lo, num = self.rect.disparity_range(self.s.depth_min_m, self.s.depth_max_m)
-        if self.s.disparity == "refined":
-            r = compute_disparity_details(left, right, DisparitySettings(  # tuned with the second pass's check
-                min_disparity=lo, num_disparities=num, search_percentiles=self.s.range_percentiles,
-                search_margin=self.s.range_margin_px, lr_check="full"))
-            return r.disparity, r.checked
-        gl, gr = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (left, right))
-        lo, num = scene_range(gl, gr, lo, num, self.s.range_percentiles, self.s.range_margin_px)
-        d = sgbm_disparity(gl, gr, SgbmParams(lo, num, self.s.block_size, self.s.uniqueness))
-        return d, d
+        search = dict(search="auto", search_percentiles=self.s.range_percentiles, search_margin=self.s.range_margin_px)
+        if self.s.disparity == "refined":  # tuned with the second pass's check
+            s = DisparitySettings(min_disparity=lo, num_disparities=num, lr_check="full", edge_median_px=0, **search)
+        else:  # paper 000's SGBM: the one call, its own check only
+            s = bare_settings(lo, num, block_size=self.s.block_size, uniqueness=self.s.uniqueness, **search)
+        r = compute_disparity_details(left, right, s)
+        return r.disparity, r.checked
 
     def points_map(self, disp: np.ndarray) -> np.ndarray:
         """HxWx3 rectified-camera points, NaN without a disparity or outside the depth interval."""

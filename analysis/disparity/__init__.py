@@ -1,7 +1,9 @@
 """The refined disparity matcher: SGBM plus the checks and fills that make its map dense and right.
 
 ``compute_disparity(left, right, settings)`` is the one call the rest of the
-project needs. Inputs: a *rectified* pair, uint8, gray (HxW) or colour
+project makes: every analysis and the live view match through it, each with
+its own settings (``method="bare"``, ``bare_settings()``, is the single SGBM
+call, for the live view's preview). Inputs: a *rectified* pair, uint8, gray (HxW) or colour
 (HxWx3, either channel order as long as both images agree), the same size.
 Output: HxW float32 disparity of the left view in pixels **at the input's full
 resolution** (with 2x2 binning the map is matched at half size, then scaled x2
@@ -44,13 +46,18 @@ Steps (defaults; each measured on the tuning views, figures in tests/bench/bench
    Hirschmueller's own 8-direction rule is ``fill_method="directions"``;
 7. a 5x5 median over the filled pixels and their rim, which removes the
    streaks a directional fill leaves (matched pixels are left alone, so thin
-   structures survive).
+   structures survive);
+8. a colour-weighted median at the disparity edges only (``edge_median``:
+   pixels whose 3x3 neighbourhood spans more than 1.5 px, 21 samples within
+   4 px weighted by grey-level likeness): SGBM's errors that pass its checks
+   are mostly a surface fattened over its neighbour at a depth edge.
 
-Option ``edge_filter="wmf"``: instead of 7, an edge-aware weighted median
+Option ``edge_filter="wmf"``: instead of 7 and 8, an edge-aware weighted median
 (cv2.ximgproc.weightedMedianFilter, radius 4, guided by the left image) over
 the *whole* map, which also mends matched pixels: better on all four
 Middlebury scenes but several times slower at 1280x1024 (bench_stereo), so it is
-not the default. The colour-guided fill (6) is what keeps the default edge-aware.
+not the default. The colour-guided fill (6) and the edge median (8) keep the
+default edge-aware.
 
 ``phenorig disparity LEFT RIGHT --out DISP.pfm`` runs it on two image files;
 ``read_pfm``/``write_pfm`` keep NaN and follow the PFM spec (rows bottom to top).
@@ -65,8 +72,8 @@ from .match import (
            compute_disparity_details,
            scene_range,
 )
-from .settings import DisparitySettings, settings_for_depths
+from .settings import DisparitySettings, bare_settings, settings_for_depths
 
-__all__ = ["LOW_MATCH_FRACTION", "DisparityFileError", "DisparityResult", "DisparitySettings", "compute_disparity",
+__all__ = ["LOW_MATCH_FRACTION", "DisparityFileError", "DisparityResult", "DisparitySettings", "bare_settings", "compute_disparity",
            "compute_disparity_details", "fill_holes", "fill_holes_guided", "read_image", "read_pfm", "scene_range",
            "settings_for_depths", "write_pfm"]

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import cv2
 import numpy as np
+
+PARALLEL_PIXELS = 20000  # edge_median splits a larger edge set between two threads
+NO_GREY = 511  # edge_median's grey level of a pixel without disparity (weight 0)
 
 
 def _occluded_runs(disp: np.ndarray, step: float = 1.0) -> np.ndarray:
@@ -157,4 +162,61 @@ def edge_filter(disp: np.ndarray, holes: np.ndarray, guide: np.ndarray, kind: st
     where &= np.isfinite(disp)
     out = disp.copy()
     out[where] = filtered[where]
+    return out
+
+
+def edge_median(disp: np.ndarray, guide: np.ndarray, edge_px: float = 1.5, radius: int = 4, step: int = 2,
+                sigma: float = 12.0) -> np.ndarray:
+    """A colour-weighted median at the disparity edges only: pixels whose 3x3 neighbourhood spans more than
+    ``edge_px`` take the weighted median of the disparities sampled every ``step`` px within ``radius``
+    (a square grid without its corners),
+    each weighted by exp(-|grey difference| / ``sigma``) to the pixel.
+
+    SGBM's errors that survive its checks sit at depth edges (a foreground surface fattened over the
+    background beside it); a median there guided by colour puts each side back on its own surface. The
+    whole-map weighted median does this too but costs several SGBM calls; the edges are a tenth of a
+    typical map. Sorting packed (disparity, weight) keys row by row keeps it in numpy."""
+    finite = np.isfinite(disp)
+    src = np.where(finite, disp, np.float32(0))
+    k = np.ones((3, 3), np.uint8)
+    span = cv2.dilate(src, k) - cv2.erode(src, k)
+    flat = np.flatnonzero((span > edge_px) & finite)
+    if not len(flat):
+        return disp
+    g = guide if guide.ndim == 2 else cv2.cvtColor(guide, cv2.COLOR_BGR2GRAY)
+    h, w = disp.shape
+    r = radius
+    W = w + 2 * r
+    # one int32 per pixel: (disparity - base) in 1/16 px above 9 bits of grey level (NO_GREY: no disparity)
+    base = float(src[finite].min())
+    d16 = np.clip(np.rint((src - base) * 16), 0, 2 ** 21).astype(np.int32)
+    packed = (d16 << 9) | np.where(finite, g, NO_GREY).astype(np.int32)
+    packed = cv2.copyMakeBorder(packed, r, r, r, r, cv2.BORDER_REPLICATE).ravel()
+    lut = np.zeros(2 * NO_GREY + 1, np.int32)  # |grey difference| -> integer weight 1..255; 0 from no disparity
+    lut[:256] = np.rint(np.exp(-np.arange(256) / sigma) * 254).astype(np.int32) + 1
+    offsets = [dy * W + dx for dy in range(-r, r + 1, step) for dx in range(-r, r + 1, step)
+               if abs(dy) < r or abs(dx) < r]  # the grid's corners off: as good on the tuning views, cheaper
+
+    def medians(centre: np.ndarray) -> np.ndarray:
+        gc = packed[centre] & NO_GREY
+        rows = np.empty((len(offsets), len(centre)), np.int32)  # per sample: disparity << 9 | weight
+        for i, o in enumerate(offsets):
+            v = packed[centre + o]
+            grey = v & NO_GREY
+            rows[i] = (v ^ grey) | lut[np.abs(grey - gc)]
+        keys = cv2.transpose(rows)
+        keys.sort(axis=1)
+        cum = np.cumsum(keys & NO_GREY, axis=1, dtype=np.int32)
+        pick = np.argmax(cum * 2 >= cum[:, -1:], axis=1)
+        return (keys[np.arange(len(centre)), pick] >> 9).astype(np.float32) * np.float32(1 / 16) + np.float32(base)
+
+    centre = (flat // w + r) * W + flat % w + r
+    out = disp.copy()
+    if len(flat) < PARALLEL_PIXELS:
+        out.ravel()[flat] = medians(centre)
+        return out
+    with ThreadPoolExecutor(2) as pool:  # numpy's gathers and sorts release the GIL: both cores, half the time
+        halves = np.array_split(centre, 2)
+        for part, values in zip(np.array_split(flat, 2), pool.map(medians, halves)):
+            out.ravel()[part] = values
     return out

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from ..stereo import ImageSizeError, SgbmParams, sgbm_disparity
-from .fill import edge_filter, fill_holes, fill_holes_guided
+from .fill import edge_filter, edge_median, fill_holes, fill_holes_guided
 from .settings import MODES, DisparitySettings
 
 LOW_MATCH_FRACTION = 0.3  # below this the "pair" is probably not one (swapped, unrectified, wrong range)
@@ -59,6 +59,8 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
         left, right, guide = _bin2(left), _bin2(right), _bin2(guide)
         lo, num = lo // 2, max(16, int(np.ceil(num / 32.0)) * 16)
     t = _tick(seconds, "prepare", t)
+    if s.method == "bare":
+        return _bare(left, right, s, lo, num, (full_h, full_w), seconds, searched)
     channels = 1 if left.ndim == 2 else left.shape[2]
     matcher = _matcher(s, lo, num, channels)
     matcher.setDisp12MaxDiff(max(1, round(s.lr_max_diff)))  # SGBM's own check (always on in OpenCV)
@@ -91,11 +93,28 @@ def compute_disparity_details(left: np.ndarray, right: np.ndarray, s: DisparityS
         if s.edge_filter != "none":
             out = edge_filter(out, holes, guide, s.edge_filter, s.wmf_radius, s.wmf_sigma)
             t = _tick(seconds, "edge_filter", t)
+        if s.edge_filter == "median" and s.edge_median_px > 0:
+            out = edge_median(out, guide, s.edge_median_px, s.edge_median_radius, s.edge_median_step,
+                              s.edge_median_sigma)
+            t = _tick(seconds, "edge_median", t)
     if s.binning == 2:
         out, checked = _unbin2(out, full_h, full_w), _unbin2(checked, full_h, full_w)
         holes = ~np.isfinite(checked)
         _tick(seconds, "unbin", t)
     return DisparityResult(out, checked, holes, seconds, searched, agreement)
+
+
+def _bare(left, right, s: DisparitySettings, lo: int, num: int, full: tuple, seconds: dict, searched) -> DisparityResult:
+    """The one SGBM call (``method="bare"``): its own left-right check and speckle filter, nothing after."""
+    t = time.perf_counter()
+    p = SgbmParams(lo, num, s.block_size, s.uniqueness, s.speckle_window, int(round(s.speckle_range)),
+                   max(1, round(s.lr_max_diff)), MODES[s.mode], s.p1, s.p2)
+    disp = sgbm_disparity(left, right, p)
+    t = _tick(seconds, "sgbm", t)
+    if s.binning == 2:
+        disp = _unbin2(disp, *full)
+        _tick(seconds, "unbin", t)
+    return DisparityResult(disp, disp, ~np.isfinite(disp), seconds, searched)
 
 
 SCENE_RANGE_SCALE = 4  # the range-finding pass matches a 1/4-size pair: 1/64 of the full search's work

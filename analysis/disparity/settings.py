@@ -13,6 +13,10 @@ from protocol.errors import UserError
 class DisparitySettings:
     """One parameter set for every scene; tuned on the Middlebury *right* views (see analysis/middlebury.py)."""
 
+    # "refined": every step below; "bare": the one SGBM call of analysis.stereo.sgbm_disparity (block_size,
+    # p1, p2, uniqueness, speckle_*, lr_max_diff as SGBM's own check, mode, search; no padding, fill or filter),
+    # for a cheap preview: bare_settings() gives its usual values
+    method: str = "refined"
     min_disparity: int = 0  # at full resolution
     num_disparities: int = 64  # a multiple of 16, at full resolution (halved, rounded up to 16, when binning)
     binning: int = 1  # 1, or 2 for 2x2 mean binning before matching
@@ -47,13 +51,23 @@ class DisparitySettings:
     edge_filter: str = "median"  # after filling: "median" (5x5, filled pixels and rim), "wmf" (whole map), "none"
     wmf_radius: int = 4  # for "wmf": cv2.ximgproc.weightedMedianFilter guided by the left image
     wmf_sigma: float = 25.0
+    # then (with "median"): a colour-weighted median at the disparity edges only (fill.edge_median): pixels
+    # whose 3x3 neighbourhood spans more than edge_median_px (0 = off), over samples every edge_median_step px
+    # within edge_median_radius, weighted exp(-grey difference / edge_median_sigma)
+    edge_median_px: float = 1.5
+    edge_median_radius: int = 4
+    edge_median_step: int = 2
+    edge_median_sigma: float = 12.0
 
     def __post_init__(self):
         if self.num_disparities <= 0 or self.num_disparities % 16:
             raise UserError(f"num_disparities must be a positive multiple of 16, not {self.num_disparities}")
+        if self.edge_median_px < 0 or self.edge_median_step < 1 or self.edge_median_radius < self.edge_median_step:
+            raise UserError("edge_median_px must be 0 or more and edge_median_radius at least edge_median_step (>= 1)")
         if self.min_disparity < 0:
             raise UserError(f"min_disparity must be 0 or more, not {self.min_disparity}")
-        for name, value, allowed in (("binning", self.binning, (1, 2)), ("mode", self.mode, tuple(MODES)),
+        for name, value, allowed in (("method", self.method, ("refined", "bare")),
+                                     ("binning", self.binning, (1, 2)), ("mode", self.mode, tuple(MODES)),
                                      ("lr_check", self.lr_check, ("internal", "full")),
                                      ("search", self.search, ("auto", "given")),
                                      ("fill_method", self.fill_method, ("guided", "directions")),
@@ -70,3 +84,12 @@ def settings_for_depths(rect, depth_min_m: float, depth_max_m: float, **override
     """DisparitySettings searching the disparities of that depth range for a ``stereo.Rectifier``."""
     lo, num = rect.disparity_range(depth_min_m, depth_max_m)
     return DisparitySettings(min_disparity=lo, num_disparities=num, **overrides)
+
+
+def bare_settings(min_disparity: int = 0, num_disparities: int = 128, **overrides) -> DisparitySettings:
+    """The bare SGBM call's parameters (5 px blocks, P1/P2 8/32, uniqueness 10 %, OpenCV's speckle filter over
+    100 px): the cheapest map, with holes, no left border and fattened edges; what the live view shows."""
+    base = dict(method="bare", min_disparity=min_disparity, num_disparities=num_disparities, block_size=5, p1=8,
+                p2=32, uniqueness=10, speckle_window=100, speckle_range=2.0, search="given", pad_left=False,
+                fill=False, edge_filter="none")
+    return DisparitySettings(**{**base, **overrides})

@@ -84,10 +84,9 @@ from protocol import topics
 
 from .. import cloud
 from ..logread import LogError, LogReader
-from ..pairpool import analysed_pairs
+from ..perlog import PerLog
 from ..results import Result, tick, truth_rows, write_truth_csv
 from ..stereo import Rectifier
-from ..traits import write_traits_csv
 from . import truth as row_truth
 from .heatmap import HeatmapKeypoints
 from .keypoints import ANNOTATIONS, DETECTOR, GEOMETRIC, AnnotationKeypoints, KeypointSource, StemBladeKeypoints
@@ -141,57 +140,53 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True, settings: 
         keypoints = keypoints if keypoints is not None else keypoint_source(settings)
     except ValueError as e:
         raise LogError(f"row.keypoints: {e}") from None
-    rect = Rectifier.from_calibration(info.calibration)
-    try:
-        RowPairProcessor(rect, settings, keypoints)  # a settings error here, in one line, not in a worker
+    try:  # a settings error here, in one line, not in a worker
+        RowPairProcessor(Rectifier.from_calibration(info.calibration), settings, keypoints)
     except ValueError as e:
         raise LogError(f"{reader.path}: {e}") from None
     oracle = isinstance(keypoints, AnnotationKeypoints)
-    timings: dict = {}
     results, offsets = [], []
-    rec = _Recording(out / "analysis.rrd") if rrd else None
     pair_truths = reader.records(topics.SIM_PAIR_TRUTH) if oracle else {}  # the oracle's input, read once
     job = (info.calibration, settings, keypoints, pair_truths)
-    for pair, r in analysed_pairs(RowPairJob, job, reader.pairs(truth=oracle), workers, timings):
-        results.append(r)
-        offsets.append(float(pair.record.get("distance_m", 0.0)))
-        if rec:
-            rec.log_pair(len(results) - 1, r, offsets[-1])
-    if not results:
-        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
-    t = time.perf_counter()
-    camera = info.calibration.world_from_left[:2, 3]
-    tracks, measured, sources = select_pass(results, offsets, keypoints.method, settings, (camera[0], camera[1]))
-    tick(timings, "select", t)
-    if not measured:
-        raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
-    write_traits_csv(out / "traits.csv", measured)
-    pts = [r.points + [o, 0, 0] for r, o in zip(results, offsets) if r.points is not None and len(r.points)]
-    if pts:
-        cloud.write_ply(out / "cloud.ply", np.concatenate(pts))
-    diag = {"pairs": len(results), "tracks": len(tracks),
-            "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
-            "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
-            "triplets_rejected_by": _summed(r.diagnostics.get("triplets_rejected_by", {}) for r in results),
-            "per_pair": [r.diagnostics for r in results],
-            "keypoints": settings.keypoints}
-    result = Result(measured, timings=timings, pairs=len(results), diagnostics=diag)
+    with PerLog(reader, info, out, rrd, recording=_Recording) as run:
+        for n, pair, r in run.analysed(RowPairJob, job, workers, truth=oracle):
+            results.append(r)
+            offsets.append(float(pair.record.get("distance_m", 0.0)))
+            if run.rec:
+                run.rec.log_pair(n, r, offsets[-1])
+        t = time.perf_counter()
+        camera = info.calibration.world_from_left[:2, 3]
+        tracks, measured, sources = select_pass(results, offsets, keypoints.method, settings, (camera[0], camera[1]))
+        tick(run.timings, "select", t)
+        if not measured:
+            raise LogError(f"{reader.path}: no plant found in its {len(results)} stereo pairs")
+        pts = [r.points + [o, 0, 0] for r, o in zip(results, offsets) if r.points is not None and len(r.points)]
+        if pts:
+            cloud.write_ply(out / "cloud.ply", np.concatenate(pts))
+        diag = {"pairs": len(results), "tracks": len(tracks),
+                "triplets": sum(r.diagnostics.get("triplets", 0) for r in results),
+                "triplets_rejected": sum(r.diagnostics.get("triplets_rejected", 0) for r in results),
+                "triplets_rejected_by": _summed(r.diagnostics.get("triplets_rejected_by", {}) for r in results),
+                "per_pair": [r.diagnostics for r in results],
+                "keypoints": settings.keypoints}
+        pair_truths = pair_truths if oracle else reader.records(topics.SIM_PAIR_TRUTH)
+
+        def score():  # evaluation: the measured samples joined with the simulator's truth at their pairs
+            truth, at_chosen = row_truth.truth_of(results, sources, pair_truths, run.rect)
+            diag["plant_height_truth_at_chosen_pair"] = at_chosen
+            rows = truth_rows(measured, truth)
+            write_truth_csv(out / "truth.csv", rows)
+            return rows
+
+        result = run.finish(measured, diag, score if pair_truths else None)
     result.pair_results = results
-    pair_truths = pair_truths if oracle else reader.records(topics.SIM_PAIR_TRUTH)
-    if pair_truths:  # evaluation: the measured samples joined with the simulator's truth at their pairs
-        truth, at_chosen = row_truth.truth_of(results, sources, pair_truths, rect)
-        diag["plant_height_truth_at_chosen_pair"] = at_chosen
-        result.truth_rows = truth_rows(measured, truth)
-        write_truth_csv(out / "truth.csv", result.truth_rows)
-    if rec:
-        rec.close()
     return result
 
 
 class _Recording:
     """rerun recording: the plants' points of every pair, coloured by plant, along the row."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, rect: Rectifier | None = None):
         import rerun as rr
 
         self.rr = rr

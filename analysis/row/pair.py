@@ -17,7 +17,8 @@ from scipy.spatial import cKDTree
 from .. import cloud, segment
 from ..logread import StereoPair
 from ..results import tick
-from ..stereo import Rectifier, SgbmParams, sgbm_disparity
+from ..disparity import compute_disparity
+from ..stereo import Rectifier
 from . import geometry
 from .keypoints import KeypointSource, PairContext, Triplet, project_rectified
 from .settings import RowSettings
@@ -75,8 +76,8 @@ class RowPairProcessor:
         self.keypoints = keypoints
         self.wfr = rect.world_from_rectified()
         lo, num = rect.disparity_range(*settings.sgbm_depth_range_m)
-        self.sgbm = SgbmParams(min_disparity=lo, num_disparities=num)
-        self.valid_from_col = lo + num  # SGBM leaves the columns left of this empty
+        self.stereo = settings.stereo(lo, num)
+        self.valid_from_col = lo + num  # the columns left of this may have no match in the right image
         w, h = rect.calib.image_size
         self.size = (w, h)
         self.origin = self.wfr[:3, 3]
@@ -380,7 +381,7 @@ class RowPairProcessor:
         gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY) if left.ndim == 3 else left
         gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY) if right.ndim == 3 else right
         t = tick(timings, "rectify", t)
-        disp = sgbm_disparity(gl, gr, self.sgbm)
+        disp = compute_disparity(gl, gr, self.stereo)
         t = tick(timings, "disparity", t)
         disp[cv2.blur(gl, (5, 5)) < self.s.min_intensity] = np.nan  # the unlit sky matches its noise
         P = self.points_image(disp)

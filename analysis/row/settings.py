@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..disparity import DisparitySettings, bare_settings
+
 from .heatmap import HeatmapSettings
 from .keypoints import BladeSettings
 
@@ -13,6 +15,8 @@ class RowSettings:
     background_cut_m: float = 0.93  # keep points nearer the camera path than this (midpoint of 0.55 m and 1.31 m rows)
     near_m: float = 0.15  # and farther than this
     sgbm_depth_range_m: tuple = (0.22, 2.0)  # depths matched (nearest leaf ~0.2 m; beyond the background row)
+    disparity: str = "refined"  # the matcher's mode (analysis.disparity): "refined" or "bare" (the one SGBM call)
+    disparity_fill: bool = False  # refined: fill the holes (a filled pixel is a guess; the voxels want measured ones)
     voxel_m: float = 0.01  # paper 001
     ground_threshold_m: float = 0.03  # paper 001
     ground_max_tilt_deg: float = 20.0  # paper 001
@@ -79,3 +83,14 @@ class RowSettings:
     geometric: BladeSettings = field(default_factory=BladeSettings)  # the geometric detector's settings
     hull_from_views: bool = True  # convex hull over the plant's points of all its whole views, aligned on its stem
     area_from_views: bool = True  # surface area scaled by the 1 cm voxels the other whole views add to the best one
+
+    def stereo(self, lo: int, num: int) -> DisparitySettings:
+        """The matcher's settings for the disparities [lo, lo + num) of ``sgbm_depth_range_m``: refined (the left
+        border matched and checked against the right view, only the scene's disparities searched) with SGBM's
+        5 px blocks, P2 32, 10 % uniqueness and 100 px speckles, whose smoother depth along a blade fits its
+        midrib line better than the pixelwise cost's; "bare" is the one SGBM call."""
+        if self.disparity == "bare":
+            return bare_settings(lo, num)
+        if self.disparity != "refined":
+            raise ValueError(f"row.disparity must be refined or bare, not {self.disparity!r}")
+        return bare_settings(lo, num, method="refined", pad_left=True, search="auto", fill=self.disparity_fill)

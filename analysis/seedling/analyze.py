@@ -53,10 +53,10 @@ from protocol.errors import UserError
 
 from .. import cloud, evaluation, leaf_shape
 from ..logread import LogError, LogReader
-from ..pairpool import analysed_pairs
+from ..perlog import PerLog
 from ..results import Result
 from ..stereo import Rectifier
-from ..traits import Trait, write_traits_csv
+from ..traits import Trait
 from .pair import SeedlingAnalyzer, camera_height
 from .settings import SeedlingSettings
 
@@ -146,36 +146,22 @@ def analyze_log(reader: LogReader, info, out: Path, rrd: bool = True,
         camera_height(info.calibration)
     except UserError as e:
         raise LogError(f"{reader.path}: {e}") from None
-    rect = Rectifier.from_calibration(info.calibration)
-    timings: dict = {}
-    rec = None
-    if rrd:
-        from ..rrd import AnalysisRecording
-
-        rec = AnalysisRecording(out / "analysis.rrd", rect)
     measured, evidence, diag = [], [], {"segmentation_accuracy": [], "reference": []}
     clouds, colours = [], []
-    n = 0
-    for pair, res in analysed_pairs(PairJob, (info.calibration, settings, rrd), reader.pairs(truth=False), workers,
-                                    timings):
-        measured += res["rows"]
-        diag["reference"].append(res["reference"])
-        if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
-            evidence.append(res["evidence"])
-        if len(res["points"]):
-            clouds.append(res["points"])
-            colours.append(res["colours"])
-        if rec:
-            rec.log_view(n, pair, res["view"])
-        n += 1
-    if n == 0:
-        raise LogError(f"{reader.path}: the log has no complete stereo pairs")
-    write_traits_csv(out / "traits.csv", measured)
-    if clouds:
-        cloud.write_ply(out / "cloud.ply", np.concatenate(clouds), np.concatenate(colours))
-    result = Result(measured, timings=timings, pairs=n, diagnostics=diag)
-    if info.sim_truth is not None:
-        result.truth_rows = evaluation.score_seedling(reader, info, rect, measured, evidence, out, diag)
-    if rec:
-        rec.close()
-    return result
+    with PerLog(reader, info, out, rrd) as run:
+        for n, pair, res in run.analysed(PairJob, (info.calibration, settings, rrd), workers):
+            measured += res["rows"]
+            diag["reference"].append(res["reference"])
+            if info.sim_truth is not None:  # what the scoring step needs; kept only when there is truth to score
+                evidence.append(res["evidence"])
+            if len(res["points"]):
+                clouds.append(res["points"])
+                colours.append(res["colours"])
+            run.log_view(n, pair, res["view"])
+        if clouds:
+            cloud.write_ply(out / "cloud.ply", np.concatenate(clouds), np.concatenate(colours))
+
+        def score():
+            return evaluation.score_seedling(reader, info, run.rect, measured, evidence, out, diag)
+
+        return run.finish(measured, diag, score if info.sim_truth is not None else None)

@@ -23,16 +23,12 @@ def _disparity(left: np.ndarray, right: np.ndarray, lo: int, num: int, binning: 
     """(filled, checked) disparity: the refined matcher's dense map, and its pixels that passed the
     left-right check (NaN elsewhere). Surfaces are fitted to the checked ones only: a filled value is
     a guess from the neighbours, and on a steep leaf next to the soil it is the soil's."""
-    try:
-        from ..disparity import DisparitySettings, compute_disparity_details
-    except ImportError:  # the refined matcher not installed: plain SGBM, its own consistency check
-        from ..stereo import SgbmParams, sgbm_disparity
+    from ..disparity import DisparitySettings, compute_disparity_details
 
-        d = sgbm_disparity(left, right, SgbmParams(min_disparity=lo, num_disparities=num))
-        return d, d
     # the seedling's figures were tuned with the full left-right check (a second SGBM pass)
     r = compute_disparity_details(left, right, DisparitySettings(min_disparity=lo, num_disparities=num,
-                                                                 binning=binning, mode="sgbm", lr_check="full"))
+                                                                 binning=binning, mode="sgbm", lr_check="full",
+                                                                 edge_median_px=0))
     return r.disparity, r.checked
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from protocol.errors import UserError
+
 from .. import traits
 
 
@@ -11,6 +13,8 @@ from .. import traits
 class AnalysisSettings:
     # The plant stands within this radius of the turntable axis (m); sets the depth range searched.
     plant_radius_m: float = 0.25
+    disparity: str = "refined"  # the matcher's mode (analysis.disparity): "refined" or "bare" (the one SGBM call)
+    disparity_fill: bool = False  # refined: fill the holes (a filled silhouette pixel takes the surface behind)
     view_voxel_m: float = 0.001  # per-view thinning before the merge (keeps memory bounded)
     merge_voxel_m: float = 0.0015
     sor_neighbours: int = 50  # paper 001's statistical outlier removal
@@ -40,3 +44,7 @@ class AnalysisSettings:
     icp_min_gain: float = 0.1
     icp_max_correction_deg: float = 10.0  # a larger correction is a failed registration: the pose is kept
     icp_max_correction_m: float = 0.03
+
+    def __post_init__(self):
+        if self.disparity not in ("refined", "bare"):
+            raise UserError(f"turntable.disparity must be refined or bare, not {self.disparity!r}")

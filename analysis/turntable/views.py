@@ -12,7 +12,8 @@ from scipy.spatial import cKDTree
 from .. import cloud, segment
 from ..logread import StereoPair
 from ..results import tick
-from ..stereo import Rectifier, SgbmParams, sgbm_disparity
+from ..disparity import DisparitySettings, bare_settings, compute_disparity
+from ..stereo import Rectifier
 from .settings import AnalysisSettings
 
 
@@ -33,9 +34,8 @@ class ViewProcessor:
         self.left_from_rect[:3, :3] = np.asarray(rect.R1).T
         self.world_from_rect = rect.world_from_rectified()
         self.depth_range, self.sgbm = self._search(self.world_from_rect)
-        self.first_view_from_rect = None  # the first view's rectified frame in the turntable frame (sampling density)
 
-    def _search(self, wfr: np.ndarray) -> tuple[tuple[float, float], SgbmParams]:
+    def _search(self, wfr: np.ndarray) -> tuple[tuple[float, float], DisparitySettings]:
         """Depth range and SGBM search of a view whose rectified frame is at wfr in the turntable frame: from the
         nearest the plant can come (horizontal distance to the axis less the plant radius) to the farthest
         (straight-line distance to the axis base plus the radius)."""
@@ -43,7 +43,13 @@ class ViewProcessor:
         zmin = max(0.1, axis_dist - self.settings.plant_radius_m)
         zmax = float(np.linalg.norm(wfr[:3, 3])) + self.settings.plant_radius_m
         lo, num = self.rect.disparity_range(zmin, zmax)
-        return (zmin, zmax), SgbmParams(min_disparity=lo, num_disparities=num)
+        if self.settings.disparity == "bare":  # the one SGBM call, on the colour images
+            return (zmin, zmax), bare_settings(lo, num, color=True)
+        # refined (the left border matched and checked, only the scene's disparities searched) on the bare
+        # call's SGBM parameters and colour, not filled: a filled pixel on a leaf's silhouette takes the
+        # surface behind it, which the leaf's area and the hull then count
+        return (zmin, zmax), bare_settings(lo, num, method="refined", pad_left=True, search="auto", color=True,
+                                           fill=self.settings.disparity_fill)
 
     def process(self, pair: StereoPair, timings: dict) -> dict:
         """The view's plant points in the turntable frame: placed by the pair's own camera pose
@@ -56,12 +62,10 @@ class ViewProcessor:
         else:
             to_plant = np.reshape(np.asarray(pose, float), (4, 4)) @ self.left_from_rect
             depth_range, sgbm = self._search(to_plant)
-        if self.first_view_from_rect is None:
-            self.first_view_from_rect = to_plant
         t = time.perf_counter()
         left, right = self.rect.rectify(pair.left, pair.right)
         t = tick(timings, "rectify", t)
-        disp = sgbm_disparity(left, right, sgbm)
+        disp = compute_disparity(left, right, sgbm)
         t = tick(timings, "disparity", t)
         mask = segment.plant_mask(left)
         t = tick(timings, "segment", t)
@@ -75,7 +79,7 @@ class ViewProcessor:
         tick(timings, "reproject", t)
         # pixels and voxel: which pixel became which point, for scoring against simulator labels afterwards
         return {"points": view_pts, "colors": colors, "left": left, "disparity": disp, "mask": mask,
-                "origin": to_plant[:3, 3].copy(), "sequence": pair.sequence,
+                "origin": to_plant[:3, 3].copy(), "view_from_rect": to_plant, "sequence": pair.sequence,
                 "pixels": (rows.astype(np.int32), cols.astype(np.int32)), "voxel": voxel.astype(np.int32)}
 
 
@@ -146,7 +150,8 @@ def pair_calibration(calib, record: dict):
     return dataclasses.replace(calib, R=right_from_left[:3, :3].copy(), T=right_from_left[:3, 3].copy())
 
 
-def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, proc: ViewProcessor, diag: dict) -> AnalysisSettings:
+def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, first_view_from_rect: np.ndarray,
+                    diag: dict) -> AnalysisSettings:
     """The settings for this rig's sampling density.
 
     The half-density outline assumes the merged cloud's density is even over
@@ -161,8 +166,7 @@ def dense_or_sparse(settings: AnalysisSettings, rect: Rectifier, proc: ViewProce
     """
     import dataclasses
 
-    wfr = proc.first_view_from_rect if proc.first_view_from_rect is not None else proc.world_from_rect
-    footprint = float(np.linalg.norm(wfr[:2, 3])) / rect.focal_px
+    footprint = float(np.linalg.norm(first_view_from_rect[:2, 3])) / rect.focal_px
     dense = footprint <= settings.merge_voxel_m / 2
     diag["pixel_footprint_m"], diag["dense_sampling"] = footprint, dense
     if dense:

@@ -12,12 +12,17 @@ The pairs' instants come from the trigger's wall clock, so the truth (and the fi
 of the same code: compare variants of the analysis on the same recorded logs. PHENORIG_BENCH_ROW_LOGS=DIR keeps each
 seed's log as DIR/seed_<n>.mcap and analyses a log already there again instead of scanning anew (the scan time is
 then not reported).
+The headline figures again on passes in the second look (hil_sim/looks.py: broader, deeper-V blades that are
+yellow-green, blue-green or purple-veined, sand / peat / gravel / mulch soil, a warm white balance, another gamma, blur, noise and a
+brighter right camera) carry ``_second_look`` (before a source's suffix): PHENORIG_BENCH_ROW_SECOND_LOOK_SEEDS of
+seeds 330.. (default 3).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -133,6 +138,62 @@ def height_sway(path: Path, seen_m: float = 0.5) -> list[float]:
     return [float(np.mean(np.abs(np.array(h) - np.mean(h))) / np.mean(h)) for h in by.values() if len(h) > 1]
 
 
+def second_look() -> list[dict]:
+    """The headline figures again on passes recorded in the second look (hil_sim/looks.py, ``[sim] look =
+    "second"``), named ``*_second_look``: seeds 330.. (PHENORIG_BENCH_ROW_SECOND_LOOK_SEEDS of them, default 3; 0
+    skips them), at PHENORIG_BENCH_ROW_SIZE like the main passes; nothing was chosen on them."""
+    from analysis.logread import LogError
+    from device.acquisition.scan import run_scan
+    from device.rig import Rig, config
+
+    n = int(os.environ.get("PHENORIG_BENCH_ROW_SECOND_LOOK_SEEDS", "3"))
+    width, height = (int(v) for v in os.environ.get("PHENORIG_BENCH_ROW_SIZE", "1280x1024").split("x"))
+    seeds = range(330, 330 + n)
+    errs: dict[str, dict[str, list]] = {"": {}, "_geometric": {}, "_oracle": {}}
+    tally: dict[str, dict] = {"": {}, "_geometric": {}, "_oracle": {}}
+    not_measured = 0
+    for seed in seeds:
+        with tempfile.TemporaryDirectory() as d:
+            cfg = config.load(config.builtin("sim-field")).with_values(
+                sim={"seed": seed, "width": width, "height": height, "look": "second"})
+            with Rig(cfg) as rig:
+                run_scan(rig, Path(d) / "second.mcap")
+            try:
+                result, _, _, _, _, kp, others = scan_and_analyze(seed, width, height, Path(d),
+                                                                  Path(d) / "second.mcap")
+            except LogError as e:  # a pass the analysis cannot measure at all is counted, not fatal
+                print(f"   seed {seed}: not measured: {e}", file=sys.stderr)
+                not_measured += 1
+                continue
+        for suffix, (r, sc) in {"": (result, kp), **others}.items():
+            for row in r.truth_rows:
+                errs[suffix].setdefault(row["trait"], []).append((row["measured"], row["truth"]))
+            add_scores(tally[suffix], sc)
+    if not n:
+        return []
+    scored = f"second look (hil_sim/looks.py), seeds {seeds[0]}-{seeds[-1]} at {width}x{height}"
+    figs = [fig("row_passes_not_measured", not_measured, "passes",
+                note=f"{scored}: passes whose analysis found no plant (out of {n})")]
+    for suffix in errs:
+        figs += keypoint_figures(tally[suffix], scored, suffix)
+        for trait, mt in sorted(errs[suffix].items()):
+            m, t = np.array(mt).T
+            if trait == "leaf_angle":
+                figs.append(fig(f"row_leaf_angle_mae_deg{suffix}", np.abs(m - t).mean(), "deg", note=scored))
+                figs.append(fig(f"row_leaf_angle_bias_deg{suffix}", (m - t).mean(), "deg", note=scored))
+            elif trait in ("node_height", "stem_diameter"):
+                figs.append(fig(f"row_{trait}_mae_m{suffix}", np.abs(m - t).mean(), "m", note=scored))
+            if trait != "leaf_angle":
+                figs.append(fig(f"row_{trait}_mape{suffix}", 100 * np.mean(np.abs(m - t) / np.abs(t)), "%",
+                                note=scored))
+            figs.append(fig(f"row_{trait}_samples{suffix}", len(m), "1", note=scored))
+    for f in figs:
+        base, sep, rest = f["name"].partition("_geometric") if "_geometric" in f["name"] else \
+            f["name"].partition("_oracle")
+        f["name"] = f"{base}_second_look{sep}{rest}"
+    return figs
+
+
 def run() -> list[dict]:
     seed0 = int(os.environ.get("PHENORIG_BENCH_ROW_SEED0", "300"))
     seeds = range(seed0, seed0 + int(os.environ.get("PHENORIG_BENCH_ROW_SEEDS", "10")))
@@ -222,4 +283,4 @@ def run() -> list[dict]:
              fig("row_analysis_s_per_pass", np.median(analysis_s), "s", note=f"12 pairs at {width}x{height}")]
     for k, v in steps.items():
         figs.append(fig(f"row_{k}_s_per_pair" if k != "select" else "row_select_s_per_pass", np.median(v), "s"))
-    return figs
+    return figs + second_look()

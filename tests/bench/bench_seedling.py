@@ -27,6 +27,11 @@ SVM 94.7 %, RF 91.7 %, SDA 92.7 %, LOO-CV 95.6, 94.8, 94.4 %). How well the
 three simulated classes separate is set by the scene's class parameters
 (hil_sim/seedlings.py CLASS_PARAMS), so none of these reproduces the paper's
 agronomists.
+
+The same accuracy figures on the second look (hil_sim/looks.py: coarsely toothed blades in yellow-green,
+blue-green or purple-veined colours, sand / peat / gravel / mulch in the pot, a warm white balance, another
+gamma, blur, noise and a brighter right camera), on seedlings 20..24 that nothing was chosen on, carry the suffix
+``_second_look`` (the shape classes there are of blades whose teeth the classifier never saw).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import numpy as np
 
 CMD = ".venv/bin/python -m tests.bench --only bench_seedling"
 SEEDS = tuple(range(10))
+SECOND_LOOK_SEEDS = tuple(range(20, 25))  # the second look (hil_sim/looks.py): never looked at to choose anything
 LEAVES_PER_CLASS = 200
 N_TREES = 1000
 EXPOSURE_S = 7e-5  # device/configs/sim-seedling.toml
@@ -67,7 +73,7 @@ def _touching(labels: np.ndarray) -> set[int]:
     return out
 
 
-def seedling_accuracy() -> tuple[list[dict], list]:
+def seedling_accuracy(seeds=SEEDS, look: str = "main") -> tuple[list[dict], list]:
     from analysis import evaluation as ev
     from analysis import leaf_shape as ls
     from analysis.seedling import analyze as sa, pair as sp
@@ -88,8 +94,8 @@ def seedling_accuracy() -> tuple[list[dict], list]:
     shape_err: dict[str, list] = {k: [] for k in CONTINUOUS + COUNTS}
     measured_leaves = []  # (trait vector, plant class) for the classifier check
     render_s, analysis_s, timings = [], [], {}
-    for seed in SEEDS:
-        scene = SeedlingScene.generate(seed)
+    for seed in seeds:
+        scene = SeedlingScene.generate(seed, look=look)
         truth = scene.truth()
         t0 = time.perf_counter()
         out = StereoRenderer(scene, rig).render(0.0, EXPOSURE_S, noise_seed=seed)
@@ -145,13 +151,13 @@ def seedling_accuracy() -> tuple[list[dict], list]:
         fig("seedling_free_leaf_area_mape", mape(leaf_area_free), "%"),
         fig("seedling_free_leaves", len(leaf_area_free), "1"),
         fig("seedling_shape_class_accuracy", 100 * float(np.mean(class_ok["leaf"])), "%", 94.7,
-            note=f"measured leaves matched to a true leaf, scene seeds {SEEDS[0]}-{SEEDS[-1]}; model trained on "
+            note=f"measured leaves matched to a true leaf, scene seeds {seeds[0]}-{seeds[-1]}; model trained on "
                  "flat blades of seed 9300"),
         fig("seedling_shape_class_leaves", len(class_ok["leaf"]), "1"),
         fig("seedling_shape_class_free_accuracy", 100 * float(np.mean(class_ok["free"])), "%",
             note="the measured leaves no other leaf touches in the top view (their outline is the whole blade)"),
         fig("seedling_plant_shape_class_accuracy", 100 * float(np.mean(class_ok["plant"])), "%",
-            note=f"scene seeds {SEEDS[0]}-{SEEDS[-1]}"),
+            note=f"scene seeds {seeds[0]}-{seeds[-1]}"),
         fig("seedling_render_s_per_pair", float(np.median(render_s)), "s"),
         fig("seedling_analysis_s_per_pair", float(np.median(analysis_s)), "s", 43.46),
     ]
@@ -200,6 +206,14 @@ def classifier_study(measured) -> list[dict]:
     return figs
 
 
+def second_look() -> list[dict]:
+    """The accuracy figures on the second look's seedlings (hil_sim/looks.py), named ``*_second_look``."""
+    figs, _ = seedling_accuracy(SECOND_LOOK_SEEDS, "second")
+    note = f"second look (hil_sim/looks.py), seeds {SECOND_LOOK_SEEDS[0]}-{SECOND_LOOK_SEEDS[-1]}"
+    return [{**{k: v for k, v in f.items() if k != "paper"}, "name": f["name"] + "_second_look", "note": note}
+            for f in figs if not f["name"].endswith("_s_per_pair")]
+
+
 def run() -> list[dict]:
     figs, measured = seedling_accuracy()
-    return figs + classifier_study(measured)
+    return figs + classifier_study(measured) + second_look()

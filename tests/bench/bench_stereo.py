@@ -19,7 +19,7 @@ bare call over both, so the two parts of the overhead can be told apart.
 
 Also: the simulator's demo plant (one rendered 1280x1024 view, rectified),
 scored against its exact disparity on plant pixels, for the refined matcher and
-the bare call the turntable analysis (analysis/turntable/views.py) makes.
+the bare call (the matcher's ``method="bare"``, what the live view shows).
 """
 
 from __future__ import annotations
@@ -98,8 +98,9 @@ def run() -> list[dict]:
             fig(f"middlebury_{name}_density_bare_sgbm", 100 * r["bare_density"], "% of nonocc pixels"),
         ]
     # options: the weighted-median edge filter (slower, better on 3 of 4), the full left-right check (a second
-    # SGBM pass: more accurate, twice the time), and both
-    for suffix, settings in (("wmf", DisparitySettings(edge_filter="wmf")),
+    # SGBM pass: more accurate, twice the time), and both; and the default without its edge median
+    for suffix, settings in (("no_edge_median", DisparitySettings(edge_median_px=0)),
+                             ("wmf", DisparitySettings(edge_filter="wmf")),
                              ("full_lr_check", DisparitySettings(lr_check="full")),
                              ("full_lr_check_wmf", DisparitySettings(lr_check="full", edge_filter="wmf"))):
         for name, r in middlebury_scores(root, settings).items():

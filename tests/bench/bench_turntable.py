@@ -13,6 +13,11 @@ internode 10.92 mm (7.28 %). Internodes two ways: ours from the leaf bases
 ICP: seeds 0-2 are re-analysed with every view's turntable angle off by a
 random +-3 deg and the turntable axis 5.8 mm off (the calibration's camera
 pose shifted), with ICP off and on.
+
+The accuracy figures again on the second look (hil_sim/looks.py, ``[sim] look = "second"``: obovate serrated
+leaves in yellow-green, blue-green or purple-veined colours, sand / peat / gravel / mulch in the pot, a warm
+white balance, another gamma, blur, noise and a brighter right camera), on plants 20..24 that nothing was chosen
+on, carry the suffix ``_second_look``.
 """
 
 from __future__ import annotations
@@ -25,8 +30,62 @@ from pathlib import Path
 import numpy as np
 
 SEEDS = tuple(range(10))
+SECOND_LOOK_SEEDS = tuple(range(20, 25))  # the second look (hil_sim/looks.py): never looked at to choose anything
 ICP_SEEDS = (0, 1, 2)
 CMD = ".venv/bin/python -m tests.bench --only bench_turntable"
+
+
+def scan_second_look(out: Path, seed: int):
+    """`phenorig demo`'s scan and analysis of the seed's plant in the second look (``[sim] look``)."""
+    from analysis.pipeline import analyze
+    from device.acquisition.scan import run_scan
+    from device.rig import Rig, config
+
+    cfg = config.load(config.builtin("sim")).with_values(sim={"seed": seed, "look": "second"})
+    with Rig(cfg) as rig:
+        run_scan(rig, out / "scan.mcap")
+    return analyze(out / "scan.mcap", out, rrd=False)
+
+
+def second_look() -> list[dict]:
+    """The headline accuracy figures on the second look's plants (hil_sim/looks.py), named ``*_second_look``."""
+    rel: dict[str, list[float]] = {}
+    signed: dict[str, list[float]] = {}
+    absm: dict[str, list[float]] = {}
+    pct_height: dict[str, list[float]] = {}
+    recall, precision = [], []
+    for seed in SECOND_LOOK_SEEDS:
+        with tempfile.TemporaryDirectory() as d:
+            result = scan_second_look(Path(d), seed)
+        _collect(result, rel, signed, absm, pct_height)
+        det = result.diagnostics["leaf_detection"]
+        recall.append(det["recall"])
+        precision.append(det["precision"])
+    return [{**f, "name": f["name"] + "_second_look",
+             "note": f"second look (hil_sim/looks.py), seeds {SECOND_LOOK_SEEDS[0]}-{SECOND_LOOK_SEEDS[-1]}"}
+            for f in accuracy_figures(rel, signed, absm, pct_height, recall, precision)]
+
+
+def accuracy_figures(rel, signed, absm, pct_height, recall, precision) -> list[dict]:
+    figs = []
+    for trait in ("plant_height", "leaf_area", "plant_width", "convex_hull_volume", "surface_area"):
+        if trait in rel:
+            figs.append(fig(f"turntable_{trait}_mape", 100 * np.mean(rel[trait]), "%"))
+            figs.append(fig(f"turntable_{trait}_mean_signed_error", 100 * np.mean(signed[trait]), "%"))
+    if "mean_tilt_angle" in absm:
+        figs.append(fig("turntable_mean_tilt_angle_mae_deg", np.mean(absm["mean_tilt_angle"]), "deg"))
+    if "leaf/leaf_area" in rel:
+        figs.append(fig("turntable_per_leaf_leaf_area_mape", 100 * np.mean(rel["leaf/leaf_area"]), "%"))
+        figs.append(fig("turntable_per_leaf_mean_tilt_angle_mae_deg", np.mean(absm["leaf/mean_tilt_angle"]), "deg"))
+    figs.append(fig("turntable_leaf_detection_recall", np.mean(recall), "1"))
+    figs.append(fig("turntable_leaf_detection_precision", np.mean(precision), "1"))
+    for trait, name in (("leaf_length", "leaf_length"), ("leaf_width", "leaf_width"),
+                        ("internode_distance", "internode_distance"),
+                        ("centre_internode_distance", "internode_distance_paper_centres")):
+        if trait in absm:
+            figs.append(fig(f"turntable_{name}_mae_m", np.mean(absm[trait]), "m"))
+            figs.append(fig(f"turntable_{name}_error_pct_of_height", 100 * np.mean(pct_height[trait]), "%"))
+    return figs
 
 
 def run() -> list[dict]:
@@ -56,22 +115,7 @@ def run() -> list[dict]:
                     rows = {(r["sample"], r["trait"]): r for r in res.truth_rows}
                     corrections = res.diagnostics.get("icp_corrections") or [np.eye(4)] * len(perturbed.used)
                     icp_rows[mode].append({"rows": rows, "pose_mm": pose_errors_mm(perturbed.used, corrections)})
-    figs = []
-    for trait in ("plant_height", "leaf_area", "plant_width", "convex_hull_volume", "surface_area"):
-        if trait in rel:
-            figs.append(fig(f"turntable_{trait}_mape", 100 * np.mean(rel[trait]), "%"))
-            figs.append(fig(f"turntable_{trait}_mean_signed_error", 100 * np.mean(signed[trait]), "%"))
-    figs.append(fig("turntable_mean_tilt_angle_mae_deg", np.mean(absm["mean_tilt_angle"]), "deg"))
-    figs.append(fig("turntable_per_leaf_leaf_area_mape", 100 * np.mean(rel["leaf/leaf_area"]), "%"))
-    figs.append(fig("turntable_per_leaf_mean_tilt_angle_mae_deg", np.mean(absm["leaf/mean_tilt_angle"]), "deg"))
-    figs.append(fig("turntable_leaf_detection_recall", np.mean(recall), "1"))
-    figs.append(fig("turntable_leaf_detection_precision", np.mean(precision), "1"))
-    for trait, name in (("leaf_length", "leaf_length"), ("leaf_width", "leaf_width"),
-                        ("internode_distance", "internode_distance"),
-                        ("centre_internode_distance", "internode_distance_paper_centres")):
-        if trait in absm:
-            figs.append(fig(f"turntable_{name}_mae_m", np.mean(absm[trait]), "m"))
-            figs.append(fig(f"turntable_{name}_error_pct_of_height", 100 * np.mean(pct_height[trait]), "%"))
+    figs = accuracy_figures(rel, signed, absm, pct_height, recall, precision)
     for mode in ("off", "on"):
         runs = icp_rows[mode]
         pose = np.concatenate([r["pose_mm"][1:] for r in runs])
@@ -92,7 +136,7 @@ def run() -> list[dict]:
         figs.append(fig(f"turntable_perturbed_icp_{mode}_leaf_length_mae_m",
                         mean_of("leaf_length", "abs_error", per_leaf=True), "m"))
         figs.append(fig(f"turntable_perturbed_icp_{mode}_leaf_count_error", mean_of("leaf_count", "abs_error"), "1"))
-    return figs
+    return figs + second_look()
 
 
 PROBE = np.array([[0.15, 0.0, 0.2], [-0.15, 0.0, 0.35], [0.0, 0.15, 0.25], [0.0, -0.15, 0.15]])
