@@ -1,10 +1,10 @@
-"""`phenorig analyze` of a canopy, a row and a seedling log: seconds per pair with 1 and with 2 worker processes.
+"""`phenorig analyze` of a canopy, a row, a seedling and a turntable log: seconds per pair with 1 and 2 workers.
 
 The logs are the simulator's own scans (`device/configs/sim-canopy.toml`, 8 pairs at 1280x1024;
-`sim-field.toml`, its 12-pair pass at 1280x1024, keypoints from the per-pixel truth; `sim-seedling.toml`,
-4 pairs at its 2452x2056), each analysed as the command line does it
-(`python -m host.cli analyze LOG --out DIR --no-rrd --workers N`), wall clock from start to the written
-tables, so the pool's start-up (spawned processes, each loading its models) is included.
+`sim-field.toml`, its 12-pair pass at 1280x1024, keypoints from the learned detector; `sim-seedling.toml`,
+4 pairs at its 2452x2056; `sim.toml`, 8 turntable views at 1280x1024), each analysed as the command line
+does it (`python -m host.cli analyze LOG --out DIR --no-rrd --workers N`), wall clock from start to the
+written tables, so the pool's start-up (spawned processes, each loading its models) is included.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from pathlib import Path
 
 CMD = ".venv/bin/python -m tests.bench --only bench_analyze_workers"
 REPO = Path(__file__).resolve().parents[2]
-LOGS = {"canopy": ("sim-canopy", 8), "row": ("sim-field", 12), "seedling": ("sim-seedling", 4)}
+LOGS = {"canopy": ("sim-canopy", 8), "row": ("sim-field", 12), "seedling": ("sim-seedling", 4),
+        "turntable": ("sim", 8)}
 
 
 def scan(config_name: str, pairs: int, out: Path) -> None:
@@ -25,9 +26,9 @@ def scan(config_name: str, pairs: int, out: Path) -> None:
     from device.rig import Rig
     from device.acquisition.scan import run_scan
 
-    # the row's keypoints are the simulator's annotations, checked against its per-pixel labels
-    sim = {} if config_name == "sim-field" else {"record_pixel_truth": False}
-    cfg = config.load(config.builtin(config_name)).with_values(plan={"pairs": pairs}, sim=sim)
+    cfg = config.load(config.builtin(config_name))
+    plan = {"views": pairs} if cfg["plan"]["mode"] == "turntable" else {"pairs": pairs}
+    cfg = cfg.with_values(plan=plan, sim={"record_pixel_truth": False})  # the analysis reads no truth
     with Rig(cfg) as rig:
         run_scan(rig, out)
 

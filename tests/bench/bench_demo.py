@@ -31,15 +31,15 @@ def run() -> list[dict]:
             err = diff if r["trait"] == "mean_tilt_angle" else 100 * diff / r["truth"]  # signed
             errors.setdefault(r["trait"], []).append(err)
             unit = "deg" if r["trait"] == "mean_tilt_angle" else "%"
-            figs.append(fig(f"turntable_seed{seed}_{r['trait']}_error", err, unit,
+            figs.append(fig(f"demo_seed{seed}_{r['trait']}_error", err, unit,
                             f"phenorig demo --seed {seed}"))
         for k, v in result.timings.items():
             steps.setdefault(k, []).extend(v)
     for trait, errs in errors.items():
         if trait == "mean_tilt_angle":
-            figs.append(fig("turntable_mean_tilt_angle_mae", float(np.mean(np.abs(errs))), "deg", CMD))
+            figs.append(fig("demo_mean_tilt_angle_mae", float(np.mean(np.abs(errs))), "deg", CMD))
         else:
-            figs.append(fig(f"turntable_{trait}_mape", float(np.mean(np.abs(errs))), "%", CMD))
+            figs.append(fig(f"demo_{trait}_mape", float(np.mean(np.abs(errs))), "%", CMD))
     for k, v in steps.items():
         per_pair = k not in ("merge_filter", "traits")
         figs.append(fig(f"analysis_{k}_s_per_{'pair' if per_pair else 'scan'}", float(np.median(v)), "s", CMD))
