@@ -3,8 +3,6 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 PIP    := $(BIN)/python -m pip install --quiet --disable-pip-version-check
-# test processes; each takes whole test files, so a file's shared fixtures are built once (0: one process)
-TEST_WORKERS ?= 2
 
 .PHONY: install demo test bench clean system-deps gi-bindings
 
@@ -26,7 +24,7 @@ demo: install
 	$(BIN)/phenorig demo --out demo-out
 
 test: $(VENV)/.installed-test system-deps gi-bindings
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest
 
 # As root: the Debian packages the camera tests need (Aravis's fake GigE Vision camera, the
 # GObject introspection build files) and a second loopback address; otherwise it says what it skipped.
