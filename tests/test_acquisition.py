@@ -244,32 +244,18 @@ def test_scan_rotates_files_by_duration_from_the_config(tmp_path):
 
 
 def test_phenorig_scan_closes_its_log_cleanly_on_sigterm(tmp_path):
-    import signal
     import subprocess
     import sys
-    import time
 
     from device.rig import config
+    from tests.scan_process import sigterm_once_written
 
     cfg = config.load(config.builtin("sim")).with_values(
         sim={"width": 160, "height": 128, "record_pixel_truth": False}, plan={"mode": "free_run", "rate_hz": 10.0})
-    (tmp_path / "rig.toml").write_text(cfg.text)
-    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "scan", "--config", str(tmp_path / "rig.toml"),
-                             "--out", str(tmp_path / "run.mcap")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not ((tmp_path / "run.mcap").exists() and (tmp_path / "run.mcap").stat().st_size > 20_000):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()  # pairs are being written
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    scan = sigterm_once_written(cfg.text, tmp_path / "run.mcap", 20_000)
     info = subprocess.run([sys.executable, "-m", "host.cli", "info", str(tmp_path / "run.mcap")],
                           capture_output=True, text=True)
-    assert info.returncode == 0 and "complete" in info.stdout, out + info.stdout
+    assert info.returncode == 0 and "complete" in info.stdout, scan.stdout + scan.stderr + info.stdout
     assert "SIGTERM" in info.stdout  # the recorder logged why it stopped
 
 

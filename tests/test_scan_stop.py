@@ -4,8 +4,6 @@ with the pairs the log holds."""
 import argparse
 import shutil
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -16,6 +14,7 @@ from device.rig import config
 from device.acquisition import scan as scan_cli
 from device.rig import Rig
 from device.acquisition.scan import run_scan
+from tests.scan_process import sigterm_once_written
 
 MiB = 1 << 20
 
@@ -102,21 +101,10 @@ def test_in_flight_triggers_are_not_rendered_once_the_recorder_stopped(tmp_path)
 
 def test_sigterm_of_a_distance_scan_exits_in_one_line_without_tracebacks(tmp_path):
     cfg = sim_config(mode="distance", spacing_m=0.05, pairs=0)
-    (tmp_path / "rig.toml").write_text(cfg.text)
     out = tmp_path / "field.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "scan", "--config", str(tmp_path / "rig.toml"),
-                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not (out.exists() and out.stat().st_size > 200_000):  # pairs are being written
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    scan = sigterm_once_written(cfg.text, out, 200_000)
+    stderr = scan.stderr
+    assert scan.returncode == 128 + signal.SIGTERM, stderr
     assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
     kept = logtools.summarise(out)
     assert "recording stopped (SIGTERM received)" in stderr and f"holds {kept.complete_pairs} pairs" in stderr
